@@ -1,0 +1,52 @@
+"""The ``forecaster`` console script: one command, many subcommands.
+
+Each subcommand lives in its own module exposing ``main(argv: list[str] | None) -> int``
+(testable in-process); this file only dispatches. Modules are imported lazily so
+``forecaster --help`` stays fast and nothing heavy runs at import.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# subcommand -> (module, one-line summary)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "evaluate": ("forecaster.evaluate", "score a predictor on Human3.6M (srnn8 / dense256)"),
+}
+
+
+def _usage() -> str:
+    width = max(len(name) for name in SUBCOMMANDS)
+    lines = ["usage: forecaster <command> [options]", "", "commands:"]
+    for name, (_, summary) in SUBCOMMANDS.items():
+        lines.append(f"  {name:<{width}}  {summary}")
+    lines += ["", "Run 'forecaster <command> --help' for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Dispatch ``forecaster <command> ...`` to the command's ``main``."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if args else 2
+    if args[0] == "--version":
+        from forecaster import __version__
+
+        print(f"forecaster {__version__}")
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in SUBCOMMANDS:
+        print(
+            f"forecaster: error: unknown command {name!r}; choose one of: "
+            f"{', '.join(SUBCOMMANDS)}",
+            file=sys.stderr,
+        )
+        return 2
+    module = importlib.import_module(SUBCOMMANDS[name][0])
+    return int(module.main(rest))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
