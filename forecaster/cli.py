@@ -39,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     name, rest = args[0], args[1:]
     if name not in SUBCOMMANDS:
         print(
-            f"forecaster: error: unknown command {name!r}; choose one of: "
-            f"{', '.join(SUBCOMMANDS)}",
+            f"forecaster: error: unknown command {name!r}; choose one of: {', '.join(SUBCOMMANDS)}",
             file=sys.stderr,
         )
         return 2
