@@ -1,0 +1,32 @@
+# Each target sets itself up into a local virtualenv (.venv) first.
+# torch==2.13.0 is installed before the project: on these machines it is a CPU build on
+# local disk, and the project's own torch requirement is a range that 2.13.0 satisfies.
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
+
+.PHONY: setup test run demo lint clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[dev]'
+	rm -f $(VENV)/.installed-*
+	touch $(STAMP)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+test: lint
+	$(PY) -m pytest -q
+
+run: $(STAMP)
+	$(VENV)/bin/forecaster evaluate --protocol srnn8 --predictor zero-velocity
+	$(VENV)/bin/forecaster evaluate --protocol dense256 --predictor zero-velocity
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache
