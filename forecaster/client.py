@@ -1,0 +1,263 @@
+"""Client library for ``forecaster serve``: publish frames, receive predictions, send controls.
+
+The service binds all three endpoints; clients connect, so any number of them can come
+and go, and they carry on by themselves when the service restarts (ZeroMQ reconnects).
+A 3D pose estimator integrates in five lines::
+
+    from forecaster.client import FramePublisher
+
+    with FramePublisher() as publisher:           # tcp://127.0.0.1:5570 by default
+        for joints, t_capture in estimator:       # (17, 3) mm, h36m17 order; seconds
+            publisher.publish("cam0", joints, t_capture)
+
+Each class owns one ZeroMQ socket. ZeroMQ sockets must not be shared between threads,
+so none of these classes is thread-safe: use one instance per thread.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any, Self
+
+import numpy as np
+import zmq
+
+from forecaster.errors import ForecasterError
+from forecaster.streamconfig import StreamConfig
+from forecaster.wire import (
+    ERROR,
+    FRAME,
+    PRED,
+    REPLY_LIMITS,
+    Frame,
+    Message,
+    Prediction,
+    WireError,
+    WireLimits,
+    check_stream_id,
+    decode_control,
+    decode_message,
+    encode_control,
+    encode_frame,
+    topic,
+)
+
+_DEFAULTS = StreamConfig()
+SEND_HWM = 100  # frames queued per connection before a publisher drops the newest
+
+
+class _Socket:
+    """Owns a socket and, unless one is given, its context; closes both."""
+
+    def __init__(self, kind: int, context: zmq.Context | None) -> None:
+        self._own_context = context is None
+        self._context = zmq.Context() if context is None else context
+        self._socket = self._context.socket(kind)
+        self._socket.setsockopt(zmq.LINGER, 0)
+
+    def close(self) -> None:
+        """Close the socket (and the context if this object created it)."""
+        self._socket.close(linger=0)
+        if self._own_context:
+            self._context.term()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+class FramePublisher(_Socket):
+    """Publishes captured poses to the service's frame input (PUB, connects).
+
+    Frames are never queued for a service that is not there (``ZMQ_IMMEDIATE``), and at
+    most ``hwm`` are queued for a slow one, so a late frame is dropped rather than stale.
+    Not thread-safe.
+
+    Args:
+        endpoint: the service's frame endpoint.
+        layout: skeleton layout of the published joints.
+        context: a ZeroMQ context to share; by default the publisher makes its own.
+        hwm: send high-water mark.
+    """
+
+    def __init__(
+        self,
+        endpoint: str = _DEFAULTS.frames_endpoint,
+        *,
+        layout: str = _DEFAULTS.layout,
+        context: zmq.Context | None = None,
+        hwm: int = SEND_HWM,
+    ) -> None:
+        super().__init__(zmq.PUB, context)
+        self._socket.setsockopt(zmq.IMMEDIATE, 1)
+        self._socket.setsockopt(zmq.SNDHWM, hwm)
+        self._socket.connect(endpoint)
+        self.layout = layout
+        self._next_seq: dict[str, int] = {}
+
+    def publish(
+        self,
+        stream: str,
+        joints: np.ndarray,
+        t_capture: float | None = None,
+        seq: int | None = None,
+    ) -> int:
+        """Publish one pose.
+
+        Args:
+            stream: stream id (1-64 characters of A-Z a-z 0-9 _ -), e.g. the camera.
+            joints: (J, 3) joint positions in mm, in the publisher's layout order.
+            t_capture: capture time in seconds (default: now, ``time.time()``); it must
+                increase from frame to frame of a stream.
+            seq: sequence number (default: one more than the last for this stream).
+
+        Returns:
+            The sequence number sent.
+        """
+        check_stream_id(stream)
+        joints = np.asarray(joints, dtype=np.float32)
+        if joints.ndim != 2 or joints.shape[1] != 3:
+            raise ForecasterError(f"joints must be (J, 3), got shape {joints.shape}")
+        seq = self._next_seq.get(stream, 0) if seq is None else seq
+        t_capture = time.time() if t_capture is None else t_capture
+        self._socket.send_multipart(
+            encode_frame(Frame(stream, seq, t_capture, joints, self.layout))
+        )
+        self._next_seq[stream] = seq + 1
+        return seq
+
+
+class PredictionSubscriber(_Socket):
+    """Receives the service's output (SUB, connects): predictions, and optionally the
+    echoed input frames and error reports. Not thread-safe.
+
+    Args:
+        endpoint: the service's prediction endpoint.
+        streams: stream ids to receive (default: all).
+        kinds: message kinds: any of ``"pred"``, ``"frame"``, ``"error"``.
+        context: a ZeroMQ context to share; by default the subscriber makes its own.
+        limits: decoder limits.
+    """
+
+    def __init__(
+        self,
+        endpoint: str = _DEFAULTS.predictions_endpoint,
+        *,
+        streams: Sequence[str] | None = None,
+        kinds: Sequence[str] = (PRED,),
+        context: zmq.Context | None = None,
+        limits: WireLimits = _DEFAULTS.limits,
+    ) -> None:
+        super().__init__(zmq.SUB, context)
+        for kind in kinds:
+            if kind not in (PRED, FRAME, ERROR):
+                self.close()
+                raise ForecasterError(
+                    f"unknown message kind {kind!r}; choose from pred, frame, error"
+                )
+        self._topics = None if streams is None else {topic(k, s) for k in kinds for s in streams}
+        prefixes = [f"{k}.".encode() for k in kinds] if self._topics is None else self._topics
+        for prefix in prefixes:
+            self._socket.setsockopt(zmq.SUBSCRIBE, prefix)
+        self._socket.connect(endpoint)
+        self._limits = limits
+        self.rejected = 0  # messages that failed to decode
+
+    def receive(self, timeout_s: float | None = None) -> Message | None:
+        """The next message, or None after ``timeout_s`` (None waits forever)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not self._socket.poll(None if wait is None else int(wait * 1000)):
+                return None
+            parts = self._socket.recv_multipart()
+            # topics are matched by prefix: "pred.cam1" also matches "pred.cam10"
+            if self._topics is not None and parts[0] not in self._topics:
+                continue
+            try:
+                return decode_message(parts, self._limits)
+            except WireError:
+                self.rejected += 1
+
+    def latest(self, timeout_s: float = 0.0) -> dict[str, Prediction]:
+        """Drain waiting messages; the newest prediction of each stream that had one.
+
+        Args:
+            timeout_s: how long to wait for the first message.
+        """
+        newest: dict[str, Prediction] = {}
+        message = self.receive(timeout_s)
+        while message is not None:
+            if isinstance(message, Prediction):
+                newest[message.stream] = message
+            message = self.receive(0.0)
+        return newest
+
+
+class ControlClient(_Socket):
+    """Sends control requests to the service (REQ, connects) and returns the replies.
+
+    A request that gets no reply within ``timeout_s`` is sent again on a fresh REQ socket
+    (a REQ socket that lost its reply can never send again), up to ``retries`` times.
+    Every command is safe to repeat. Not thread-safe.
+
+    Args:
+        endpoint: the service's control endpoint.
+        timeout_s: how long to wait for each reply.
+        retries: further attempts after a timeout.
+        context: a ZeroMQ context to share; by default the client makes its own.
+    """
+
+    def __init__(
+        self,
+        endpoint: str = _DEFAULTS.control_endpoint,
+        *,
+        timeout_s: float = 1.0,
+        retries: int = 2,
+        context: zmq.Context | None = None,
+    ) -> None:
+        super().__init__(zmq.REQ, context)
+        self.endpoint = endpoint
+        self._timeout_ms = max(1, int(timeout_s * 1000))
+        self._retries = retries
+        self._socket.connect(endpoint)
+
+    def _reconnect(self) -> None:
+        self._socket.close(linger=0)
+        self._socket = self._context.socket(zmq.REQ)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.connect(self.endpoint)
+
+    def request(self, cmd: str, stream: str | None = None, **params: Any) -> dict[str, Any]:
+        """Send one command and return the service's reply.
+
+        Args:
+            cmd: ``set_action``, ``override_chain``, ``clear_overrides``, ``reset``,
+                ``status`` or ``stats``.
+            stream: the stream addressed; None for all streams.
+            **params: the command's parameters, e.g. ``action="walking"``.
+
+        Returns:
+            The reply map: ``{"ok": True, "state": ...}`` or ``{"ok": False, "error": ...,
+            "choices": [...]}``.
+
+        Raises:
+            ForecasterError: when no reply came after all attempts.
+        """
+        message: dict[str, Any] = {"cmd": cmd, **params}
+        if stream is not None:
+            message["stream"] = stream
+        payload = encode_control(message)
+        attempts = self._retries + 1
+        for _ in range(attempts):
+            self._socket.send(payload)
+            if self._socket.poll(self._timeout_ms):
+                return decode_control(self._socket.recv(), REPLY_LIMITS)
+            self._reconnect()
+        raise ForecasterError(
+            f"no reply from {self.endpoint} after {attempts} attempts of "
+            f"{self._timeout_ms / 1000:g} s; is 'forecaster serve' running?"
+        )

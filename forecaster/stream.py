@@ -1,0 +1,158 @@
+"""One stream's input history, resampled to the model's rate; pure, no sockets.
+
+Frames may arrive at any rate and with jitter. The buffer keeps the raw frames of the
+last ``buffer_frames`` model periods and, for each new frame, resamples them by capture
+time to the ``buffer_frames`` instants at ``rate_hz`` ending at that frame:
+
+    s_k = t_newest - (buffer_frames - 1 - k) / rate_hz,    k = 0 .. buffer_frames - 1
+
+by linear interpolation between the raw frames around each instant. A raw frame within
+``time_tolerance_s`` of an instant is used exactly, so input at the model's rate passes
+through unchanged. Each prediction therefore starts from the newest observation.
+
+Gaps (capture time since the previous frame): up to ``interpolate_gap_s`` they are
+bridged by that interpolation; up to ``reset_gap_s`` the last pose is held until one
+period before the new frame (interpolating that long would invent motion); longer gaps
+restart the buffer from the new frame.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from enum import Enum
+
+import numpy as np
+
+from forecaster.streamconfig import StreamConfig
+from forecaster.wire import WireError
+
+
+class Gap(Enum):
+    """What a pushed frame did to the buffer."""
+
+    NONE = "none"  # the previous frame was at most 1.5 model periods ago
+    INTERPOLATED = "interpolated"
+    HELD = "held"
+    RESET = "reset"  # gap above reset_gap_s, or the publisher restarted its sequence
+
+
+class StreamBuffer:
+    """Raw capture history of one stream with on-demand resampling. Not thread-safe."""
+
+    def __init__(self, config: StreamConfig) -> None:
+        self._config = config
+        self._span = (config.buffer_frames - 1) * config.frame_period_s
+        self._history: deque[tuple[float, np.ndarray]] = deque()
+        self.last_seq: int | None = None
+
+    @property
+    def last_time(self) -> float | None:
+        """Capture time of the newest frame, or None when empty."""
+        return self._history[-1][0] if self._history else None
+
+    def clear(self) -> None:
+        """Forget all frames (the next frame starts a new buffer)."""
+        self._history.clear()
+        self.last_seq = None
+
+    def check(self, seq: int, t_capture: float) -> None:
+        """Reject a frame that would break the stream, changing nothing.
+
+        Raises:
+            WireError: ``duplicate_seq``, ``duplicate_time`` or ``non_monotonic_time``.
+        """
+        if self.last_seq is not None and seq == self.last_seq:
+            raise WireError("duplicate_seq", f"sequence number {seq} repeats the previous frame's")
+        last = self.last_time
+        if last is None or t_capture > last:
+            return
+        if t_capture == last:
+            raise WireError("duplicate_time", f"capture time {t_capture!r} repeats the previous")
+        raise WireError(
+            "non_monotonic_time",
+            f"capture time {t_capture!r} is {last - t_capture:.6f} s before the previous frame",
+        )
+
+    def push(self, seq: int, t_capture: float, joints: np.ndarray) -> Gap:
+        """Append a frame that passed :meth:`check`.
+
+        Args:
+            seq: the publisher's sequence number; one below the last with a later capture
+                time means the publisher restarted, which restarts the buffer.
+            t_capture: capture time in seconds.
+            joints: (J, 3) float32 positions.
+
+        Returns:
+            How the gap since the previous frame was handled.
+        """
+        config = self._config
+        gap = Gap.NONE
+        last = self.last_time
+        if last is not None:
+            elapsed = t_capture - last
+            restarted = self.last_seq is not None and seq < self.last_seq
+            if restarted or elapsed > config.reset_gap_s:
+                self._history.clear()
+                gap = Gap.RESET
+            elif elapsed > config.interpolate_gap_s:
+                held_until = t_capture - config.frame_period_s
+                self._history.append((held_until, self._history[-1][1]))
+                gap = Gap.HELD
+            elif elapsed > 1.5 * config.frame_period_s:
+                gap = Gap.INTERPOLATED
+        self._history.append((t_capture, joints))
+        self.last_seq = seq
+        start = t_capture - self._span
+        # keep one frame at or before the window's start, for interpolation
+        while len(self._history) >= 2 and self._history[1][0] <= start:
+            self._history.popleft()
+        return gap
+
+    @property
+    def fill(self) -> int:
+        """Model frames available, 0 .. ``buffer_frames``."""
+        if not self._history:
+            return 0
+        covered = self._history[-1][0] - self._history[0][0] + self._config.time_tolerance_s
+        return min(self._config.buffer_frames, int(covered * self._config.rate_hz) + 1)
+
+    @property
+    def full(self) -> bool:
+        """Whether the buffer holds ``buffer_frames`` model frames."""
+        return self.fill == self._config.buffer_frames
+
+    @property
+    def input_rate_hz(self) -> float:
+        """Mean input frame rate over the history (0.0 with fewer than two frames)."""
+        if len(self._history) < 2:
+            return 0.0
+        span = self._history[-1][0] - self._history[0][0]
+        return (len(self._history) - 1) / span
+
+    def window(self) -> np.ndarray:
+        """The resampled observation ending at the newest frame.
+
+        Returns:
+            (buffer_frames, J, 3) float32, oldest first.
+
+        Raises:
+            ValueError: if the buffer is not :attr:`full`.
+        """
+        if not self.full:
+            raise ValueError("window() needs a full buffer")
+        config = self._config
+        times = np.fromiter((t for t, _ in self._history), np.float64, len(self._history))
+        frames = np.stack([f for _, f in self._history]).astype(np.float64)
+        if len(times) == 1:  # buffer_frames == 1
+            return frames.astype(np.float32)
+        steps = np.arange(config.buffer_frames - 1, -1, -1, dtype=np.float64)
+        instants = times[-1] - steps * config.frame_period_s
+        lower = np.clip(np.searchsorted(times, instants, side="right") - 1, 0, len(times) - 2)
+        t_lo, t_hi = times[lower], times[lower + 1]
+        weight = (instants - t_lo) / (t_hi - t_lo)
+        tol = config.time_tolerance_s
+        weight = np.where(np.abs(instants - t_lo) <= tol, 0.0, weight)
+        weight = np.where(np.abs(t_hi - instants) <= tol, 1.0, weight)
+        weight = weight[:, None, None]
+        out = frames[lower] * (1.0 - weight) + frames[lower + 1] * weight
+        return out.astype(np.float32)

@@ -1,0 +1,128 @@
+"""``forecaster listen``: print the service's predictions, or a live summary of them.
+
+``--json`` prints one JSON object per message (header fields plus ``joints``, nested
+[horizon][joint][xyz] lists in mm rounded to 0.001); otherwise a summary line per stream
+every ``--interval`` seconds: prediction rate, service latency (receive to publish) and
+end-to-end latency (capture to arrival here; meaningful where both clocks agree).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from forecaster.client import PredictionSubscriber
+from forecaster.errors import ForecasterError, run_guarded
+from forecaster.wire import ERROR, PRED, ErrorReport, Message, Prediction
+from pipelines.endpoints import add_endpoint_arguments, endpoints_from
+
+PROG = "forecaster listen"
+JSON_DECIMALS = 3
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface of ``forecaster listen``."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser.add_argument("--json", action="store_true", help="one JSON object per line")
+    parser.add_argument("--count", type=int, metavar="N", help="stop after N predictions")
+    parser.add_argument("--stream", action="append", metavar="ID", help="only these streams")
+    parser.add_argument("--errors", action="store_true", help="also show error reports")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument(
+        "--interval", type=float, default=1.0, metavar="S", help="summary period (s)"
+    )
+    add_endpoint_arguments(parser)
+    return parser
+
+
+def to_json(message: Message) -> dict[str, Any]:
+    """A message as a JSON-ready dict (``kind`` first)."""
+    if isinstance(message, ErrorReport):
+        return {"kind": ERROR, **message.__dict__, "choices": list(message.choices)}
+    if not isinstance(message, Prediction):
+        raise TypeError(f"cannot show {type(message).__name__}")
+    fields = {k: v for k, v in message.__dict__.items() if k != "joints"}
+    joints = np.round(message.joints.astype(np.float64), JSON_DECIMALS)
+    return {"kind": PRED, **fields, "horizon": message.horizon, "joints": joints.tolist()}
+
+
+@dataclass
+class _Summary:
+    """Per-stream counts since the last summary line."""
+
+    predictions: int = 0
+    errors: int = 0
+    skipped: int = 0
+    service_ms: list[float] = field(default_factory=list)
+    end_to_end_ms: list[float] = field(default_factory=list)
+
+
+def _summary_lines(summaries: dict[str, _Summary], elapsed: float) -> list[str]:
+    lines = []
+    for name in sorted(summaries):
+        s = summaries[name]
+        service = np.median(s.service_ms) if s.service_ms else float("nan")
+        end_to_end = np.median(s.end_to_end_ms) if s.end_to_end_ms else float("nan")
+        lines.append(
+            f"{name}: {s.predictions / elapsed:5.1f} pred/s  service p50 {service:6.2f} ms  "
+            f"end-to-end p50 {end_to_end:7.2f} ms  skipped {s.skipped}  errors {s.errors}"
+        )
+    return lines
+
+
+def _listen(args: argparse.Namespace) -> int:
+    kinds = (PRED, ERROR) if args.errors else (PRED,)
+    endpoint = endpoints_from(args).predictions
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    received = 0
+    summaries: dict[str, _Summary] = {}
+    last_summary = time.monotonic()
+    with PredictionSubscriber(endpoint, streams=args.stream, kinds=kinds) as subscriber:
+        print(f"{PROG}: listening on {endpoint}", file=sys.stderr, flush=True)
+        while args.count is None or received < args.count:
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                break
+            wait = args.interval if deadline is None else min(args.interval, deadline - now)
+            message = subscriber.receive(max(0.0, wait))
+            arrival = time.time()
+            if message is not None:
+                received += isinstance(message, Prediction)
+                if args.json:
+                    print(json.dumps(to_json(message)), flush=True)
+                else:
+                    _count(summaries.setdefault(message.stream, _Summary()), message, arrival)
+            if not args.json and time.monotonic() - last_summary >= args.interval:
+                elapsed, last_summary = time.monotonic() - last_summary, time.monotonic()
+                for line in _summary_lines(summaries, elapsed) or ["(no predictions)"]:
+                    print(line, flush=True)
+                summaries = {}
+    if args.count is not None and received < args.count:
+        raise ForecasterError(f"received {received} of {args.count} predictions in time")
+    return 0
+
+
+def _count(summary: _Summary, message: Message, arrival: float) -> None:
+    if isinstance(message, ErrorReport):
+        summary.errors += 1
+        return
+    summary.predictions += 1
+    summary.skipped += message.skipped
+    summary.service_ms.append((message.t_publish - message.t_receive) * 1e3)
+    summary.end_to_end_ms.append((arrival - message.t_capture) * 1e3)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``forecaster listen``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    return run_guarded(PROG, lambda: _listen(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
