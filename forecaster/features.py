@@ -16,10 +16,9 @@ below 1e-4 over the training data are not modelled (Martinez et al. 2017's
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from torch.utils.data import Dataset
 
 from forecaster.errors import ForecasterError
 from forecaster.skeleton import (
@@ -31,6 +30,9 @@ from forecaster.skeleton import (
     layout_joints,
     layout_size,
 )
+
+if TYPE_CHECKING:
+    import torch
 
 REPRESENTATIONS: tuple[str, ...] = ("expmap", "xyz")
 MIN_STD = 1e-4
@@ -153,12 +155,14 @@ class Normalizer:
         )
 
 
-class WindowDataset(Dataset):
+class WindowDataset:
     """Random (observed, future) windows over many sequences, reproducible from a seed.
 
     Window ``i`` is fixed by ``seed`` and ``i`` alone, drawn uniformly over every valid
     window start of every sequence, so long sequences contribute proportionally.
     Item: ``(observed (T_obs, D) float32, future (T_fut, D) float32, action int64)``.
+    A map-style dataset for ``torch.utils.data.DataLoader``; torch loads only when items
+    are fetched, so importing this module stays light for the streaming service.
     """
 
     def __init__(
@@ -194,6 +198,8 @@ class WindowDataset(Dataset):
         return seq, int(wid - self._first_window[seq])
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        import torch
+
         seq, start = self.locate(index)
         begin = self._seq_start[seq] + start
         window = self._data[begin : begin + self.observed + self.future]

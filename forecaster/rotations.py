@@ -11,8 +11,12 @@ All functions are vectorised over leading dimensions: ``(..., 3)`` <-> ``(..., 3
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 # Martinez et al. divide by (theta + float32 eps) rather than branching on theta == 0.
 _EPS = float(np.finfo(np.float32).eps)
@@ -157,6 +161,8 @@ def expmap_to_euler(r: np.ndarray) -> np.ndarray:
 
 def expmap_to_rotmat_torch(r: torch.Tensor) -> torch.Tensor:
     """Rodrigues' formula in torch, differentiable. (..., 3) -> (..., 3, 3)."""
+    import torch
+
     theta = torch.linalg.norm(r, dim=-1, keepdim=True)  # (..., 1)
     axis = r / (theta + _EPS)
     x, y, z = axis.unbind(-1)

@@ -21,12 +21,15 @@ import json
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from forecaster.errors import ForecasterError
 from forecaster.rotations import expmap_to_rotmat, expmap_to_rotmat_torch
+
+if TYPE_CHECKING:
+    import torch
 
 CHAIN_NAMES: tuple[str, ...] = ("torso", "left_arm", "right_arm", "left_leg", "right_leg")
 
@@ -175,6 +178,8 @@ def forward_kinematics(expmap: np.ndarray, remove_global: bool = True) -> np.nda
 
 def forward_kinematics_torch(expmap: torch.Tensor, remove_global: bool = True) -> torch.Tensor:
     """Differentiable torch version of :func:`forward_kinematics`. (..., 99) -> (..., 32, 3)."""
+    import torch
+
     skel = load_skeleton()
     offsets = torch.as_tensor(skel.offsets, dtype=expmap.dtype, device=expmap.device)
     v = expmap
