@@ -13,6 +13,7 @@ import sys
 # subcommand -> (module, one-line summary)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("forecaster.evaluate", "score a predictor on Human3.6M (srnn8 / dense256)"),
+    "train": ("forecaster.train", "train AM-GAN on Human3.6M (checkpoints, curves, resume)"),
     "serve": ("pipelines.serve", "run the streaming forecaster: frames in, predictions out"),
     "replay": ("pipelines.replay", "publish recorded motion files as live frame streams"),
     "listen": ("pipelines.listen", "print predictions (JSON lines) or a live rate/latency summary"),

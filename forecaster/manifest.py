@@ -42,17 +42,28 @@ def write_manifest(folder: Path = MODELS_DIR) -> dict[str, dict]:
 
 
 def verify(path: Path) -> Path:
-    """Check a file against the manifest of its folder, if that manifest lists it."""
+    """Check a file against the manifest of its folder, if that manifest lists it.
+
+    Raises:
+        ForecasterError: naming the file, when it is missing, or its size or SHA-256
+            differs from the manifest's; naming the manifest when that is malformed.
+    """
+    if not path.is_file():
+        raise ForecasterError(f"{path}: model file not found")
     manifest = path.parent / MANIFEST
     if not manifest.is_file():
         return path
     try:
         entries = json.loads(manifest.read_text())
-    except ValueError as error:
+    except (OSError, ValueError) as error:
         raise ForecasterError(f"{manifest}: not valid JSON: {error}") from None
+    if not isinstance(entries, dict):
+        raise ForecasterError(f"{manifest}: expected an object of file name -> entry")
     entry = entries.get(path.name)
     if entry is None:
         return path
+    if not isinstance(entry, dict):
+        raise ForecasterError(f"{manifest}: entry {path.name!r} is not an object")
     size = path.stat().st_size
     if size != entry.get("bytes"):
         raise ForecasterError(
@@ -79,7 +90,6 @@ def resolve(name_or_path: str, suffix: str = ".pt") -> Path:
         path = Path(name_or_path)
         if not path.is_file():
             raise ForecasterError(
-                f"checkpoint {name_or_path!r} not found: give a path or one of: "
-                f"{', '.join(NAMES)}"
+                f"checkpoint {name_or_path!r} not found: give a path or one of: {', '.join(NAMES)}"
             )
     return verify(path)

@@ -32,7 +32,7 @@ def test_quaternion_round_trip(r):
     m = rot.expmap_to_rotmat(r)
     q = rot.rotmat_to_quat(m)
     assert np.allclose(np.linalg.norm(q, axis=-1), 1.0)
-    assert np.allclose(rot.quat_to_rotmat(q), m, atol=1e-7)
+    assert np.allclose(rot.quat_to_rotmat(q), m, atol=1e-6)  # Rodrigues uses float32 eps
 
 
 def test_small_angles_keep_axis():

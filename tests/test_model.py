@@ -1,0 +1,249 @@
+"""AM-GAN network: shapes, residual initialisation, batched GRU equivalence, ONNX tracing."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from forecaster.config import ModelConfig, preset
+from forecaster.errors import ForecasterError
+from forecaster.features import feature_chains, feature_size
+from forecaster.model import AMGAN, WHOLE_BODY, Generator
+from forecaster.skeleton import CHAIN_NAMES
+
+TINY = ModelConfig(
+    encoder_hidden=16,
+    decoder_hidden=16,
+    latent=4,
+    agg_hidden=16,
+    local_critic_hidden=8,
+    global_critic_hidden=8,
+    action_embedding=3,
+)
+
+
+def fake_chains(sizes: tuple[int, ...] = (4, 3, 3, 2, 2)) -> tuple[int, dict[str, list[int]]]:
+    """Interleaved chain indices (not contiguous, so the scatter is exercised)."""
+    n = sum(sizes)
+    order = np.random.RandomState(0).permutation(n)
+    bounds = np.cumsum((0,) + sizes)
+    return n, {
+        name: sorted(order[a:b].tolist())
+        for name, a, b in zip(CHAIN_NAMES, bounds[:-1], bounds[1:], strict=True)
+    }
+
+
+def inputs(config: ModelConfig, n_features: int, n_chains: int = 5, batch: int = 3):
+    generator = torch.Generator().manual_seed(1)
+    observed = torch.randn(batch, config.observed, n_features, generator=generator)
+    actions = torch.randint(-1, config.n_actions + 1, (batch, n_chains), generator=generator)
+    noise = torch.randn(batch, n_chains, config.latent, generator=generator)
+    return observed, actions, noise
+
+
+def perturb(module: torch.nn.Module, scale: float = 0.1) -> None:
+    """Move every weight off its initialisation (the zero-initialised layers included)."""
+    generator = torch.Generator().manual_seed(2)
+    with torch.no_grad():
+        for p in module.parameters():
+            p.add_(scale * torch.randn(p.shape, generator=generator))
+
+
+@pytest.mark.parametrize("name", ["realtime", "paper"])
+@pytest.mark.parametrize(("representation", "layout"), [("expmap", "h36m32"), ("xyz", "h36m17")])
+def test_shapes_for_every_preset_and_representation(name, representation, layout):
+    config = dataclasses.replace(preset(name).model, representation=representation, layout=layout)
+    n_features = feature_size(representation, layout)
+    model = AMGAN(config, n_features, feature_chains(representation, layout))
+    observed, actions, noise = inputs(config, n_features, batch=2)
+    out = model.generator.generate(observed, actions, noise)
+    assert out.future.shape == (2, config.predicted, n_features)
+    assert out.chains.shape == (2, config.predicted, n_features)
+    assert out.mu.shape == out.logvar.shape == (2, 5, config.latent)
+    sequence = model.critic_sequence(observed, out.future)
+    assert sequence.shape == (2, config.observed + config.predicted, n_features)
+    assert model.local_scores(sequence).shape == (2, 5)
+    assert model.global_scores(sequence).shape == (2,)
+
+
+def test_untrained_model_is_the_zero_velocity_baseline():
+    n, chains = fake_chains()
+    model = AMGAN(TINY, n, chains).train()
+    observed, actions, noise = inputs(TINY, n)
+    future = model.generator(observed, actions, noise)
+    expected = observed[:, -1:].expand(-1, TINY.predicted, -1)
+    assert torch.equal(future, expected)
+    assert torch.equal(model.generator(observed), expected)  # random noise, no labels
+
+
+def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
+    """Each chain stepped alone through its own nn.GRUCell modules (the oracle)."""
+    parts = g.split(observed)
+    futures, codes = [], []
+    for j, chain in enumerate(g.chains):
+        x, scale = parts[j], g.velocity_scale[j, 0, : parts[j].shape[-1]]
+        velocity = torch.cat([torch.zeros_like(x[:, :1]), x.diff(dim=1)], 1) * scale
+        h = x.new_zeros(x.shape[0], chain.encoder.hidden_size)
+        for t in range(x.shape[1]):
+            h = chain.encoder(torch.cat([x[:, t], velocity[:, t]], -1), h)
+        mu, logvar = chain.posterior(h).chunk(2, -1)
+        z = mu + torch.exp(0.5 * logvar) * noise[:, j]
+        action = torch.where(actions[:, j] < 0, g.no_label, actions[:, j])
+        context = chain.context(z, action)
+        h = torch.tanh(chain.initial_hidden(context))
+        frame, step, frames = x[:, -1], x[:, -1] - x[:, -2], []
+        for _ in range(g.horizon):
+            h = chain.decoder(torch.cat([frame, step * scale, context], -1), h)
+            step = chain.velocity(h)
+            frame = frame + step
+            frames.append(frame)
+        futures.append(torch.stack(frames, 1))
+        codes.append(z)
+    return g.aggregation(g.merge(futures), torch.stack(codes, 1))
+
+
+def test_batched_chains_equal_each_chain_run_through_its_own_grucells():
+    n, chains = fake_chains()
+    model = AMGAN(TINY, n, chains)
+    perturb(model)
+    model.generator.set_velocity_scale(torch.linspace(0.5, 2.0, n))
+    observed, actions, noise = inputs(TINY, n)
+    batched = model.generator(observed, actions, noise)
+    reference = reference_generate(model.generator, observed, actions, noise)
+    torch.testing.assert_close(batched, reference, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(batched, observed[:, -1:].expand_as(batched))
+
+
+def test_velocity_scale_is_the_inverse_std_per_chain_and_is_saved():
+    n, chains = fake_chains()
+    g = AMGAN(TINY, n, chains).generator
+    std = torch.linspace(0.1, 1.0, n)
+    g.set_velocity_scale(std)
+    for j, indices in enumerate(chains.values()):
+        torch.testing.assert_close(g.velocity_scale[j, 0, : len(indices)], 1 / std[indices])
+        assert (g.velocity_scale[j, 0, len(indices) :] == 0).all()  # padding
+    assert "velocity_scale" in g.state_dict()
+
+
+def test_gradients_reach_every_generator_parameter_after_one_update():
+    n, chains = fake_chains()
+    model = AMGAN(TINY, n, chains)
+    perturb(model.generator, scale=0.05)
+    observed, actions, noise = inputs(TINY, n)
+    out = model.generator.generate(observed, actions, noise)
+    (out.future.square().mean() + out.chains.square().mean() + out.logvar.mean()).backward()
+    used_embedding_rows_only = {"action_embedding.weight"}
+    for name, p in model.generator.named_parameters():
+        assert p.grad is not None, name
+        if name.split(".", 2)[-1] not in used_embedding_rows_only:
+            assert p.grad.abs().sum() > 0, name
+
+
+def test_actions_steer_each_chain_and_minus_one_means_no_label():
+    n, chains = fake_chains()
+    model = AMGAN(TINY, n, chains).eval()
+    perturb(model)
+    g = model.generator
+    observed, _, noise = inputs(TINY, n)
+    unlabelled = g(observed, torch.full((3, 5), -1), noise)
+    assert torch.equal(unlabelled, g(observed, torch.full((3, 5), TINY.n_actions), noise))
+    assert torch.equal(unlabelled, g(observed, None, noise))
+    walking_arm = torch.full((3, 5), -1)
+    walking_arm[:, CHAIN_NAMES.index("right_arm")] = 0
+    steered = g(observed, walking_arm, noise)
+    assert not torch.allclose(steered, unlabelled)
+
+
+def test_without_action_conditioning_actions_are_ignored():
+    n, chains = fake_chains()
+    config = dataclasses.replace(TINY, action_conditioning=False)
+    model = AMGAN(config, n, chains)
+    perturb(model)
+    observed, actions, noise = inputs(config, n)
+    assert torch.equal(
+        model.generator(observed, actions, noise), model.generator(observed, None, noise)
+    )
+
+
+def test_noise_eval_uses_the_mean_and_training_samples():
+    n, chains = fake_chains()
+    model = AMGAN(TINY, n, chains)
+    perturb(model)
+    observed, actions, _ = inputs(TINY, n)
+    zeros = torch.zeros(3, 5, TINY.latent)
+    model.eval()
+    assert torch.equal(
+        model.generator(observed, actions), model.generator(observed, actions, zeros)
+    )
+    model.train()
+    assert not torch.equal(model.generator(observed, actions), model.generator(observed, actions))
+
+
+def test_sub_gans_off_is_one_chain_over_the_whole_pose():
+    n, chains = fake_chains()
+    config = dataclasses.replace(TINY, sub_gans=False)
+    model = AMGAN(config, n, chains)
+    assert model.chain_names == (WHOLE_BODY,)
+    assert len(model.local_critics) == 1
+    observed, actions, noise = inputs(config, n, n_chains=1)
+    out = model.generator.generate(observed, actions, noise)
+    assert out.future.shape == (3, config.predicted, n)
+    assert model.chain_dims == chains  # the data's chains are kept for checkpoints
+
+
+def test_critic_switches():
+    n, chains = fake_chains()
+    model = AMGAN(dataclasses.replace(TINY, local_critics=False, global_critic=False), n, chains)
+    assert len(model.local_critics) == 0 and model.global_critic is None
+    assert model.critic_parameters() == []
+    with pytest.raises(ForecasterError, match="no global critic"):
+        model.global_scores(torch.zeros(1, 50, n))
+    future_only = AMGAN(dataclasses.replace(TINY, critic_sees_observed=False), n, chains)
+    observed, _, _ = inputs(TINY, n)
+    assert future_only.critic_sequence(observed, observed).shape[1] == TINY.predicted
+
+
+@pytest.mark.parametrize(
+    "chains",
+    [
+        {"torso": [0, 1], "left_arm": [1, 2]},  # overlap
+        {"torso": [0, 1], "left_arm": [3]},  # gap
+        {"torso": [0, 1, 2], "left_arm": []},  # empty
+    ],
+)
+def test_chains_must_partition_the_features(chains):
+    with pytest.raises(ForecasterError):
+        AMGAN(TINY, 3 if "left_arm" in chains and not chains["left_arm"] else 4, chains)
+
+
+def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    n, chains = fake_chains()
+    model = AMGAN(TINY, n, chains).eval()
+    perturb(model)
+    observed, actions, noise = inputs(TINY, n)
+    path = tmp_path / "generator.onnx"
+    torch.onnx.export(
+        model.generator,
+        (observed, actions, noise),
+        str(path),
+        input_names=["observed", "actions", "noise"],
+        output_names=["future"],
+        dynamic_axes={name: {0: "batch"} for name in ("observed", "actions", "noise", "future")},
+        dynamo=False,
+    )
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    for batch in (3, 1):
+        feed = {
+            "observed": observed[:batch].numpy(),
+            "actions": actions[:batch].numpy(),
+            "noise": noise[:batch].numpy(),
+        }
+        (onnx_out,) = session.run(None, feed)
+        with torch.no_grad():
+            torch_out = model.generator(observed[:batch], actions[:batch], noise[:batch]).numpy()
+        np.testing.assert_allclose(onnx_out, torch_out, rtol=1e-4, atol=1e-5)

@@ -1,0 +1,113 @@
+"""TorchPredictor: raw features in and out, unused dims, actions, roll-out, checkpoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from forecaster.checkpoint import save_checkpoint
+from forecaster.config import ModelConfig, RunConfig
+from forecaster.errors import ForecasterError
+from forecaster.features import Normalizer, feature_chains, used_chains
+from forecaster.model import AMGAN
+from forecaster.predictors import Predictor, ZeroVelocity
+from forecaster.runtime import TorchPredictor, chain_action_indices, load_predictor
+from forecaster.skeleton import CHAIN_NAMES
+
+CONFIG = ModelConfig(
+    encoder_hidden=16,
+    decoder_hidden=16,
+    latent=4,
+    agg_hidden=16,
+    local_critic_hidden=8,
+    global_critic_hidden=8,
+    action_embedding=3,
+)
+
+
+def make_predictor(perturbed: bool) -> tuple[TorchPredictor, np.ndarray, AMGAN]:
+    """A predictor over xyz h36m17 (root joint unused) and some raw observed frames."""
+    rng = np.random.RandomState(0)
+    frames = rng.normal(0, 100, (4, 60, 51)) + rng.uniform(-300, 300, 51)
+    frames[..., :3] = 0.0
+    normalizer = Normalizer.fit(list(frames))
+    chains = used_chains(feature_chains("xyz", "h36m17"), normalizer.used)
+    model = AMGAN(CONFIG, normalizer.n_used, chains).eval()
+    if perturbed:
+        generator = torch.Generator().manual_seed(0)
+        with torch.no_grad():
+            for p in model.parameters():
+                p.add_(0.05 * torch.randn(p.shape, generator=generator))
+    return TorchPredictor(model.generator, normalizer, CONFIG), frames[:, :30], model
+
+
+def test_untrained_predictor_is_zero_velocity_in_raw_units():
+    predictor, observed, _ = make_predictor(perturbed=False)
+    assert isinstance(predictor, Predictor)
+    future = predictor.predict(observed, 25)
+    assert future.shape == (4, 25, 51) and future.dtype == np.float64
+    np.testing.assert_allclose(future, ZeroVelocity().predict(observed, 25), atol=1e-3)
+
+
+def test_unused_dimensions_repeat_the_last_observed_frame():
+    predictor, observed, _ = make_predictor(perturbed=True)
+    observed = observed.copy()
+    observed[..., :3] = 7.0  # the root: constant in training, so not modelled
+    future = predictor.predict(observed, 10)
+    assert (future[..., :3] == 7.0).all()
+    assert not np.allclose(future[..., 3:], observed[:, -1:, 3:])
+
+
+def test_short_observations_are_padded_and_long_horizons_rolled_out():
+    predictor, observed, _ = make_predictor(perturbed=True)
+    assert predictor.predict(observed[:, -3:], 5).shape == (4, 5, 51)
+    long = predictor.predict(observed, 60)
+    assert long.shape == (4, 60, 51)
+    np.testing.assert_allclose(long[:, :25], predictor.predict(observed, 25))
+
+
+def test_actions_per_chain():
+    names = CHAIN_NAMES
+    assert (chain_action_indices(None, names, 2) == -1).all()
+    assert (chain_action_indices("walking", names, 2) == 0).all()
+    rows = chain_action_indices([{"right_arm": "eating"}, {}], names, 2)
+    assert rows.tolist() == [[-1, -1, 1, -1, -1], [-1] * 5]
+    assert chain_action_indices(np.arange(5), names, 3).shape == (3, 5)
+    for bad in ({"tail": "walking"}, "flying", 99, np.zeros((2, 4), int)):
+        with pytest.raises(ForecasterError):
+            chain_action_indices(bad, names, 2)
+    predictor, observed, _ = make_predictor(perturbed=True)
+    plain = predictor.predict(observed, 5)
+    steered = predictor.predict(observed, 5, actions={"left_leg": "walking"})
+    assert not np.allclose(plain, steered)
+    np.testing.assert_array_equal(plain, predictor.predict(observed, 5, actions=-1))
+
+
+def test_noise_selects_a_sample():
+    predictor, observed, _ = make_predictor(perturbed=True)
+    noise = np.random.RandomState(1).randn(4, 5, CONFIG.latent)
+    assert not np.allclose(
+        predictor.predict(observed, 5, noise=noise), predictor.predict(observed, 5)
+    )
+    with pytest.raises(ForecasterError, match="noise"):
+        predictor.predict(observed, 5, noise=noise[:, :2])
+
+
+def test_bad_shapes_are_user_errors():
+    predictor, observed, _ = make_predictor(perturbed=False)
+    with pytest.raises(ForecasterError, match="51"):
+        predictor.predict(observed[..., :48], 5)
+    with pytest.raises(ForecasterError, match="horizon"):
+        predictor.predict(observed, 0)
+
+
+def test_load_predictor_from_a_checkpoint_path(tmp_path):
+    predictor, observed, model = make_predictor(perturbed=True)
+    path = tmp_path / "mine.pt"
+    save_checkpoint(path, model, RunConfig(model=CONFIG), 7, predictor.normalizer.to_dict())
+    loaded = load_predictor(str(path))
+    assert loaded.name == "mine" and loaded.representation == "xyz" and loaded.layout == "h36m17"
+    np.testing.assert_allclose(loaded.predict(observed, 25), predictor.predict(observed, 25))
+    with pytest.raises(ForecasterError, match="runtime"):
+        load_predictor(str(path), runtime="tensorrt")

@@ -1,0 +1,355 @@
+"""Configs, training, checkpoints, resume, determinism, distributed training, real data."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+from forecaster import train as train_module
+from forecaster.checkpoint import load_checkpoint
+from forecaster.config import (
+    ModelConfig,
+    RunConfig,
+    TrainConfig,
+    apply_overrides,
+    load_config,
+    preset,
+)
+from forecaster.errors import ForecasterError
+from forecaster.train import Trainer, fit, main
+from forecaster.training_data import TrainingData, prepare_data
+
+SOURCE = Path(__file__).resolve().parents[1] / "forecaster"
+
+TINY = RunConfig(
+    model=ModelConfig(
+        encoder_hidden=16,
+        decoder_hidden=16,
+        latent=4,
+        agg_hidden=16,
+        local_critic_hidden=8,
+        global_critic_hidden=8,
+        action_embedding=3,
+    ),
+    train=TrainConfig(
+        batch_size=4,
+        steps=6,
+        validate_every=3,
+        checkpoint_every=3,
+        log_every=2,
+        val_windows=8,
+        protocol_validation=False,
+    ),
+)
+
+
+def synthetic_data(config: RunConfig, seed: int = 0, n_sequences: int = 3) -> TrainingData:
+    """Smooth random xyz motion on the h36m17 layout (51 values, root joint at zero)."""
+    rng = np.random.RandomState(seed)
+    t = np.arange(120)[:, None] / 25.0
+    sequences = []
+    for _ in range(n_sequences):
+        freq, phase, amp = rng.uniform(0.5, 2, 51), rng.uniform(0, 6, 51), rng.uniform(10, 90, 51)
+        seq = amp * np.sin(2 * np.pi * freq * t + phase) + rng.uniform(-300, 300, 51)
+        seq[:, :3] = 0.0
+        sequences.append(seq)
+    labels = list(range(n_sequences))
+    return prepare_data(config, sequences, labels, sequences[:1], labels[:1])
+
+
+def state(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in model.state_dict().items()}
+
+
+def assert_same_state(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+def metric_rows(run: Path) -> list[dict]:
+    with open(run / "metrics.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    return [{k: v for k, v in r.items() if k not in ("wall_s", "steps_per_s")} for r in rows]
+
+
+# -- config --------------------------------------------------------------------------
+
+
+def test_presets():
+    assert preset("realtime") == RunConfig()
+    paper = preset("paper")
+    assert (paper.model.encoder_hidden, paper.model.decoder_hidden) == (1024, 1024)
+    assert paper.model.agg_hidden == 1024
+    assert (paper.model.local_critic_hidden, paper.model.global_critic_hidden) == (512, 1024)
+    assert paper.model.critic_layers == 3
+    assert (paper.train.lr, paper.train.batch_size) == (5e-5, 16)
+    assert paper.train.gradient_penalty == 10
+    with pytest.raises(ForecasterError, match="unknown preset"):
+        preset("huge")
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ({"model": {"hiden": 3}}, "unknown config key model.hiden"),
+        ({"train": {"learning_rate": 1}}, "unknown config key train.learning_rate"),
+        ({"optimiser": {}}, "unknown config section 'optimiser'"),
+        ({"train": {"steps": "many"}}, "train.steps expects int"),
+        ({"train": {"betas": [0.5]}}, "train.betas"),
+        ({"model": {"representation": "quaternion"}}, "model.representation"),
+    ],
+)
+def test_config_file_rejects_bad_keys_and_values_naming_them(tmp_path, content, message):
+    path = tmp_path / "run.json"
+    path.write_text(json.dumps(content))
+    with pytest.raises(ForecasterError, match=re.escape(message)) as error:
+        load_config(path)
+    assert str(path) in str(error.value)
+
+
+def test_config_file_applies_on_top_of_a_preset(tmp_path):
+    path = tmp_path / "run.json"
+    path.write_text(json.dumps({"model": {"latent": 8}, "train": {"betas": [0.9, 0.99]}}))
+    config = load_config(path, preset("paper"))
+    assert config.model.latent == 8 and config.train.betas == (0.9, 0.99)
+    assert config.model.encoder_hidden == 1024
+    assert RunConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+def test_overrides():
+    config = apply_overrides(RunConfig(), ["latent=8", "train.lr=3e-4", "global_critic=false"])
+    assert config.model.latent == 8 and config.train.lr == 3e-4
+    assert config.model.global_critic is False
+    for bad, message in (("latent", "key=value"), ("nope=1", "unknown config key 'nope'")):
+        with pytest.raises(ForecasterError, match=message):
+            apply_overrides(RunConfig(), [bad])
+
+
+def test_every_config_field_is_read_somewhere():
+    code = "\n".join(p.read_text() for p in SOURCE.glob("*.py") if p.name not in ("config.py",))
+    config_code = (SOURCE / "config.py").read_text()
+    for cls in (ModelConfig, TrainConfig):
+        for field in dataclasses.fields(cls):
+            read = re.search(rf"\.{field.name}\b", code) or re.search(
+                rf"self\.{field.name}\b", config_code
+            )
+            assert read, f"{cls.__name__}.{field.name} is never read"
+
+
+# -- training ------------------------------------------------------------------------
+
+
+def test_default_config_trains_one_step_and_validates():
+    config = apply_overrides(RunConfig(), ["val_windows=8", "protocol_validation=false"])
+    trainer = Trainer(config, synthetic_data(config))
+    before = state(trainer.model)
+    logs = trainer.train_step()
+    assert trainer.step == 1
+    assert all(np.isfinite(v) for v in logs.values())
+    assert {"loss", "gt_pose", "w_chain", "critic_w_pose", "gp_local"} <= logs.keys()
+    assert any(not torch.equal(before[k], v) for k, v in trainer.model.state_dict().items())
+    metrics = trainer.validate()
+    assert np.isfinite(metrics["val_err_mean"]) and "val_err_80" in metrics
+
+
+@pytest.mark.parametrize(
+    "switches",
+    [
+        ["local_critics=false", "global_critic=false"],
+        ["sub_gans=false"],
+        ["action_conditioning=false", "critic_sees_observed=false"],
+        ["critic_steps=2", "ground_truth_loss=l2"],
+    ],
+)
+def test_ablations_train(switches):
+    config = apply_overrides(TINY, switches)
+    trainer = Trainer(config, synthetic_data(config))
+    logs = trainer.train_step()
+    assert np.isfinite(logs["loss"])
+    assert ("w_chain" in logs) == config.model.local_critics
+
+
+def test_same_seed_same_run_and_another_seed_differs(tmp_path):
+    data = synthetic_data(TINY)
+    runs = [fit(TINY, data, tmp_path / name, progress=False) for name in ("a", "b")]
+    assert_same_state(state(runs[0].model), state(runs[1].model))
+    assert metric_rows(tmp_path / "a") == metric_rows(tmp_path / "b")
+    other = fit(apply_overrides(TINY, ["seed=1"]), data, tmp_path / "c", progress=False)
+    assert not torch.equal(
+        other.model.generator.aggregation.hidden.weight,
+        runs[0].model.generator.aggregation.hidden.weight,
+    )
+
+
+def test_run_directory_and_checkpoint_round_trip(tmp_path):
+    trainer = fit(TINY, synthetic_data(TINY), tmp_path, progress=False)
+    for name in ("config.json", "metrics.csv", "curves.png", "last.pt", "best.pt"):
+        assert (tmp_path / name).is_file(), name
+    assert RunConfig.from_dict(json.loads((tmp_path / "config.json").read_text())) == TINY
+    model, meta = load_checkpoint(tmp_path / "last.pt")
+    assert meta["step"] == TINY.train.steps and meta["config"] == TINY
+    assert meta["chain_dims"] == trainer.data.chain_dims
+    assert meta["normalizer"] == trainer.data.normalizer.to_dict()
+    assert_same_state(state(model), state(trainer.model))
+    observed = trainer.data.validation[0][:2]
+    trainer.model.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(model.generator(observed), trainer.model.generator(observed))
+    rows = metric_rows(tmp_path)
+    validated = [int(r["step"]) for r in rows if r["val_err_mean"]]
+    assert validated == [0, 3, 6]
+    assert [int(r["step"]) for r in rows if r["loss"]] == [2, 4, 6]
+
+
+def test_checkpoint_errors_name_the_file(tmp_path):
+    fit(TINY, synthetic_data(TINY), tmp_path, progress=False)
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes((tmp_path / "last.pt").read_bytes()[:2000])
+    text = tmp_path / "notes.pt"
+    text.write_text("not a checkpoint")
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(2)}, other)
+    for path in (tmp_path / "missing.pt", truncated, text, other):
+        with pytest.raises(ForecasterError, match=re.escape(path.name)):
+            load_checkpoint(path)
+
+
+def test_resume_after_a_kill_continues_exactly(tmp_path, monkeypatch):
+    config = apply_overrides(TINY, ["log_every=3"])  # rows match where intervals align
+    data = synthetic_data(config)
+    straight = fit(config, data, tmp_path / "straight", progress=False)
+    original = Trainer.train_step
+
+    def killed_after_step_3(self):
+        if self.step == 4:
+            raise KeyboardInterrupt
+        return original(self)
+
+    monkeypatch.setattr(Trainer, "train_step", killed_after_step_3)
+    with pytest.raises(KeyboardInterrupt):
+        fit(config, data, tmp_path / "resumed", progress=False)
+    monkeypatch.setattr(Trainer, "train_step", original)
+    resumed = fit(config, data, tmp_path / "resumed", resume=True, progress=False)
+    assert resumed.step == straight.step == config.train.steps
+    assert_same_state(state(resumed.model), state(straight.model))
+    assert_same_state(
+        resumed.generator_optimizer.state_dict()["state"][0],
+        straight.generator_optimizer.state_dict()["state"][0],
+    )
+    assert metric_rows(tmp_path / "resumed") == metric_rows(tmp_path / "straight")
+
+
+def test_cli_reports_user_errors_in_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"model": {"hidden": 5}}))
+    assert main(["--out", str(tmp_path / "run"), "--config", str(bad)]) == 1
+    assert "unknown config key model.hidden" in capsys.readouterr().err
+    assert main(["--out", str(tmp_path / "run"), "--resume"]) == 1
+    assert "checkpoint not found" in capsys.readouterr().err
+    fit(TINY, synthetic_data(TINY), tmp_path / "done", progress=False)
+    assert main(["--out", str(tmp_path / "done")]) == 1
+    assert "already holds a run" in capsys.readouterr().err
+
+
+def test_cli_resume_refuses_a_changed_config(tmp_path, capsys):
+    fit(TINY, synthetic_data(TINY), tmp_path, progress=False)
+    args = train_module.build_parser().parse_args(
+        ["--out", str(tmp_path), "--resume", "--set", "latent=8", "--steps", "9"]
+    )
+    with pytest.raises(ForecasterError, match="model.latent"):
+        train_module.resolve_config(args)
+    args = train_module.build_parser().parse_args(
+        ["--out", str(tmp_path), "--resume", "--steps", "9"]
+    )
+    assert train_module.resolve_config(args) == apply_overrides(TINY, ["steps=9"])
+
+
+# -- distributed ---------------------------------------------------------------------
+
+
+def _distributed_worker(rank: int, world: int, folder: str) -> None:
+    dist.init_process_group(
+        "gloo", init_method=f"file://{folder}/rendezvous", rank=rank, world_size=world
+    )
+    try:
+        config = apply_overrides(TINY, ["steps=3"])
+        trainer = fit(config, synthetic_data(config), Path(folder) / "run", progress=False)
+        torch.save(trainer.model.state_dict(), Path(folder) / f"rank{rank}.pt")
+    finally:
+        dist.destroy_process_group()
+
+
+def test_distributed_processes_keep_identical_parameters(tmp_path):
+    mp.spawn(_distributed_worker, args=(2, str(tmp_path)), nprocs=2, join=True)
+    ranks = [torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in range(2)]
+    assert_same_state(ranks[0], ranks[1])
+    single = fit(
+        apply_overrides(TINY, ["steps=3"]), synthetic_data(TINY), tmp_path / "one", progress=False
+    )
+    # two processes average gradients over twice the windows: a different run
+    assert not torch.equal(
+        single.model.generator.aggregation.hidden.weight,
+        ranks[0]["generator.aggregation.hidden.weight"],
+    )
+    assert (tmp_path / "run" / "last.pt").is_file()
+
+
+# -- real data -----------------------------------------------------------------------
+
+
+def test_tiny_model_beats_zero_velocity_on_one_real_sequence(data_dir, tmp_path):
+    from forecaster.features import to_features
+    from forecaster.h36m import downsample, read_sequence
+
+    path = data_dir / "S1" / "walking_1.txt.gz"
+    if not path.is_file():
+        pytest.skip(f"{path} not found")
+    config = apply_overrides(
+        TINY,
+        [
+            "encoder_hidden=32",
+            "decoder_hidden=32",
+            "latent=8",
+            "agg_hidden=64",
+            "batch_size=16",
+            "steps=300",
+            "lr=3e-3",
+            "val_windows=128",
+            "validate_every=300",
+            "checkpoint_every=300",
+            "log_every=100",
+        ],
+    )
+    features = to_features(downsample(read_sequence(path)), "xyz", "h36m17")
+    data = prepare_data(config, [features], [0], [features], [0])
+    fit(config, data, tmp_path, progress=False)
+    rows = [r for r in metric_rows(tmp_path) if r["val_err_mean"]]
+    zero_velocity, trained = rows[0], rows[-1]
+    assert int(zero_velocity["step"]) == 0 and int(trained["step"]) == 300
+    for key in ("val_err_80", "val_err_160", "val_err_400", "val_err_mean"):
+        assert float(trained[key]) < 0.8 * float(zero_velocity[key]), key
+
+
+def test_protocol_validation_of_an_untrained_model_is_the_golden_zero_velocity(data_dir, golden):
+    from forecaster.features import to_features
+    from forecaster.h36m import load_subjects
+    from forecaster.protocols import average
+
+    config = apply_overrides(TINY, ["representation=expmap", "layout=h36m32"])
+    s11 = load_subjects(data_dir, ["S11"])
+    features = [to_features(seq, "expmap", "h36m32") for seq in s11.values()]
+    data = prepare_data(config, features, [0] * len(features), features[:1], [0], s11)
+    metrics = Trainer(config, data).validate()
+    expected = average(golden["srnn8_euler"]["zero_velocity"])
+    for ms, value in expected.items():
+        assert metrics[f"srnn8_{ms}"] == pytest.approx(value, abs=1e-3), ms
