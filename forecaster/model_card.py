@@ -1,0 +1,134 @@
+"""Write a shipped model's card from its training run, re-measuring every number.
+
+``python -m forecaster.model_card --name default --run runs/default`` reads the run's
+``config.json`` and ``metrics.csv``, evaluates the shipped model on the validation subject
+S11 (dense256 for xyz models, srnn8 for expmap ones, plus dense256 for both), times one
+25-to-25 forecast at batch 1 on one thread, and writes ``forecaster/assets/models/<name>.md``.
+Every figure in the card is produced by this command; S5 is never read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from forecaster.errors import ForecasterError, run_guarded
+from forecaster.evaluate import Evaluation, evaluate_predictor, load_predictor
+from forecaster.manifest import MODELS_DIR, resolve
+from forecaster.protocols import HORIZONS_MS
+
+
+def _time_forecast(name: str, runtime: str, calls: int = 300) -> dict[str, float]:
+    """p50 / p99 ms of one batch-1 forecast on one thread."""
+    import torch
+
+    torch.set_num_threads(1)
+    predictor = load_predictor("model", name, runtime)
+    d = predictor.normalizer.mean.shape[0]
+    observed = np.random.RandomState(0).randn(1, predictor.config.observed, d) * 0.01
+    observed += predictor.normalizer.mean
+    for _ in range(20):
+        predictor.predict(observed, 25)
+    times = []
+    for _ in range(calls):
+        begin = time.perf_counter_ns()
+        predictor.predict(observed, 25)
+        times.append((time.perf_counter_ns() - begin) / 1e6)
+    return {"p50_ms": float(np.percentile(times, 50)), "p99_ms": float(np.percentile(times, 99))}
+
+
+def _table(ev: Evaluation) -> list[str]:
+    digits = 3 if ev.metric == "euler" else 1
+    head = "| action | " + " | ".join(str(h) for h in HORIZONS_MS) + " |"
+    lines = [head, "|---" * (len(HORIZONS_MS) + 1) + "|"]
+    rows = ev.to_json()
+    for action, row in [*rows["results"].items(), ("**average**", rows["average"])]:
+        cells = " | ".join(f"{row[str(h)]:.{digits}f}" for h in HORIZONS_MS)
+        lines.append(f"| {action} | {cells} |")
+    return lines
+
+
+def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
+    """Evaluate and time the shipped model ``name``; write its markdown card."""
+    config = json.loads((run / "config.json").read_text())
+    with open(run / "metrics.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    last = rows[-1]
+    checkpoint = resolve(name, ".pt")
+    predictor = load_predictor("model", name, "torch")
+    model = config["model"]
+    protocols = ["srnn8", "dense256"] if model["representation"] == "expmap" else ["dense256"]
+    tables = {p: evaluate_predictor(predictor, p, progress=True) for p in protocols}
+    timing = {rt: _time_forecast(name, rt) for rt in runtimes}
+    size_mb = sum(p.stat().st_size for p in MODELS_DIR.glob(f"{name}.*") if p.suffix != ".md")
+    lines = [
+        f"# Model card: `{name}`",
+        "",
+        f"AM-GAN, preset `realtime`, representation `{model['representation']}`, layout "
+        f"`{model['layout']}`, action-conditioned: {model['action_conditioning']}.",
+        "",
+        "## Data",
+        "Human3.6M expmap release, training subjects S1 S6 S7 S8 S9 (this copy's missing "
+        "files skipped), validated on S11. S5 (the test subject) is never read. Licence: "
+        "Human3.6M is for non-commercial research; these weights inherit that restriction.",
+        "",
+        "## Training",
+        f"- steps: {last['step']} at batch {config['train']['batch_size']}, "
+        f"lr {config['train']['lr']} (cosine to x{config['train']['lr_min_ratio']})",
+        f"- wall time: {float(last['wall_s']) / 60:.1f} min on one CPU core "
+        "(2-core machine, two runs side by side)",
+        f"- run: `forecaster train --preset realtime --out {run} ...` (config: "
+        f"`{run}/config.json` as copied below)",
+        "",
+        "## Size and latency",
+        f"- files: {size_mb / 1e6:.2f} MB ({checkpoint.name} and its ONNX graph)",
+    ]
+    for rt, t in timing.items():
+        lines.append(
+            f"- one 25-to-25 forecast, batch 1, one thread, {rt}: p50 {t['p50_ms']:.2f} ms, "
+            f"p99 {t['p99_ms']:.2f} ms"
+        )
+    for protocol, ev in tables.items():
+        lines += ["", f"## Validation on S11: {protocol} ({ev.metric})", ""]
+        lines += _table(ev)
+    lines += [
+        "",
+        f"Measured by `python -m forecaster.model_card --name {name} --run {run}`.",
+        "",
+        "## Configuration",
+        "```json",
+        json.dumps(config, indent=1),
+        "```",
+        "",
+    ]
+    out = MODELS_DIR / f"{name}.md"
+    out.write_text("\n".join(lines))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m forecaster.model_card",
+        description="Re-measure a shipped model and write its model card.",
+    )
+    parser.add_argument("--name", required=True, choices=("default", "benchmark"))
+    parser.add_argument("--run", required=True, type=Path, help="the training run folder")
+    parser.add_argument("--runtimes", nargs="+", default=["torch", "onnx"])
+    args = parser.parse_args(argv)
+
+    def body() -> int:
+        if not (args.run / "metrics.csv").is_file():
+            raise ForecasterError(f"{args.run} holds no metrics.csv (not a training run)")
+        print(write_card(args.name, args.run, tuple(args.runtimes)))
+        return 0
+
+    return run_guarded("forecaster model_card", body)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
