@@ -19,6 +19,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "listen": ("pipelines.listen", "print predictions (JSON lines) or a live rate/latency summary"),
     "control": ("pipelines.control", "send one control command to a running service"),
     "record": ("pipelines.record", "record one frame or prediction stream to .npz/.csv"),
+    "evaluate-control": ("forecaster.evaluate_control", "measure action transfer / chain control"),
+    "keys": ("forecaster.keys", "create CurveZMQ key pairs for serve --curve-dir and its clients"),
+    "soak": ("forecaster.soak", "soak test: N streams against a real service, RSS and latency"),
 }
 
 

@@ -1,0 +1,186 @@
+"""``forecaster evaluate-control``: how well action transfer and chain control work.
+
+There is no ground truth for transitions, so controlled predictions are judged by the
+action classifiers of :mod:`forecaster.classifier` (trained on the training subjects) on
+S11 windows (the srnn8 draws of every action), as action-conditioned generation is:
+
+- ``transfer_success``: fraction of transferred forecasts whose frames after the
+  transition the whole-body classifier assigns to the target action, over every
+  (source, target) pair with source != target;
+- ``chain_success``: the same for chain control, judged by the controlled chain's own
+  classifier on that chain's joints only (so the other chains cannot earn it);
+- ``uncontrolled_kept``: fraction of uncontrolled chains whose own classifier gives the
+  same action as on the uncontrolled forecast of the same window (they keep following
+  the source motion);
+- ``max_speed_ratio`` / ``max_accel_ratio``: the largest joint speed / acceleration inside
+  the transition (the junction with the last observed frame included), averaged over
+  forecasts, over the 99th percentile of real S11 motion;
+- ``bone_error_mm``: bone-length drift of transferred forecasts from the observed pose;
+- ``apd`` and ``best_of_10``: diversity of K=10 samples and the per-horizon MPJPE of the
+  best of them, beside the deterministic forecast's ``single_sample`` error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from forecaster import control_metrics as cm
+from forecaster.classifier import ClassifierBank
+from forecaster.control import PAPER_TRANSITION, forecast
+from forecaster.errors import ForecasterError, run_guarded
+from forecaster.features import to_features
+from forecaster.h36m import ACTIONS, VALIDATION_SUBJECTS, default_data_dir, load_subjects
+from forecaster.manifest import MODELS_DIR
+from forecaster.protocols import HORIZONS_MS, draw_windows, horizon_frames
+from forecaster.skeleton import CHAIN_NAMES
+
+CLASSIFIER = MODELS_DIR / "classifier.pt"
+
+
+def _windows(seqs: dict, subject: str, layout: str, observed: int) -> dict[str, tuple]:
+    """action -> (observed (N, T_obs, D), future (N, 25, D)) xyz on the srnn8 draws."""
+    out = {}
+    for action in ACTIONS:
+        if (subject, action, 1) not in seqs or (subject, action, 2) not in seqs:
+            continue
+        feats = {s: to_features(seqs[(subject, action, s)], "xyz", layout) for s in (1, 2)}
+        wins = draw_windows("srnn8", len(feats[1]), len(feats[2]))
+        obs = np.stack([feats[s][f - observed : f] for s, f in wins])
+        fut = np.stack([feats[s][f : f + 25] for s, f in wins])
+        out[action] = (obs, fut)
+    return out
+
+
+def _joints(x: np.ndarray) -> np.ndarray:
+    return x.reshape(x.shape[:-1] + (-1, 3))
+
+
+def evaluate_control(
+    predictor, bank: ClassifierBank, seqs: dict, subject: str, transition: int, progress: bool
+) -> tuple[dict, dict]:
+    """Every metric of the module docstring; returns (summary, per-pair tables)."""
+    layout = predictor.layout
+    wins = _windows(seqs, subject, layout, predictor.config.observed)
+    actions = list(wins)
+    real = [_joints(to_features(s, "xyz", layout)) for s in seqs.values()]
+    speed_p99, accel_p99 = cm.real_motion_p99(real)
+    transfer, chain_hits, kept, speed, accel, bones = {}, {}, [], [], [], []
+    for n, source in enumerate(actions):
+        if progress:
+            print(f"[{n + 1}/{len(actions)}] control from {source}", file=sys.stderr, flush=True)
+        obs = wins[source][0]
+        plain = _joints(forecast(predictor, obs)[:, 0])
+        plain_votes = {c: bank.predict(plain, c) for c in CHAIN_NAMES}
+        last = _joints(obs[:, -1:])
+        for target in actions:
+            if target == source:
+                continue
+            moved = _joints(forecast(predictor, obs, action=target, transition=transition)[:, 0])
+            after = moved[:, transition:]
+            transfer[(source, target)] = float(np.mean(bank.predict(after, "body") ==
+                                                       ACTIONS.index(target)))  # fmt: skip
+            window = np.concatenate([last, moved[:, : transition + 1]], 1)
+            speed.append(cm.joint_speed(window).max(axis=(1, 2)))
+            accel.append(cm.joint_accel(window).max(axis=(1, 2)))
+            bones.append(cm.bone_length_error(moved, last[:, 0], layout))
+            for chain in CHAIN_NAMES:
+                ctrl = _joints(forecast(predictor, obs, chain_actions={chain: target})[:, 0])
+                hit = bank.predict(ctrl, chain) == ACTIONS.index(target)
+                chain_hits.setdefault(chain, {})[(source, target)] = float(np.mean(hit))
+                for other in CHAIN_NAMES:
+                    if other != chain:
+                        kept.append(np.mean(bank.predict(ctrl, other) == plain_votes[other]))
+    frames = horizon_frames(HORIZONS_MS)
+    apd, best, single = [], [], []
+    for obs, fut in wins.values():
+        samples = _joints(forecast(predictor, obs, samples=10, seed=0))
+        truth = _joints(fut)
+        apd.append(cm.average_pairwise_distance(samples))
+        best.append(cm.best_of_k_error(samples, truth, frames))
+        mean = _joints(forecast(predictor, obs)[:, 0])
+        single.append(np.linalg.norm(mean - truth, axis=-1).mean(-1)[:, frames].mean(0))
+    summary = {
+        "classifier_accuracy": None,
+        "transfer_success": float(np.mean(list(transfer.values()))),
+        "chain_success": float(np.mean([v for c in chain_hits.values() for v in c.values()])),
+        "chain_success_by_chain": {
+            c: float(np.mean(list(v.values()))) for c, v in chain_hits.items()
+        },  # fmt: skip
+        "uncontrolled_kept": float(np.mean(kept)),
+        "max_speed_ratio": float(np.mean(np.concatenate(speed)) / speed_p99),
+        "max_accel_ratio": float(np.mean(np.concatenate(accel)) / accel_p99),
+        "bone_error_mm": float(np.mean(bones)),
+        "apd": float(np.mean(apd)),
+        "best_of_10": dict(zip(map(str, HORIZONS_MS), np.mean(best, 0).tolist(), strict=True)),
+        "single_sample": dict(
+            zip(map(str, HORIZONS_MS), np.mean(single, 0).tolist(), strict=True)
+        ),  # fmt: skip
+        "transition_frames": transition,
+        "subject": subject,
+    }
+    return summary, {"transfer": transfer, **{f"chain:{c}": v for c, v in chain_hits.items()}}
+
+
+def _pair_table(name: str, table: dict, actions: list[str]) -> str:
+    short = [a[:5] for a in actions]
+    lines = [f"{name}: rows = source, columns = target", f"{'':<16}" + "".join(
+        f"{s:>6}" for s in short)]  # fmt: skip
+    for source in actions:
+        cells = [table.get((source, t)) for t in actions]
+        lines.append(f"{source:<16}" + "".join("     -" if c is None else f"{c:6.2f}"
+                                                 for c in cells))  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="forecaster evaluate-control",
+        description="Measure action transfer and chain control on S11 with the shipped "
+        "action classifiers (success rates, smoothness, diversity).",
+    )
+    parser.add_argument("--checkpoint", default="default", help="an xyz model (name or path)")
+    parser.add_argument("--runtime", default="torch", choices=("torch", "onnx"))
+    parser.add_argument("--classifier", default=str(CLASSIFIER))
+    parser.add_argument("--data-dir", help="Human3.6M expmap release")
+    parser.add_argument("--subject", default=VALIDATION_SUBJECTS[0])
+    parser.add_argument("--transition", type=int, default=PAPER_TRANSITION)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+
+    def body() -> int:
+        from forecaster.classifier import accuracy_by_action
+        from forecaster.runtime import load_predictor
+
+        if args.subject == "S5":
+            raise ForecasterError("S5 is the held-out test subject; validate on S11")
+        predictor = load_predictor(args.checkpoint, args.runtime)
+        if predictor.representation != "xyz":
+            raise ForecasterError("evaluate-control needs an xyz model (e.g. 'default')")
+        bank = ClassifierBank.load(args.classifier)
+        root = Path(args.data_dir) if args.data_dir else default_data_dir()
+        seqs = load_subjects(root, [args.subject])
+        summary, tables = evaluate_control(
+            predictor, bank, seqs, args.subject, args.transition, not args.json
+        )
+        accuracy = accuracy_by_action(bank, seqs, "body")
+        summary["classifier_accuracy"] = float(np.mean(list(accuracy.values())))
+        summary["classifier_accuracy_by_action"] = accuracy
+        if args.json:
+            print(json.dumps(summary))
+            return 0
+        actions = [a for a in ACTIONS if any(a == s for s, _ in tables["transfer"])]
+        for name, table in tables.items():
+            print(_pair_table(name, table, actions), end="\n\n")
+        print(json.dumps(summary, indent=1))
+        return 0
+
+    return run_guarded("forecaster evaluate-control", body)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

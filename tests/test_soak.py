@@ -1,0 +1,41 @@
+"""The soak run in its short CI form (~20 s): a real service, 16 streams at 25 Hz."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from forecaster import soak
+
+
+def test_synthetic_motion_is_smooth_h36m17() -> None:
+    xyz = soak.synthetic_motion(250, 25.0, seed=1)
+    assert xyz.shape == (250, 17, 3) and xyz.dtype == np.float32 and np.isfinite(xyz).all()
+    assert np.ptp(xyz, axis=0).max() > 50  # it moves (mm)
+    looped = np.concatenate([xyz, xyz[:1]])
+    assert np.abs(np.diff(looped, axis=0)).max() < 80  # smoothly, also where it loops
+    thigh = np.linalg.norm(xyz[:, 1] - xyz[:, 2], axis=-1)  # r_hip -> r_knee: rigid
+    np.testing.assert_allclose(thigh, thigh[0], rtol=1e-4)
+
+
+@pytest.mark.slow
+def test_short_soak(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    png = tmp_path / "soak.png"
+    argv = ["--streams", "16", "--rate", "25", "--duration", "15", "--window", "5"]
+    argv += ["--sample-every", "1", "--warmup", "5", "--png", str(png), "--json"]
+    argv += ["--min-rate", "0.8"]  # CI machines are shared: the full figures need a quiet one
+    code = soak.main(argv)
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0, report["checks"]
+    assert report["ok"] and all(report["checks"].values())
+    assert report["errors"] == {"service": 0, "reports": {}, "undecodable": 0}
+    assert report["service_exit_code"] == 0 and report["service_final_stats"]["predictions"] > 0
+    assert report["steady_predictions_per_s"] >= 0.8 * 16 * 25
+    assert report["rss"]["growth_mb"] <= 20 and len(report["rss"]["samples"]) >= 15
+    assert [w["t_start_s"] for w in report["windows"]] == [0, 5, 10]
+    for window in report["windows"][1:]:  # no backlog builds up (latency would grow)
+        assert window["end_to_end_ms"]["p50"] < 250 and window["service_ms"]["p50"] < 250
+    assert png.stat().st_size > 10_000
