@@ -11,6 +11,8 @@ loads with ``torch.load(..., weights_only=True)``:
     normalizer    forecaster.features.Normalizer.to_dict()
     model         AMGAN state dict (generator and critics)
     training      optional: optimiser states, RNG state, best score, wall time
+    latent_bank   optional: (C, n_actions + 1, L) action-transfer targets (forecaster.control)
+    torso_template  optional: the canonical torso for serving (forecaster.canonical)
 
 Files are written to a temporary name and renamed, so a run killed mid-write leaves the
 previous checkpoint intact.
@@ -41,6 +43,7 @@ def save_checkpoint(
     step: int,
     normalizer: dict[str, list],
     training: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
 ) -> None:
     """Write a checkpoint atomically.
 
@@ -52,6 +55,7 @@ def save_checkpoint(
         normalizer: ``Normalizer.to_dict()`` of the features the model reads.
         training: resume state (optimiser state dicts, RNG state, ...), tensors and
             plain containers only.
+        extra: further optional entries (``latent_bank``, ``torso_template``).
     """
     path = Path(path)
     payload: dict[str, Any] = {
@@ -65,6 +69,7 @@ def save_checkpoint(
     }
     if training is not None:
         payload["training"] = training
+    payload.update(extra or {})
     tmp = path.with_name(path.name + ".tmp")
     try:
         torch.save(payload, tmp)
@@ -121,6 +126,11 @@ def load_checkpoint(path: str | Path) -> tuple[AMGAN, dict[str, Any]]:
         model.load_state_dict(payload["model"])
     except RuntimeError as error:
         raise ForecasterError(f"{path}: weights do not match the stored config: {error}") from None
+    if "latent_bank" in payload:
+        try:
+            model.generator.set_latent_bank(payload["latent_bank"])
+        except ForecasterError as error:
+            raise ForecasterError(f"{path}: {error}") from None
     model.eval()
     meta = {key: value for key, value in payload.items() if key != "model"}
     meta["config"] = config

@@ -11,7 +11,9 @@ A 3D pose estimator integrates in five lines::
             publisher.publish("cam0", joints, t_capture)
 
 Each class owns one ZeroMQ socket. ZeroMQ sockets must not be shared between threads,
-so none of these classes is thread-safe: use one instance per thread.
+so none of these classes is thread-safe: use one instance per thread. Against a service
+run with CurveZMQ (``serve --curve-dir``), pass ``curve=load_client_keys(DIR)``
+(``forecaster.keys``) to each.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ import numpy as np
 import zmq
 
 from forecaster.errors import ForecasterError
+from forecaster.keys import ClientKeys
+from forecaster.security import secure_client
 from forecaster.streamconfig import StreamConfig
 from forecaster.wire import (
     ERROR,
@@ -50,11 +54,24 @@ SEND_HWM = 100  # frames queued per connection before a publisher drops the newe
 class _Socket:
     """Owns a socket and, unless one is given, its context; closes both."""
 
-    def __init__(self, kind: int, context: zmq.Context | None) -> None:
+    def __init__(self, kind: int, context: zmq.Context | None, curve: ClientKeys | None) -> None:
         self._own_context = context is None
         self._context = zmq.Context() if context is None else context
-        self._socket = self._context.socket(kind)
-        self._socket.setsockopt(zmq.LINGER, 0)
+        self._kind = kind
+        self._curve = curve
+        self._socket = self._new_socket()
+
+    def _new_socket(self) -> zmq.Socket:
+        socket = self._context.socket(self._kind)
+        socket.setsockopt(zmq.LINGER, 0)
+        if self._curve is not None:
+            secure_client(socket, self._curve)
+        return socket
+
+    def _connect_all(self, endpoints: str | Sequence[str]) -> None:
+        """Connect to one endpoint or to each of several (scale-out: every instance)."""
+        for endpoint in [endpoints] if isinstance(endpoints, str) else endpoints:
+            self._socket.connect(endpoint)
 
     def close(self) -> None:
         """Close the socket (and the context if this object created it)."""
@@ -77,24 +94,28 @@ class FramePublisher(_Socket):
     Not thread-safe.
 
     Args:
-        endpoint: the service's frame endpoint.
+        endpoint: the service's frame endpoint, or several: the frame endpoints of every
+            instance of a sharded service (each keeps its own streams, see
+            ``forecaster/sharding.py``).
         layout: skeleton layout of the published joints.
         context: a ZeroMQ context to share; by default the publisher makes its own.
         hwm: send high-water mark.
+        curve: CurveZMQ client keys, for a service run with ``--curve-dir``.
     """
 
     def __init__(
         self,
-        endpoint: str = _DEFAULTS.frames_endpoint,
+        endpoint: str | Sequence[str] = _DEFAULTS.frames_endpoint,
         *,
         layout: str = _DEFAULTS.layout,
         context: zmq.Context | None = None,
         hwm: int = SEND_HWM,
+        curve: ClientKeys | None = None,
     ) -> None:
-        super().__init__(zmq.PUB, context)
+        super().__init__(zmq.PUB, context, curve)
         self._socket.setsockopt(zmq.IMMEDIATE, 1)
         self._socket.setsockopt(zmq.SNDHWM, hwm)
-        self._socket.connect(endpoint)
+        self._connect_all(endpoint)
         self.layout = layout
         self._next_seq: dict[str, int] = {}
 
@@ -134,24 +155,35 @@ class PredictionSubscriber(_Socket):
     """Receives the service's output (SUB, connects): predictions, and optionally the
     echoed input frames and error reports. Not thread-safe.
 
+    A subscriber that reads too slowly loses messages (the service never waits for it):
+    beyond ``hwm`` queued here and the service's own high-water mark, ZeroMQ drops them.
+    Lost predictions are counted in :attr:`missed` from gaps in each stream's
+    prediction ``seq``; messages that fail to decode in :attr:`rejected`.
+
     Args:
-        endpoint: the service's prediction endpoint.
+        endpoint: the service's prediction endpoint, or those of every instance of a
+            sharded service (each stream's predictions come from exactly one of them).
         streams: stream ids to receive (default: all).
         kinds: message kinds: any of ``"pred"``, ``"frame"``, ``"error"``.
         context: a ZeroMQ context to share; by default the subscriber makes its own.
         limits: decoder limits.
+        hwm: receive high-water mark (messages queued here before ZeroMQ drops).
+        curve: CurveZMQ client keys, for a service run with ``--curve-dir``.
     """
 
     def __init__(
         self,
-        endpoint: str = _DEFAULTS.predictions_endpoint,
+        endpoint: str | Sequence[str] = _DEFAULTS.predictions_endpoint,
         *,
         streams: Sequence[str] | None = None,
         kinds: Sequence[str] = (PRED,),
         context: zmq.Context | None = None,
         limits: WireLimits = _DEFAULTS.limits,
+        hwm: int = _DEFAULTS.socket_hwm,
+        curve: ClientKeys | None = None,
     ) -> None:
-        super().__init__(zmq.SUB, context)
+        super().__init__(zmq.SUB, context, curve)
+        self._socket.setsockopt(zmq.RCVHWM, hwm)
         for kind in kinds:
             if kind not in (PRED, FRAME, ERROR):
                 self.close()
@@ -162,9 +194,11 @@ class PredictionSubscriber(_Socket):
         prefixes = [f"{k}.".encode() for k in kinds] if self._topics is None else self._topics
         for prefix in prefixes:
             self._socket.setsockopt(zmq.SUBSCRIBE, prefix)
-        self._socket.connect(endpoint)
+        self._connect_all(endpoint)
         self._limits = limits
         self.rejected = 0  # messages that failed to decode
+        self.missed = 0  # predictions lost on the way (gaps in a stream's prediction seq)
+        self._next_seq: dict[str, int] = {}
 
     def receive(self, timeout_s: float | None = None) -> Message | None:
         """The next message, or None after ``timeout_s`` (None waits forever)."""
@@ -178,9 +212,20 @@ class PredictionSubscriber(_Socket):
             if self._topics is not None and parts[0] not in self._topics:
                 continue
             try:
-                return decode_message(parts, self._limits)
+                message = decode_message(parts, self._limits)
             except WireError:
                 self.rejected += 1
+                continue
+            if isinstance(message, Prediction):
+                self._count_missed(message)
+            return message
+
+    def _count_missed(self, prediction: Prediction) -> None:
+        expected = self._next_seq.get(prediction.stream)
+        # a lower seq means a restarted service or a dropped and restarted stream
+        if expected is not None and prediction.seq > expected:
+            self.missed += prediction.seq - expected
+        self._next_seq[prediction.stream] = prediction.seq + 1
 
     def latest(self, timeout_s: float = 0.0) -> dict[str, Prediction]:
         """Drain waiting messages; the newest prediction of each stream that had one.
@@ -202,13 +247,16 @@ class ControlClient(_Socket):
 
     A request that gets no reply within ``timeout_s`` is sent again on a fresh REQ socket
     (a REQ socket that lost its reply can never send again), up to ``retries`` times.
-    Every command is safe to repeat. Not thread-safe.
+    A send that cannot start within ``timeout_s`` (no connection: the service refused
+    this client's key) counts as a timeout too, so no call blocks for longer than
+    ``(retries + 1) * 2 * timeout_s``. Every command is safe to repeat. Not thread-safe.
 
     Args:
         endpoint: the service's control endpoint.
         timeout_s: how long to wait for each reply.
         retries: further attempts after a timeout.
         context: a ZeroMQ context to share; by default the client makes its own.
+        curve: CurveZMQ client keys, for a service run with ``--curve-dir``.
     """
 
     def __init__(
@@ -218,17 +266,22 @@ class ControlClient(_Socket):
         timeout_s: float = 1.0,
         retries: int = 2,
         context: zmq.Context | None = None,
+        curve: ClientKeys | None = None,
     ) -> None:
-        super().__init__(zmq.REQ, context)
         self.endpoint = endpoint
         self._timeout_ms = max(1, int(timeout_s * 1000))
         self._retries = retries
+        super().__init__(zmq.REQ, context, curve)
         self._socket.connect(endpoint)
+
+    def _new_socket(self) -> zmq.Socket:
+        socket = super()._new_socket()
+        socket.setsockopt(zmq.SNDTIMEO, self._timeout_ms)  # REQ blocks without a peer
+        return socket
 
     def _reconnect(self) -> None:
         self._socket.close(linger=0)
-        self._socket = self._context.socket(zmq.REQ)
-        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket = self._new_socket()
         self._socket.connect(self.endpoint)
 
     def request(self, cmd: str, stream: str | None = None, **params: Any) -> dict[str, Any]:
@@ -253,11 +306,16 @@ class ControlClient(_Socket):
         payload = encode_control(message)
         attempts = self._retries + 1
         for _ in range(attempts):
-            self._socket.send(payload)
+            try:
+                self._socket.send(payload)
+            except zmq.Again:
+                self._reconnect()
+                continue
             if self._socket.poll(self._timeout_ms):
                 return decode_control(self._socket.recv(), REPLY_LIMITS)
             self._reconnect()
+        hint = " with --curve-dir, and is this client's key authorized" if self._curve else ""
         raise ForecasterError(
             f"no reply from {self.endpoint} after {attempts} attempts of "
-            f"{self._timeout_ms / 1000:g} s; is 'forecaster serve' running?"
+            f"{self._timeout_ms / 1000:g} s; is 'forecaster serve' running{hint}?"
         )

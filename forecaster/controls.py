@@ -125,10 +125,13 @@ def make_stream_predictor(
 
 
 def _make_model_predictor(checkpoint: str | None, runtime: str, layout: str) -> StreamPredictor:
-    """The trained AM-GAN behind the :class:`StreamPredictor` interface (not wired yet).
+    """The trained AM-GAN behind the :class:`StreamPredictor` interface.
 
-    It must map ``controls[b].chain_actions(CHAIN_NAMES)`` to the model's per-chain action
-    indices and ``controls[b].transition_frames`` to its transition.
+    ``checkpoint`` None is the shipped ``default`` model; each row's controls become the
+    model's transfer/chain-control inputs and windows move into the model's canonical
+    frame (``forecaster.stream_model``).
     """
-    del checkpoint, runtime, layout
-    raise ForecasterError("model predictor not available yet")
+    from forecaster.runtime import load_predictor
+    from forecaster.stream_model import ModelStreamPredictor
+
+    return ModelStreamPredictor(load_predictor(checkpoint or "default", runtime), layout)

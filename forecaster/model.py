@@ -17,7 +17,11 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
   latent contexts to the whole future pose sequence, as a residual correction (zero at
   initialisation) on top of the chain outputs scattered back into the pose vector.
 * ``Generator``: the chains plus aggregation, ``forward(observed, actions, noise)``,
-  free of data-dependent control flow so it traces to ONNX.
+  free of data-dependent control flow so it traces to ONNX. Control ("Action transfer",
+  "Fine-grained pose control"): optional ``target_actions`` and a per-chain, per-step
+  ``blend`` move each chain's decoder context from the observed motion's
+  [z1_j, emb(source)] to the target's [z2_j, emb(target)], z2_j from a latent bank of
+  mean posteriors per chain and action (``forecaster.control.build_latent_bank``).
 * ``Critic``: the three-layer fully connected critic used both per chain (local, eq. 4)
   and over the aggregated pose (global, eq. 7).
 * ``AMGAN``: the generator and its critics, as one module for training and checkpoints.
@@ -164,6 +168,10 @@ class Generator(nn.Module):
         self.register_buffer("inverse_order", torch.argsort(order), persistent=False)
         # per chain, padded: 1 / std of frame-to-frame velocities (set from the training data)
         self.register_buffer("velocity_scale", torch.ones(len(self.chain_sizes), 1, self.width))
+        # per chain and action (row n_actions: no label, zeros): the mean posterior mu over
+        # training windows; not in the state dict, it comes from checkpoint metadata
+        bank = torch.zeros(len(self.chain_sizes), config.n_actions + 1, config.latent)
+        self.register_buffer("latent_bank", bank, persistent=False)
         self.aggregation = Aggregation(config, n_features, len(self.chain_names))
 
     def set_velocity_scale(self, velocity_std: torch.Tensor) -> None:
@@ -171,6 +179,20 @@ class Generator(nn.Module):
         parts = self.split(velocity_std.to(self.velocity_scale).view(1, 1, -1))
         scale = [_pad_last(1 / part.clamp_min(MIN_VELOCITY_STD), self.width)[0] for part in parts]
         self.velocity_scale.copy_(torch.stack(scale))  # (C, 1, width)
+
+    def set_latent_bank(self, bank: torch.Tensor) -> None:
+        """Set the action-transfer targets: (C, n_actions + 1, L) mean z per chain and action.
+
+        Raises:
+            ForecasterError: the bank's shape does not fit this generator.
+        """
+        bank = torch.as_tensor(bank, dtype=self.latent_bank.dtype)
+        if bank.shape != self.latent_bank.shape:
+            raise ForecasterError(
+                f"latent bank must have shape {tuple(self.latent_bank.shape)}, "
+                f"got {tuple(bank.shape)}"
+            )
+        self.latent_bank.copy_(bank)
 
     def split(self, poses: torch.Tensor) -> list[torch.Tensor]:
         """Per-chain views of poses: (B, T, D) -> [(B, T, d_j)] in chain order."""
@@ -185,6 +207,8 @@ class Generator(nn.Module):
         observed: torch.Tensor,
         actions: torch.Tensor | None = None,
         noise: torch.Tensor | None = None,
+        target_actions: torch.Tensor | None = None,
+        blend: torch.Tensor | None = None,
     ) -> GeneratorOutput:
         """Forecast, keeping the intermediate results the losses need.
 
@@ -194,39 +218,62 @@ class Generator(nn.Module):
                 None = no label anywhere.
             noise: (B, C, L) standard-normal draws for the reparameterisation
                 z = mu + sigma * noise. None: random in training mode, zeros (z = mu)
-                in eval mode.
+                in eval mode. The target code z2 = bank + sigma * noise uses the same draws.
+            target_actions: (B, C) int64 target action per chain (-1 = no label); None =
+                ``actions``. Read only with ``blend``.
+            blend: (B, C, T_fut) weight of the target at each decoding step, per chain.
+                The context enters the decoder GRU's gates linearly, so blending contexts
+                is blending their gate contributions; the initial hidden state uses the
+                step-0 weight and the aggregation the last step's blended z. None (or
+                zeros): the uncontrolled forecast, bit for bit.
 
         Returns:
-            The :class:`GeneratorOutput`.
+            The :class:`GeneratorOutput` (``mu``/``logvar``: the observed motion's posterior).
         """
+        actions = self._labels(actions, observed)
+        targets = actions if target_actions is None else self._labels(target_actions, observed)
+        observed_chains = self.split(observed)
+        encoded = self._encode(observed_chains)  # (C, B, H)
+        mus, logvars, codes, contexts, target_contexts = [], [], [], [], []
+        for j, chain in enumerate(self.chains):
+            mu, logvar = chain.posterior(encoded[j]).chunk(2, dim=-1)  # (B, L) each
+            eps = noise[:, j] if noise is not None else None
+            if eps is None and self.training:
+                eps = torch.randn_like(mu)
+            z = mu if eps is None else mu + torch.exp(0.5 * logvar) * eps
+            mus.append(mu)
+            logvars.append(logvar)
+            contexts.append(chain.context(z, actions[:, j]))
+            if blend is not None:
+                z2 = self.latent_bank[j].index_select(0, targets[:, j])  # (B, L)
+                if eps is not None:
+                    z2 = z2 + torch.exp(0.5 * logvar) * eps
+                target_contexts.append(chain.context(z2, targets[:, j]))
+                z = z + blend[:, j, -1:] * (z2 - z)
+            codes.append(z)
+        last = [chain_frames[:, -2:] for chain_frames in observed_chains]
+        decoded = self._decode(last, contexts, target_contexts, blend)
+        chains = self.merge(decoded)  # (B, T_fut, D)
+        z_all = torch.stack(codes, dim=1)  # (B, C, L)
+        future = self.aggregation(chains, z_all)
+        return GeneratorOutput(future, chains, torch.stack(mus, 1), torch.stack(logvars, 1))
+
+    def posterior(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The posterior of z per chain (eq. 1): (B, T_obs, D) -> mu, logvar (B, C, L)."""
+        encoded = self._encode(self.split(observed))  # (C, B, H)
+        pairs = [chain.posterior(encoded[j]).chunk(2, -1) for j, chain in enumerate(self.chains)]
+        return torch.stack([mu for mu, _ in pairs], 1), torch.stack([lv for _, lv in pairs], 1)
+
+    def _labels(self, actions: torch.Tensor | None, observed: torch.Tensor) -> torch.Tensor:
+        """(B, C) action indices with -1 (and None: everywhere) mapped to ``n_actions``."""
         if actions is None:
-            actions = torch.full(
+            return torch.full(
                 (observed.shape[0], len(self.chain_names)),
                 self.no_label,
                 dtype=torch.long,
                 device=observed.device,
             )
-        actions = torch.where(actions < 0, torch.full_like(actions, self.no_label), actions)
-        observed_chains = self.split(observed)
-        encoded = self._encode(observed_chains)  # (C, B, H)
-        mus, logvars, codes, contexts = [], [], [], []
-        for j, chain in enumerate(self.chains):
-            mu, logvar = chain.posterior(encoded[j]).chunk(2, dim=-1)  # (B, L) each
-            if noise is not None:
-                z = mu + torch.exp(0.5 * logvar) * noise[:, j]
-            elif self.training:
-                z = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)
-            else:
-                z = mu
-            mus.append(mu)
-            logvars.append(logvar)
-            codes.append(z)
-            contexts.append(chain.context(z, actions[:, j]))
-        last = [chain_frames[:, -2:] for chain_frames in observed_chains]
-        chains = self.merge(self._decode(last, contexts))  # (B, T_fut, D)
-        z_all = torch.stack(codes, dim=1)  # (B, C, L)
-        future = self.aggregation(chains, z_all)
-        return GeneratorOutput(future, chains, torch.stack(mus, 1), torch.stack(logvars, 1))
+        return torch.where(actions < 0, torch.full_like(actions, self.no_label), actions)
 
     def _encode(self, observed: list[torch.Tensor]) -> torch.Tensor:
         """Run every chain's encoder GRU (eq. 1) over its observed frames, batched.
@@ -259,12 +306,20 @@ class Generator(nn.Module):
             h = _gru_update(step_gates, h, w_hh, b_hh)
         return h
 
-    def _decode(self, last: list[torch.Tensor], contexts: list[torch.Tensor]) -> list[torch.Tensor]:
+    def _decode(
+        self,
+        last: list[torch.Tensor],
+        contexts: list[torch.Tensor],
+        target_contexts: list[torch.Tensor],
+        blend: torch.Tensor | None,
+    ) -> list[torch.Tensor]:
         """Run every chain's decoder (eq. 2) for ``horizon`` steps, batched over chains.
 
         Args:
             last: per chain (B, 2, d_j), the last two observed frames.
             contexts: per chain (B, K), z_j with the action embedding.
+            target_contexts: per chain (B, K), the target's context (read with ``blend``).
+            blend: (B, C, T_fut) weight of the target context per step, or None.
 
         Returns:
             per chain (B, T_fut, d_j), the predicted frames.
@@ -289,21 +344,27 @@ class Generator(nn.Module):
         w_out = torch.stack([_pad_last(c.velocity.weight.t(), width) for c in self.chains])
         b_out = torch.stack([_pad_last(c.velocity.bias, width) for c in self.chains])[:, None]
         # the context's share of the input gates is the same at every step
-        gates_context = torch.baddbmm(
-            torch.stack([cell.bias_ih for cell in cells])[:, None], torch.stack(contexts), w_context
-        )  # (C, B, 3H)
-        h = torch.stack(
-            [
-                torch.tanh(chain.initial_hidden(context))
-                for chain, context in zip(self.chains, contexts, strict=True)
+        b_ih = torch.stack([cell.bias_ih for cell in cells])[:, None]  # (C, 1, 3H)
+        gates_context = torch.baddbmm(b_ih, torch.stack(contexts), w_context)  # (C, B, 3H)
+        start = [chain.initial_hidden(c) for chain, c in zip(self.chains, contexts, strict=True)]
+        if blend is not None:  # linear in the context: blend the gates, not the contexts
+            weights = blend.permute(1, 0, 2).unsqueeze(-1)  # (C, B, T_fut, 1)
+            target_gates = torch.baddbmm(b_ih, torch.stack(target_contexts), w_context)
+            gates_delta = target_gates - gates_context  # (C, B, 3H)
+            start = [
+                s + weights[j, :, 0] * (chain.initial_hidden(target_contexts[j]) - s)
+                for j, (chain, s) in enumerate(zip(self.chains, start, strict=True))
             ]
-        )  # (C, B, H)
+        h = torch.stack([torch.tanh(s) for s in start])  # (C, B, H)
         two = torch.stack([_pad_last(x, width) for x in last])  # (C, B, 2, width)
         frame, velocity = two[:, :, 1], two[:, :, 1] - two[:, :, 0]  # (C, B, width) each
         outputs = []
-        for _ in range(self.horizon):
+        for step in range(self.horizon):
             motion = torch.cat([frame, velocity], dim=-1)  # (C, B, 2 width)
-            h = _gru_update(torch.baddbmm(gates_context, motion, w_motion), h, w_hh, b_hh)
+            context = gates_context
+            if blend is not None:
+                context = gates_context + weights[:, :, step] * gates_delta
+            h = _gru_update(torch.baddbmm(context, motion, w_motion), h, w_hh, b_hh)
             velocity = torch.baddbmm(b_out, h, w_out)  # residual: predict the velocity
             frame = frame + velocity
             outputs.append(frame)
@@ -315,9 +376,11 @@ class Generator(nn.Module):
         observed: torch.Tensor,
         actions: torch.Tensor | None = None,
         noise: torch.Tensor | None = None,
+        target_actions: torch.Tensor | None = None,
+        blend: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Forecast: (B, T_obs, D) observed -> (B, T_fut, D) future (see :meth:`generate`)."""
-        return self.generate(observed, actions, noise).future
+        return self.generate(observed, actions, noise, target_actions, blend).future
 
 
 def _gru_update(

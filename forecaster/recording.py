@@ -15,7 +15,7 @@ Prediction recordings (``record --kind pred``) are for analysis, not replay:
 ``.npz`` with ``kind`` = ``"predictions"``, ``seq``, ``input_seq``, ``t_capture``,
 ``t_receive``, ``t_publish`` (N,), ``rate_hz``, ``controls`` (N,) JSON strings and
 ``joints`` (N, horizon, J, 3); or ``.csv`` with ``seq,input_seq,t_capture,step`` and the
-joint columns, one line per predicted frame.
+joint columns, one line per predicted frame. :func:`load_predictions` reads either back.
 """
 
 from __future__ import annotations
@@ -50,6 +50,29 @@ class Recording:
     t: np.ndarray
     joints: np.ndarray
     layout: str
+
+
+@dataclass(frozen=True)
+class PredictionRecording:
+    """The predictions of one stream, as ``forecaster record --kind pred`` wrote them.
+
+    Attributes:
+        seq, input_seq: (N,) int64 prediction and answered-frame sequence numbers.
+        t_capture: (N,) float64 capture times of the answered frames, s.
+        joints: (N, H, J, 3) float32 forecasts in mm; frame ``i`` of prediction ``n`` is
+            at ``t_capture[n] + (i + 1) / rate_hz``.
+        layout: skeleton layout of ``joints``.
+        rate_hz: the forecast's frame rate (CSV files do not carry it: 25).
+        controls: N dicts, the controls of each prediction (empty for CSV files).
+    """
+
+    seq: np.ndarray
+    input_seq: np.ndarray
+    t_capture: np.ndarray
+    joints: np.ndarray
+    layout: str
+    rate_hz: float = 25.0
+    controls: tuple[dict, ...] = ()
 
 
 def _columns(layout: str) -> list[str]:
@@ -151,6 +174,74 @@ def _load_csv(path: Path) -> Recording:
         raise ForecasterError(f"{path}: every line needs {len(rows[0])} numbers")
     joints = values[:, 1:].reshape(len(values), -1, 3).astype(np.float32)
     return Recording(values[:, 0].copy(), joints, layout)
+
+
+def load_predictions(path: str | Path) -> PredictionRecording:
+    """Read a prediction recording (``.npz`` or ``.csv``, see the module docstring).
+
+    Raises:
+        ForecasterError: naming the file and what is wrong with it.
+    """
+    path = Path(path)
+    suffix = _suffix(path)
+    if suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                if str(data["kind"]) != PREDICTIONS:
+                    raise ForecasterError(f"{path}: a {data['kind']} recording, not predictions")
+                out = PredictionRecording(
+                    seq=np.asarray(data["seq"], dtype=np.int64),
+                    input_seq=np.asarray(data["input_seq"], dtype=np.int64),
+                    t_capture=np.asarray(data["t_capture"], dtype=np.float64),
+                    joints=np.asarray(data["joints"], dtype=np.float32),
+                    layout=str(data["layout"]),
+                    rate_hz=float(data["rate_hz"]),
+                    controls=tuple(json.loads(str(c)) for c in data["controls"]),
+                )
+        except (OSError, ValueError, KeyError) as error:
+            raise ForecasterError(f"{path}: not a prediction recording: {error}") from None
+    elif suffix == ".csv":
+        out = _load_prediction_csv(path)
+    else:
+        raise ForecasterError(f"{path}: prediction recordings are .npz or .csv")
+    if out.joints.ndim != 4 or out.joints.shape[-1] != 3 or len(out.seq) != len(out.joints):
+        raise ForecasterError(f"{path}: joints must be (N, horizon, J, 3), one row per seq")
+    return out
+
+
+def _load_prediction_csv(path: Path) -> PredictionRecording:
+    from forecaster.skeleton import LAYOUTS
+
+    try:
+        with path.open(newline="") as handle:
+            rows = list(csv.reader(handle))
+    except (OSError, UnicodeDecodeError) as error:
+        raise ForecasterError(f"{path}: cannot read: {error}") from None
+    head = len(_PREDICTION_COLUMNS)
+    if not rows or rows[0][:head] != list(_PREDICTION_COLUMNS):
+        raise ForecasterError(f"{path}: header must start with {','.join(_PREDICTION_COLUMNS)}")
+    layout = next((name for name in LAYOUTS if rows[0][head:] == _columns(name)), None)
+    if layout is None:
+        raise ForecasterError(f"{path}: the joint columns name no layout ({', '.join(LAYOUTS)})")
+    try:
+        values = np.array(rows[1:], dtype=np.float64).reshape(len(rows) - 1, len(rows[0]))
+    except ValueError:
+        raise ForecasterError(f"{path}: every line needs {len(rows[0])} numbers") from None
+    horizon = int(values[:, 3].max()) + 1 if len(values) else 0
+    steps = np.tile(np.arange(horizon), len(values) // max(horizon, 1))
+    if not len(values) or len(steps) != len(values) or np.any(values[:, 3] != steps):
+        raise ForecasterError(
+            f"{path}: each prediction needs its steps 0..H-1 on consecutive lines"
+        )
+    joints = values[:, head:].reshape(len(values) // horizon, horizon, -1, 3).astype(np.float32)
+    first = values[::horizon]
+    return PredictionRecording(
+        seq=first[:, 0].astype(np.int64),
+        input_seq=first[:, 1].astype(np.int64),
+        t_capture=first[:, 2].copy(),
+        joints=joints,
+        layout=layout,
+    )
 
 
 def save_frames(path: str | Path, recording: Recording) -> None:

@@ -196,7 +196,9 @@ def draw_pose(
 def _put_text(image: np.ndarray, text: str, at: tuple[int, int], color: Color, scale=0.5) -> None:
     """One line of text, its baseline starting at ``at``, with a contrasting shadow."""
     back = (0, 0, 0) if sum(color) > 300 else (255, 255, 255)
-    cv2.putText(image, text, at, _FONT, scale, back, 3, cv2.LINE_AA)
+    # the shadow is the same text shifted: a thicker stroke would also be wider (OpenCV 5)
+    for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        cv2.putText(image, text, (at[0] + dx, at[1] + dy), _FONT, scale, back, 1, cv2.LINE_AA)
     cv2.putText(image, text, at, _FONT, scale, color, 1, cv2.LINE_AA)
 
 

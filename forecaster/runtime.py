@@ -1,31 +1,34 @@
 """Trained AM-GAN models behind the predictor interface of ``forecaster.predictors``.
 
-:class:`TorchPredictor` takes raw features (expmap radians or xyz millimetres, the
-representation and layout the checkpoint was trained on), normalises them, keeps the
-modelled dimensions, runs the generator and maps the result back:
+:class:`TorchPredictor` (eager torch) and :class:`OnnxPredictor` (onnxruntime, a graph
+written by ``forecaster export-onnx``) take raw features (expmap radians or xyz
+millimetres, the representation and layout the model was trained on), normalise them,
+keep the modelled dimensions, run the generator and map the result back:
 
     observed (B, T_obs, D_raw)  ->  future (B, horizon, D_raw) float64
 
 Dimensions the model does not predict (constant in training) repeat the last observed
 frame. Horizons beyond the model's 25 frames are rolled out by feeding predictions back
-as observations. Per-chain action control: ``predict(..., actions=...)``, see
-:func:`chain_action_indices`.
+as observations. Per-chain action labels: ``predict(..., actions=...)``, see
+:func:`chain_action_indices`; action transfer and chain control: ``target_actions`` and
+``blend`` (built by ``forecaster.control``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from forecaster.config import ModelConfig
 from forecaster.errors import ForecasterError
 from forecaster.features import Normalizer
 from forecaster.h36m import ACTIONS, action_index
-from forecaster.model import Generator
+
+if TYPE_CHECKING:
+    from forecaster.model import Generator
 
 Actions = Any  # None | int | str | Mapping[str, int | str | None] | Sequence[Mapping] | ndarray
 
@@ -95,43 +98,37 @@ def _row(mapping: Mapping, chain_names: Sequence[str], n_actions: int) -> np.nda
     return np.array([_index(mapping.get(name), n_actions) for name in chain_names], np.int64)
 
 
-class TorchPredictor:
-    """A trained generator run with torch (eager, CPU).
+class _RawPredictor:
+    """Raw features in and out around one normalised-feature generator call.
 
-    Not thread-safe: call it from one thread at a time.
+    Subclasses set ``runtime`` and implement :meth:`_generate`. Not thread-safe.
 
     Args:
-        generator: the trained generator (its mode is left alone: noise is always passed).
-        normalizer: the normaliser of the features it was trained on.
+        normalizer: the normaliser of the features the model was trained on.
         config: the model configuration (representation, layout, frame counts).
+        chain_names: the model's chains, in the order of actions, noise and blend rows.
         name: the predictor's name in tables and messages.
+        torso_template: (K, 3) canonical torso for serving (``forecaster.canonical``),
+            None where the model carries none.
     """
 
-    runtime = "torch"
+    runtime = ""
 
     def __init__(
-        self, generator: Generator, normalizer: Normalizer, config: ModelConfig, name: str = "amgan"
+        self,
+        normalizer: Normalizer,
+        config: ModelConfig,
+        chain_names: Sequence[str],
+        name: str,
+        torso_template: np.ndarray | None = None,
     ) -> None:
-        self.generator = generator
         self.normalizer = normalizer
         self.config = config
         self.name = name
         self.representation = config.representation
         self.layout = config.layout
-        self.chain_names = generator.chain_names
-
-    @classmethod
-    def from_checkpoint(cls, path: str | Path, name: str | None = None) -> TorchPredictor:
-        """Load a checkpoint written by ``forecaster train``.
-
-        Raises:
-            ForecasterError: the file is missing, truncated or not a checkpoint.
-        """
-        from forecaster.checkpoint import load_checkpoint
-
-        model, meta = load_checkpoint(path)
-        normalizer = Normalizer.from_dict(meta["normalizer"])
-        return cls(model.generator, normalizer, meta["config"].model, name or Path(path).stem)
+        self.chain_names = tuple(chain_names)
+        self.torso_template = torso_template
 
     def predict(
         self,
@@ -139,6 +136,8 @@ class TorchPredictor:
         horizon: int,
         actions: Actions = None,
         noise: np.ndarray | None = None,
+        target_actions: Actions = None,
+        blend: np.ndarray | None = None,
     ) -> np.ndarray:
         """Forecast ``horizon`` frames.
 
@@ -146,8 +145,13 @@ class TorchPredictor:
             observed: (B, T_obs, D_raw) raw features, oldest first; the last
                 ``config.observed`` frames are used (fewer are padded with the first).
             horizon: frames to predict.
-            actions: per-chain action request (see :func:`chain_action_indices`).
+            actions: per-chain action labels of the observed motion (see
+                :func:`chain_action_indices`).
             noise: optional (B, C, L) latent draws; None = the posterior mean.
+            target_actions: per-chain target actions, same forms as ``actions``; read
+                only with ``blend`` (None there: the same as ``actions``).
+            blend: optional (B, C, horizon) weight of the target per chain and frame
+                (0 = follow the observed motion, 1 = the target action). None = no control.
 
         Returns:
             (B, horizon, D_raw) float64 predicted raw features.
@@ -169,42 +173,247 @@ class TorchPredictor:
         if t_obs < self.config.observed:
             pad = np.repeat(window[:, :1], self.config.observed - t_obs, axis=1)
             window = np.concatenate([pad, window], axis=1)
-        codes = torch.from_numpy(
-            chain_action_indices(actions, self.chain_names, batch, self.config.n_actions)
-        )
+        n_actions = self.config.n_actions
+        codes = chain_action_indices(actions, self.chain_names, batch, n_actions)
         shape = (batch, len(self.chain_names), self.config.latent)
         if noise is None:
-            draws = torch.zeros(shape)
+            draws = np.zeros(shape, np.float32)
         elif np.shape(noise) == shape:
-            draws = torch.as_tensor(noise, dtype=torch.float32)
+            draws = np.asarray(noise, dtype=np.float32)
         else:
             raise ForecasterError(f"noise must have shape {shape}, got {np.shape(noise)}")
-        future = self._roll_out(torch.from_numpy(window), horizon, codes, draws)
+        targets, weights = codes, None
+        if blend is not None:
+            if target_actions is not None:
+                targets = chain_action_indices(target_actions, self.chain_names, batch, n_actions)
+            weights = np.asarray(blend, dtype=np.float32)
+            if weights.shape != (*shape[:2], horizon):
+                raise ForecasterError(
+                    f"blend must have shape {(*shape[:2], horizon)}, got {weights.shape}"
+                )
+        future = self._roll_out(window, horizon, codes, draws, targets, weights)
         return self.normalizer.denormalize(future, fill=observed[:, -1:])
 
     def _roll_out(
-        self, window: torch.Tensor, horizon: int, actions: torch.Tensor, noise: torch.Tensor
+        self,
+        window: np.ndarray,
+        horizon: int,
+        actions: np.ndarray,
+        noise: np.ndarray,
+        targets: np.ndarray,
+        blend: np.ndarray | None,
     ) -> np.ndarray:
         """(B, T_obs, n_used) normalised window -> (B, horizon, n_used) predictions."""
         blocks = []
-        produced = 0
+        produced, block_size = 0, self.config.predicted
+        while produced < horizon:
+            weights = None
+            if blend is not None:  # this block's frames; past the horizon: the last weight
+                weights = blend[:, :, produced : produced + block_size]
+                short = block_size - weights.shape[2]
+                weights = np.concatenate([weights, weights[:, :, -1:].repeat(short, 2)], 2)
+            block = self._generate(window, actions, noise, targets, weights)
+            blocks.append(block)
+            produced += block.shape[1]
+            window = np.concatenate([window, block], axis=1)[:, -self.config.observed :]
+        return np.concatenate(blocks, axis=1)[:, :horizon].astype(np.float64)
+
+    def _generate(
+        self,
+        window: np.ndarray,
+        actions: np.ndarray,
+        noise: np.ndarray,
+        targets: np.ndarray,
+        blend: np.ndarray | None,
+    ) -> np.ndarray:
+        """One generator call: (B, T_obs, n_used) float32 -> (B, T_fut, n_used) float32."""
+        raise NotImplementedError
+
+
+class TorchPredictor(_RawPredictor):
+    """A trained generator run with torch (eager, CPU). Not thread-safe.
+
+    Args:
+        generator: the trained generator (its mode is left alone: noise is always passed).
+        normalizer: the normaliser of the features it was trained on.
+        config: the model configuration (representation, layout, frame counts).
+        name: the predictor's name in tables and messages.
+        torso_template: (K, 3) canonical torso for serving, or None.
+    """
+
+    runtime = "torch"
+
+    def __init__(
+        self,
+        generator: Generator,
+        normalizer: Normalizer,
+        config: ModelConfig,
+        name: str = "amgan",
+        torso_template: np.ndarray | None = None,
+    ) -> None:
+        super().__init__(normalizer, config, generator.chain_names, name, torso_template)
+        self.generator = generator
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, name: str | None = None) -> TorchPredictor:
+        """Load a checkpoint written by ``forecaster train`` (or ``forecaster.package``).
+
+        Raises:
+            ForecasterError: the file is missing, truncated or not a checkpoint.
+        """
+        from forecaster.checkpoint import load_checkpoint
+
+        model, meta = load_checkpoint(path)
+        normalizer = Normalizer.from_dict(meta["normalizer"])
+        template = meta.get("torso_template")
+        return cls(
+            model.generator,
+            normalizer,
+            meta["config"].model,
+            name or Path(path).stem,
+            None if template is None else np.asarray(template["positions_mm"], np.float64),
+        )
+
+    def _generate(
+        self,
+        window: np.ndarray,
+        actions: np.ndarray,
+        noise: np.ndarray,
+        targets: np.ndarray,
+        blend: np.ndarray | None,
+    ) -> np.ndarray:
+        import torch
+
         with torch.inference_mode():
-            while produced < horizon:
-                block = self.generator(window, actions, noise)  # (B, T_fut, n_used)
-                blocks.append(block)
-                produced += block.shape[1]
-                window = torch.cat([window, block], dim=1)[:, -self.config.observed :]
-        return torch.cat(blocks, dim=1)[:, :horizon].numpy().astype(np.float64)
+            future = self.generator(
+                torch.from_numpy(window),
+                torch.from_numpy(actions),
+                torch.from_numpy(noise),
+                torch.from_numpy(targets),
+                None if blend is None else torch.from_numpy(np.ascontiguousarray(blend)),
+            )
+        return future.numpy()
 
 
-def load_predictor(checkpoint: str, runtime: str = "torch") -> TorchPredictor:
+class OnnxPredictor(_RawPredictor):
+    """A generator graph written by :func:`forecaster.export.export_onnx`, on onnxruntime.
+
+    The graph carries its normaliser and model metadata, so the ``.onnx`` file alone
+    serves. The session is tuned for a small model called once per frame:
+
+    * ``intra_op_num_threads=1`` (configurable) and ``inter_op_num_threads=1``: the
+      model's matrix products are a few kB; splitting them over threads costs more in
+      hand-offs than it saves, and a service running beside other processes must not
+      take every core.
+    * ``session.intra_op.allow_spinning=0``: idle worker threads sleep instead of
+      busy-waiting between calls (at 25 Hz the model is idle >90% of the time; spinning
+      burns a core and steals it from the serve loop and the other processes).
+    * ``ORT_ENABLE_ALL``: constant folding and fusions; the latent bank and the weight
+      stacking of the batched GRUs are folded into constants once, at load.
+    * ``ORT_SEQUENTIAL``: the graph is one chain of 50 GRU steps; parallel execution of
+      independent branches has nothing to overlap and adds scheduling overhead.
+
+    Not thread-safe (one ``run`` at a time per predictor).
+
+    Args:
+        model: the ONNX file, or its bytes.
+        threads: intra-op threads.
+        name: the predictor's name; default: the file's stem.
+    """
+
+    runtime = "onnx"
+
+    def __init__(
+        self, model: str | Path | bytes, threads: int = 1, name: str | None = None
+    ) -> None:
+        import onnxruntime as ort
+
+        from forecaster.export import read_metadata
+
+        meta = read_metadata(model)
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.add_session_config_entry("session.inter_op.allow_spinning", "0")
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        source = model if isinstance(model, bytes) else str(model)
+        try:
+            self.session = ort.InferenceSession(
+                source, sess_options=options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as error:  # onnxruntime raises its own exception types
+            raise ForecasterError(f"onnxruntime cannot load the model: {error}") from None
+        template = meta.get("torso_template")
+        super().__init__(
+            Normalizer.from_dict(meta["normalizer"]),
+            ModelConfig(**meta["config"]),
+            meta["chain_names"],
+            name or (meta.get("name") if isinstance(model, bytes) else Path(model).stem),
+            None if template is None else np.asarray(template["positions_mm"], np.float64),
+        )
+        self.metadata = meta
+
+    @classmethod
+    def from_checkpoint(
+        cls, checkpoint: str | Path, threads: int = 1, name: str | None = None
+    ) -> OnnxPredictor:
+        """From a shipped name, an ``.onnx`` file, or a ``.pt`` checkpoint (exported in memory).
+
+        Raises:
+            ForecasterError: the file is missing, damaged, or not a forecaster model.
+        """
+        from forecaster.manifest import NAMES, resolve
+
+        text = str(checkpoint)
+        if text in NAMES or text.endswith(".onnx"):
+            return cls(resolve(text, ".onnx"), threads, name)
+        from forecaster.export import export_checkpoint
+
+        path = resolve(text, ".pt")
+        return cls(export_checkpoint(path), threads, name or path.stem)
+
+    def _generate(
+        self,
+        window: np.ndarray,
+        actions: np.ndarray,
+        noise: np.ndarray,
+        targets: np.ndarray,
+        blend: np.ndarray | None,
+    ) -> np.ndarray:
+        if blend is None:
+            blend = np.zeros((*actions.shape, self.config.predicted), np.float32)
+        feed = {
+            "observed": window,
+            "actions": actions,
+            "target_actions": targets,
+            "blend": np.ascontiguousarray(blend),
+            "noise": noise,
+        }
+        (future,) = self.session.run(None, feed)
+        return future
+
+
+def load_predictor(
+    checkpoint: str, runtime: str = "torch", threads: int = 1
+) -> TorchPredictor | OnnxPredictor:
     """A predictor from a shipped model name (``default``, ``benchmark``) or a path.
 
+    Args:
+        checkpoint: a name, a ``.pt`` checkpoint, or (``onnx`` only) an ``.onnx`` graph.
+        runtime: ``torch`` or ``onnx`` (a ``.pt`` file is exported to ONNX in memory).
+        threads: onnxruntime intra-op threads (torch: the caller's ``torch.set_num_threads``).
+
     Raises:
-        ForecasterError: an unknown runtime, or a missing/damaged checkpoint.
+        ForecasterError: an unknown runtime, or a missing/damaged model file.
     """
     from forecaster.manifest import resolve
 
+    if runtime == "onnx":
+        return OnnxPredictor.from_checkpoint(checkpoint, threads)
     if runtime != "torch":
-        raise ForecasterError(f"runtime {runtime!r} is not available yet; use --runtime torch")
+        raise ForecasterError(f"unknown runtime {runtime!r}; choose one of: onnx, torch")
+    if str(checkpoint).endswith(".onnx"):
+        raise ForecasterError(f"{checkpoint}: an ONNX graph runs with runtime onnx, not torch")
     return TorchPredictor.from_checkpoint(resolve(checkpoint, ".pt"))

@@ -19,6 +19,7 @@ import numpy as np
 
 from forecaster.commands import CHANGES_CONTROLS, Command, error_reply, ok_reply, parse_command
 from forecaster.controls import Controls, StreamPredictor
+from forecaster.sharding import Shard
 from forecaster.stream import Gap, StreamBuffer
 from forecaster.streamconfig import StreamConfig
 from forecaster.wire import (
@@ -36,6 +37,7 @@ from forecaster.wire import (
 )
 
 RATE_WINDOW_S = 2.0  # prediction rates in ``status`` are measured over this window
+MAX_REPORT_CHARS = 200  # error report messages stay within every client's string limit
 
 
 class Percentiles:
@@ -91,10 +93,15 @@ class ForecastService:
         config: streaming settings.
         predictor: the batched, controllable predictor.
         layout_sizes: joints per known layout, for validating frames.
+        shard: the streams this instance serves (``forecaster.sharding``); all by default.
     """
 
     def __init__(
-        self, config: StreamConfig, predictor: StreamPredictor, layout_sizes: Mapping[str, int]
+        self,
+        config: StreamConfig,
+        predictor: StreamPredictor,
+        layout_sizes: Mapping[str, int],
+        shard: Shard | None = None,
     ) -> None:
         if config.layout not in layout_sizes:
             raise WireError(
@@ -102,6 +109,8 @@ class ForecastService:
             )
         self.config = config
         self.predictor = predictor
+        self.shard = Shard() if shard is None else shard
+        self.other_shards = 0  # frames dropped as other instances' streams
         self._layout_sizes = dict(layout_sizes)
         self.streams: dict[str, StreamState] = {}
         self.default_controls = Controls()
@@ -109,6 +118,7 @@ class ForecastService:
         self.control_errors: Counter = Counter()
         self.dropped_streams = 0
         self.batches = 0
+        self.totals: Counter = Counter()  # frames, predictions, skipped over all streams ever
         self._started = time.monotonic()
         self._latency_ms = Percentiles(config.stats_window)
         self._inference_ms = Percentiles(config.stats_window)
@@ -127,7 +137,11 @@ class ForecastService:
         Returns:
             The message to publish: the frame itself (echoed on the output for recorders
             and viewers), or an ``error.<stream>`` report. Nothing else changes on error.
+            Nothing (``[]``) for a frame of another shard's stream.
         """
+        if not self.shard.owns_topic(parts[0] if parts else b""):
+            self.other_shards += 1
+            return []
         try:
             frame = decode_frame(parts, self.config.limits, self._layout_sizes)
         except WireError as error:
@@ -161,6 +175,7 @@ class ForecastService:
         if gap is Gap.RESET:
             state.pending = 0
         state.frames += 1
+        self.totals["frames"] += 1
         state.last_seen = now
         state.newest_seq = frame.seq
         state.newest_t_capture = frame.t_capture
@@ -172,7 +187,8 @@ class ForecastService:
         self.errors[error.code] += 1
         if stream in self.streams:
             self.streams[stream].errors[error.code] += 1
-        report = ErrorReport(stream, error.code, str(error), time.time(), seq, error.choices)
+        message = str(error)[:MAX_REPORT_CHARS]
+        report = ErrorReport(stream, error.code, message, time.time(), seq, error.choices)
         return encode_error(report)
 
     # -- inference ----------------------------------------------------------------------
@@ -206,8 +222,12 @@ class ForecastService:
         self.batches += 1
         self._inference_ms.add(inference_ms)
         self._batch_size.add(len(due))
+        # hostile but finite input (say 1e38 mm) can overflow to Inf, which no client accepts
+        finite = np.isfinite(future).reshape(len(due), -1).all(axis=1)
         return [
             self._publish(name, state, future[row], t_publish, now)
+            if finite[row]
+            else self._inference_failed(name, state, ValueError("non-finite prediction"))
             for row, (name, state) in enumerate(due)
         ]
 
@@ -215,6 +235,8 @@ class ForecastService:
         self, name: str, state: StreamState, future: np.ndarray, t_publish: float, now: float
     ) -> list[bytes]:
         state.skipped += state.pending - 1
+        self.totals["skipped"] += state.pending - 1
+        self.totals["predictions"] += 1
         prediction = Prediction(
             stream=name,
             seq=state.predictions,
@@ -243,7 +265,7 @@ class ForecastService:
         state.pending = 0
         state.errors["inference_failed"] += 1
         self.errors["inference_failed"] += 1
-        message = f"inference failed: {type(error).__name__}: {error}"[:200]
+        message = f"inference failed: {type(error).__name__}: {error}"[:MAX_REPORT_CHARS]
         report = ErrorReport(name, "inference_failed", message, time.time(), state.newest_seq)
         return encode_error(report)
 
@@ -330,12 +352,15 @@ class ForecastService:
         return {
             "model": self.predictor.name,
             "runtime": self.predictor.runtime,
+            "shard": str(self.shard),
+            "other_shard_frames": self.other_shards,
             "layout": config.layout,
             "rate_hz": config.rate_hz,
             "buffer_frames": config.buffer_frames,
             "horizon": config.horizon,
             "uptime_s": now - self._started,
             "batches": self.batches,
+            "totals": {key: self.totals[key] for key in ("frames", "predictions", "skipped")},
             "dropped_streams": self.dropped_streams,
             "errors": dict(self.errors),
             "control_errors": dict(self.control_errors),

@@ -43,6 +43,8 @@ class StreamBuffer:
         self._config = config
         self._span = (config.buffer_frames - 1) * config.frame_period_s
         self._history: deque[tuple[float, np.ndarray]] = deque()
+        # model frames before the newest, oldest first: buffer_frames - 1 .. 0
+        self._steps = np.arange(config.buffer_frames - 1, -1, -1, dtype=np.float64)
         self.last_seq: int | None = None
 
     @property
@@ -70,7 +72,7 @@ class StreamBuffer:
             raise WireError("duplicate_time", f"capture time {t_capture!r} repeats the previous")
         raise WireError(
             "non_monotonic_time",
-            f"capture time {t_capture!r} is {last - t_capture:.6f} s before the previous frame",
+            f"capture time {t_capture!r} is {last - t_capture:.6g} s before the previous frame",
         )
 
     def push(self, seq: int, t_capture: float, joints: np.ndarray) -> Gap:
@@ -96,7 +98,8 @@ class StreamBuffer:
                 gap = Gap.RESET
             elif elapsed > config.interpolate_gap_s:
                 held_until = t_capture - config.frame_period_s
-                self._history.append((held_until, self._history[-1][1]))
+                if last < held_until < t_capture:  # not so where times are too large to resolve
+                    self._history.append((held_until, self._history[-1][1]))
                 gap = Gap.HELD
             elif elapsed > 1.5 * config.frame_period_s:
                 gap = Gap.INTERPOLATED
@@ -142,15 +145,19 @@ class StreamBuffer:
             raise ValueError("window() needs a full buffer")
         config = self._config
         times = np.fromiter((t for t, _ in self._history), np.float64, len(self._history))
-        frames = np.stack([f for _, f in self._history]).astype(np.float64)
         if len(times) == 1:  # buffer_frames == 1
-            return frames.astype(np.float32)
-        steps = np.arange(config.buffer_frames - 1, -1, -1, dtype=np.float64)
-        instants = times[-1] - steps * config.frame_period_s
-        lower = np.clip(np.searchsorted(times, instants, side="right") - 1, 0, len(times) - 2)
+            return np.stack([f for _, f in self._history]).astype(np.float32)
+        instants = times[-1] - self._steps * config.frame_period_s
+        tol = config.time_tolerance_s
+        # input at the model's rate: the frames are the window (no float64 round trip)
+        if len(times) == config.buffer_frames and np.abs(times - instants).max() <= tol:
+            return np.stack([f for _, f in self._history]).astype(np.float32, copy=False)
+        frames = np.stack([f for _, f in self._history]).astype(np.float64)
+        lower = np.searchsorted(times, instants, side="right") - 1
+        np.maximum(lower, 0, out=lower)  # np.clip costs several times more on 25 values
+        np.minimum(lower, len(times) - 2, out=lower)
         t_lo, t_hi = times[lower], times[lower + 1]
         weight = (instants - t_lo) / (t_hi - t_lo)
-        tol = config.time_tolerance_s
         weight = np.where(np.abs(instants - t_lo) <= tol, 0.0, weight)
         weight = np.where(np.abs(t_hi - instants) <= tol, 1.0, weight)
         weight = weight[:, None, None]

@@ -47,6 +47,8 @@ class WireLimits:
         max_bin_len: longest msgpack binary (headers carry none).
         max_array_len: longest msgpack array.
         max_map_len: most keys in one msgpack map.
+        max_depth: deepest nesting of arrays and maps (a header map is depth 1); deeper
+            values would exhaust the recursion of ``repr`` and comparisons.
     """
 
     max_message_bytes: int = 65_536
@@ -55,6 +57,7 @@ class WireLimits:
     max_bin_len: int = 256
     max_array_len: int = 64
     max_map_len: int = 64
+    max_depth: int = 8
 
 
 # Replies to ``status`` grow with the number of streams; clients decode them with these.
@@ -64,6 +67,7 @@ REPLY_LIMITS = WireLimits(
     max_str_len=65_536,
     max_array_len=100_000,
     max_map_len=100_000,
+    max_depth=32,
 )
 
 
@@ -190,11 +194,26 @@ def unpack(data: bytes, limits: WireLimits) -> Any:
     except Exception as error:  # msgpack raises many types; all mean "malformed"
         reason = str(error)[: _SHOWN * 2] or type(error).__name__
         raise WireError("bad_msgpack", f"malformed msgpack: {reason}") from None
-    try:
-        unpacker.unpack()
-    except msgpack.OutOfData:
-        return value
-    raise WireError("bad_msgpack", "malformed msgpack: trailing bytes after the first object")
+    if unpacker.tell() != len(data):  # never decode what follows: it may be anything
+        raise WireError("bad_msgpack", "malformed msgpack: trailing bytes after the first object")
+    _check_depth(value, limits.max_depth)
+    return value
+
+
+def _check_depth(value: Any, limit: int) -> None:
+    """Reject arrays and maps nested deeper than ``limit`` (iteratively: no recursion)."""
+    pending = [(value, 1)]
+    while pending:
+        item, depth = pending.pop()
+        if isinstance(item, dict):
+            children: Any = item.values()
+        elif isinstance(item, list):
+            children = item
+        else:
+            continue
+        if depth > limit:
+            raise WireError("bad_msgpack", f"malformed msgpack: nested deeper than {limit} levels")
+        pending.extend((child, depth + 1) for child in children)
 
 
 def _get(header: Mapping[str, Any], key: str, kind: type | tuple[type, ...]) -> Any:

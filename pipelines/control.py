@@ -19,7 +19,12 @@ from typing import Any
 
 from forecaster.client import ControlClient
 from forecaster.errors import ForecasterError, run_guarded
-from pipelines.endpoints import add_endpoint_arguments, endpoints_from
+from pipelines.endpoints import (
+    add_client_security_arguments,
+    add_endpoint_arguments,
+    client_keys_from,
+    endpoints_from,
+)
 
 PROG = "forecaster control"
 
@@ -39,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--timeout", type=float, default=1.0, metavar="S", help="per attempt")
     parser.add_argument("--retries", type=int, default=2, metavar="N", help="after a timeout")
     add_endpoint_arguments(parser)
+    add_client_security_arguments(parser)
     return parser
 
 
@@ -66,7 +72,10 @@ def request_params(cmd: str, args: list[str], transition_frames: int | None) -> 
 def _control(args: argparse.Namespace) -> int:
     params = request_params(args.cmd, args.args, args.transition_frames)
     endpoint = endpoints_from(args).control
-    with ControlClient(endpoint, timeout_s=args.timeout, retries=args.retries) as client:
+    curve = client_keys_from(args)
+    with ControlClient(
+        endpoint, timeout_s=args.timeout, retries=args.retries, curve=curve
+    ) as client:
         reply = client.request(args.cmd, args.stream, **params)
     print(json.dumps(reply, indent=2, sort_keys=True))
     if not reply.get("ok"):

@@ -4,6 +4,9 @@
 [horizon][joint][xyz] lists in mm rounded to 0.001); otherwise a summary line per stream
 every ``--interval`` seconds: prediction rate, service latency (receive to publish) and
 end-to-end latency (capture to arrival here; meaningful where both clocks agree).
+``--render OUT.mp4`` also draws one stream (``--stream``, else the first heard) into a
+video as it arrives (``forecaster/live_render.py``): each echoed input frame with the
+newest forecast as ghosts, the controls and the latency.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,8 +24,13 @@ import numpy as np
 
 from forecaster.client import PredictionSubscriber
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.wire import ERROR, PRED, ErrorReport, Message, Prediction
-from pipelines.endpoints import add_endpoint_arguments, endpoints_from
+from forecaster.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Message, Prediction
+from pipelines.endpoints import (
+    add_client_security_arguments,
+    add_endpoint_arguments,
+    client_keys_from,
+    endpoints_from,
+)
 
 PROG = "forecaster listen"
 JSON_DECIMALS = 3
@@ -37,8 +47,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--interval", type=float, default=1.0, metavar="S", help="summary period (s)"
     )
+    parser.add_argument(
+        "--render", metavar="OUT.mp4", help="also render the stream to a video as it arrives"
+    )
     add_endpoint_arguments(parser)
+    add_client_security_arguments(parser)
     return parser
+
+
+@contextmanager
+def _render_to(args: argparse.Namespace) -> Iterator[Any]:
+    """A ``StreamRenderer`` writing ``--render``'s video (None without it); closed at the end."""
+    if not args.render:
+        yield None
+        return
+    from forecaster.live_render import StreamRenderer  # OpenCV only when rendering
+
+    stream = args.stream[0] if args.stream else None
+    with StreamRenderer(args.render, stream=stream, keep_up=True) as renderer:
+        yield renderer
+    print(
+        f"{PROG}: rendered {renderer.frames_written} frames to {renderer.path} "
+        f"({renderer.left_out} left out to keep up)",
+        file=sys.stderr,
+    )
 
 
 def to_json(message: Message) -> dict[str, Any]:
@@ -78,12 +110,17 @@ def _summary_lines(summaries: dict[str, _Summary], elapsed: float) -> list[str]:
 
 def _listen(args: argparse.Namespace) -> int:
     kinds = (PRED, ERROR) if args.errors else (PRED,)
+    kinds += (FRAME,) if args.render else ()  # the video shows the echoed input frames
     endpoint = endpoints_from(args).predictions
     deadline = None if args.duration is None else time.monotonic() + args.duration
     received = 0
     summaries: dict[str, _Summary] = {}
     last_summary = time.monotonic()
-    with PredictionSubscriber(endpoint, streams=args.stream, kinds=kinds) as subscriber:
+    curve = client_keys_from(args)
+    with (
+        PredictionSubscriber(endpoint, streams=args.stream, kinds=kinds, curve=curve) as subscriber,
+        _render_to(args) as renderer,
+    ):
         print(f"{PROG}: listening on {endpoint}", file=sys.stderr, flush=True)
         while args.count is None or received < args.count:
             now = time.monotonic()
@@ -92,7 +129,9 @@ def _listen(args: argparse.Namespace) -> int:
             wait = args.interval if deadline is None else min(args.interval, deadline - now)
             message = subscriber.receive(max(0.0, wait))
             arrival = time.time()
-            if message is not None:
+            if message is not None and renderer is not None:
+                renderer.feed(message, arrival)
+            if message is not None and not isinstance(message, Frame):
                 received += isinstance(message, Prediction)
                 if args.json:
                     print(json.dumps(to_json(message)), flush=True)

@@ -23,7 +23,12 @@ from forecaster.client import PredictionSubscriber
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.recording import Recording, save_frames, save_predictions
 from forecaster.wire import FRAME, PRED, Frame, Prediction
-from pipelines.endpoints import add_endpoint_arguments, endpoints_from
+from pipelines.endpoints import (
+    add_client_security_arguments,
+    add_endpoint_arguments,
+    client_keys_from,
+    endpoints_from,
+)
 
 PROG = "forecaster record"
 POLL_S = 0.1  # how often a waiting recorder checks for SIGTERM and the duration
@@ -40,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--count", type=int, metavar="N", help="stop after N messages")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     add_endpoint_arguments(parser)
+    add_client_security_arguments(parser)
     return parser
 
 
@@ -55,7 +61,10 @@ def _collect(args: argparse.Namespace) -> list[Frame | Prediction]:
     signal.signal(signal.SIGTERM, stop)
     messages: list[Frame | Prediction] = []
     endpoint = endpoints_from(args).predictions
-    with PredictionSubscriber(endpoint, streams=streams, kinds=(args.kind,)) as subscriber:
+    curve = client_keys_from(args)
+    with PredictionSubscriber(
+        endpoint, streams=streams, kinds=(args.kind,), curve=curve
+    ) as subscriber:
         print(f"{PROG}: recording {args.kind}.* from {endpoint}", file=sys.stderr, flush=True)
         try:
             while not stopping and (args.count is None or len(messages) < args.count):

@@ -23,7 +23,12 @@ from forecaster.errors import ForecasterError, run_guarded
 from forecaster.recording import Recording, load_frames
 from forecaster.streamconfig import StreamConfig
 from forecaster.wire import check_stream_id
-from pipelines.endpoints import add_endpoint_arguments, endpoints_from
+from pipelines.endpoints import (
+    add_client_security_arguments,
+    add_endpoint_arguments,
+    client_keys_from,
+    endpoints_from,
+)
 
 PROG = "forecaster replay"
 
@@ -42,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--settle", type=float, default=0.3, metavar="S", help="wait after connecting (s)"
     )
     add_endpoint_arguments(parser)
+    add_client_security_arguments(parser)
     return parser
 
 
@@ -103,7 +109,8 @@ def _replay(args: argparse.Namespace) -> int:
     total = sum(len(rec.t) for rec in recordings)
     print(f"{PROG}: {len(names)} streams ({', '.join(names)}), {total} frames -> {endpoint}")
     sent = 0
-    with FramePublisher(endpoint, layout=args.layout) as publisher:
+    curve = client_keys_from(args)
+    with FramePublisher(endpoint, layout=args.layout, curve=curve) as publisher:
         time.sleep(args.settle)  # let the connection and subscription settle
         start_wall, start = time.time(), time.monotonic()
         for due, index, frame in schedule(recordings, args.speed, args.loop):

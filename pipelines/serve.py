@@ -4,31 +4,53 @@ Binds three sockets (see ``pipelines/endpoints.py``) and runs one loop in one th
 wait for input; read every waiting frame (``ForecastService.ingest``); answer every
 waiting control request; run one batched inference for all streams with a new frame;
 drop silent streams. The logic lives in ``forecaster/service.py``; this file owns sockets.
+
+Only loopback addresses are bound unless CurveZMQ (``--curve-dir``) or ``--insecure`` is
+given (``forecaster/security.py``). SIGINT and SIGTERM stop the loop: the sockets close,
+a final ``stats`` line is printed and the exit code is 0.
+
+``--shard K/N`` serves only the streams of shard K of N (``forecaster/sharding.py``);
+``--profile FILE`` writes a cProfile of the loop (``pstats`` format) to FILE at exit,
+which ``forecaster bench --profile`` summarises.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import signal
 import sys
+import threading
 import time
 import traceback
-from contextlib import ExitStack, closing
+from collections.abc import Iterator
+from contextlib import ExitStack, closing, contextmanager
 from types import FrameType
 
 import zmq
 
 from forecaster.controls import PREDICTORS, RUNTIMES, make_stream_predictor
 from forecaster.errors import ForecasterError, run_guarded
+from forecaster.keys import ServerKeys
+from forecaster.security import Authenticator, check_bind, secure_server
 from forecaster.service import ForecastService
+from forecaster.sharding import Shard
 from forecaster.streamconfig import StreamConfig, load_stream_config
-from pipelines.endpoints import Endpoints, add_endpoint_arguments, endpoints_from
+from pipelines.endpoints import (
+    Endpoints,
+    add_endpoint_arguments,
+    add_server_security_arguments,
+    endpoints_from,
+    server_keys_from,
+)
 
 PROG = "forecaster serve"
 
 
-def _bind(socket: zmq.Socket, endpoint: str, role: str) -> str:
+def _bind(socket: zmq.Socket, endpoint: str, role: str, keys: ServerKeys | None) -> str:
+    if keys is not None:
+        secure_server(socket, keys)
     try:
         socket.bind(endpoint)
     except zmq.ZMQError as error:
@@ -39,15 +61,22 @@ def _bind(socket: zmq.Socket, endpoint: str, role: str) -> str:
 
 class FrameInput:
     """The frame input: a bound SUB socket receiving every topic (bad ones get an error
-    report too). Not thread-safe: the serve loop alone uses it."""
+    report too); a CURVE server when ``keys`` are given. Not thread-safe: the serve loop
+    alone uses it."""
 
-    def __init__(self, context: zmq.Context, endpoint: str, config: StreamConfig) -> None:
+    def __init__(
+        self,
+        context: zmq.Context,
+        endpoint: str,
+        config: StreamConfig,
+        keys: ServerKeys | None = None,
+    ) -> None:
         self.socket = context.socket(zmq.SUB)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.RCVHWM, config.socket_hwm)
         self.socket.setsockopt(zmq.MAXMSGSIZE, config.max_transport_bytes)
         self.socket.setsockopt(zmq.SUBSCRIBE, b"")
-        self.endpoint = _bind(self.socket, endpoint, "frames")
+        self.endpoint = _bind(self.socket, endpoint, "frames", keys)
 
     def drain(self, limit: int) -> list[tuple[list[bytes], float]]:
         """Up to ``limit`` waiting messages, each with its wall-clock receive time."""
@@ -70,11 +99,17 @@ class PredictionOutput:
     Slow subscribers lose messages beyond the high-water mark, never slow the service.
     Not thread-safe: the serve loop alone uses it."""
 
-    def __init__(self, context: zmq.Context, endpoint: str, config: StreamConfig) -> None:
+    def __init__(
+        self,
+        context: zmq.Context,
+        endpoint: str,
+        config: StreamConfig,
+        keys: ServerKeys | None = None,
+    ) -> None:
         self.socket = context.socket(zmq.PUB)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.SNDHWM, config.socket_hwm)
-        self.endpoint = _bind(self.socket, endpoint, "predictions")
+        self.endpoint = _bind(self.socket, endpoint, "predictions", keys)
 
     def send(self, parts: list[bytes]) -> None:
         """Publish one multipart message (already fully encoded)."""
@@ -91,11 +126,17 @@ class ControlServer:
     send the empty delimiter frame) connect. Every request is answered.
     Not thread-safe: the serve loop alone uses it."""
 
-    def __init__(self, context: zmq.Context, endpoint: str, config: StreamConfig) -> None:
+    def __init__(
+        self,
+        context: zmq.Context,
+        endpoint: str,
+        config: StreamConfig,
+        keys: ServerKeys | None = None,
+    ) -> None:
         self.socket = context.socket(zmq.ROUTER)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.MAXMSGSIZE, config.max_transport_bytes)
-        self.endpoint = _bind(self.socket, endpoint, "control")
+        self.endpoint = _bind(self.socket, endpoint, "control", keys)
 
     def serve_waiting(self, service: ForecastService) -> None:
         """Answer every waiting request."""
@@ -117,11 +158,26 @@ def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster serve``."""
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     parser.add_argument("--predictor", choices=PREDICTORS, default="zero-velocity")
-    parser.add_argument("--checkpoint", metavar="NAME_OR_PATH", help="model checkpoint")
-    parser.add_argument("--runtime", choices=RUNTIMES, default="torch", help="model runtime")
+    parser.add_argument(
+        "--checkpoint",
+        metavar="NAME_OR_PATH",
+        help="model: a shipped name, a .pt checkpoint or an .onnx graph (default: default)",
+    )
+    parser.add_argument("--runtime", choices=RUNTIMES, default="onnx", help="model runtime")
     parser.add_argument("--layout", help=f"skeleton layout (default {StreamConfig().layout})")
     parser.add_argument("--config", metavar="FILE", help="JSON object of StreamConfig fields")
+    parser.add_argument(
+        "--shard",
+        type=Shard.parse,
+        default=Shard(),
+        metavar="K/N",
+        help="serve only streams with crc32(id) %% N == K (default 0/1: all)",
+    )
+    parser.add_argument(
+        "--profile", metavar="FILE", help="write a cProfile of the serve loop to FILE at exit"
+    )
     add_endpoint_arguments(parser)
+    add_server_security_arguments(parser)
     return parser
 
 
@@ -137,43 +193,103 @@ def _configure(args: argparse.Namespace) -> StreamConfig:
     )
 
 
-def _serve(args: argparse.Namespace) -> int:
-    from forecaster.skeleton import LAYOUTS, check_layout, layout_size
-
-    config = _configure(args)
-    check_layout(config.layout)
-    predictor = make_stream_predictor(args.predictor, args.checkpoint, args.runtime, config.layout)
-    service = ForecastService(config, predictor, {name: layout_size(name) for name in LAYOUTS})
-    stopping = []
+@contextmanager
+def _stop_on_signals(stopping: list[int]) -> Iterator[None]:
+    """Turn SIGINT and SIGTERM into an entry in ``stopping`` (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # Python sets signal handlers in the main thread only
+        return
 
     def stop(signum: int, frame: FrameType | None) -> None:
         stopping.append(signum)
 
-    signal.signal(signal.SIGTERM, stop)
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from forecaster.skeleton import LAYOUTS, check_layout, layout_size
+
+    config = _configure(args)
+    keys = server_keys_from(args)
+    targets = (config.frames_endpoint, config.predictions_endpoint, config.control_endpoint)
+    warning = check_bind(targets, curve=keys is not None, insecure=args.insecure)
+    if warning:
+        print(f"{PROG}: {warning}", file=sys.stderr, flush=True)
+    check_layout(config.layout)
+    predictor = make_stream_predictor(args.predictor, args.checkpoint, args.runtime, config.layout)
+    sizes = {name: layout_size(name) for name in LAYOUTS}
+    service = ForecastService(config, predictor, sizes, args.shard)
+    stopping: list[int] = []
     context = zmq.Context()
     with ExitStack() as stack:
         stack.callback(context.term)
-        frames = stack.enter_context(closing(FrameInput(context, config.frames_endpoint, config)))
+        stack.enter_context(_stop_on_signals(stopping))
+        if keys is not None:  # the ZAP handler must be up before the first bind
+            stack.enter_context(closing(Authenticator(context, keys)))
+        frames = stack.enter_context(
+            closing(FrameInput(context, config.frames_endpoint, config, keys))
+        )
         output = stack.enter_context(
-            closing(PredictionOutput(context, config.predictions_endpoint, config))
+            closing(PredictionOutput(context, config.predictions_endpoint, config, keys))
         )
         control = stack.enter_context(
-            closing(ControlServer(context, config.control_endpoint, config))
+            closing(ControlServer(context, config.control_endpoint, config, keys))
         )
         ends = Endpoints(frames.endpoint, output.endpoint, control.endpoint)
-        _announce(config, predictor.name, predictor.runtime, ends)
-        _loop(service, frames, output, control, stopping)
+        _announce(config, predictor.name, predictor.runtime, ends, keys)
+        with _profiled(args.profile):
+            _loop(service, frames, output, control, stopping)
+        print(f"{PROG}: final stats {json.dumps(_final_stats(service))}", flush=True)
     print(f"{PROG}: stopped", flush=True)
     return 0
 
 
-def _announce(config: StreamConfig, model: str, runtime: str, ends: Endpoints) -> None:
+@contextmanager
+def _profiled(path: str | None) -> Iterator[None]:
+    """Profile the body with cProfile and dump the stats to ``path`` (nothing if None)."""
+    if path is None:
+        yield
+        return
+    import cProfile
+
+    profiler = cProfile.Profile()
+    profiler.enable()
+    try:
+        yield
+    finally:
+        profiler.disable()
+        profiler.dump_stats(path)
+
+
+def _final_stats(service: ForecastService) -> dict:
+    """Totals and latency percentiles at shutdown."""
+    stats = service.stats()
+    return {
+        **{key: service.totals[key] for key in ("frames", "predictions", "skipped")},
+        "batches": service.batches,
+        "errors": dict(service.errors),
+        "control_errors": dict(service.control_errors),
+        "latency_ms": stats["latency_ms"],
+        "inference_ms": stats["inference_ms"],
+    }
+
+
+def _announce(
+    config: StreamConfig, model: str, runtime: str, ends: Endpoints, keys: ServerKeys | None
+) -> None:
+    security = "plaintext" if keys is None else f"CurveZMQ, client keys from {keys.authorized}"
     print(
         f"{PROG}: predictor {model} ({runtime}), layout {config.layout}, "
         f"{config.buffer_frames} frames at {config.rate_hz:g} Hz -> {config.horizon} frames\n"
         f"  frames       {ends.frames}  (SUB, bound: publishers connect)\n"
         f"  predictions  {ends.predictions}  (PUB, bound: subscribers connect)\n"
         f"  control      {ends.control}  (ROUTER, bound: REQ clients connect)\n"
+        f"  security     {security}\n"
         f"{PROG}: ready",
         flush=True,
     )

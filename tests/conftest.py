@@ -29,3 +29,14 @@ def golden() -> dict:
     if not path.is_file():
         pytest.skip(f"golden file not found at {path}")
     return json.loads(path.read_text())
+
+
+@pytest.fixture(scope="session")
+def trained_checkpoint() -> Path:
+    """A trained xyz h36m17 checkpoint: $FORECASTER_TEST_CHECKPOINT, else the shipped
+    ``default`` model (skip where neither exists)."""
+    env = os.environ.get("FORECASTER_TEST_CHECKPOINT")
+    path = Path(env) if env else REPO / "forecaster" / "assets" / "models" / "default.pt"
+    if not path.is_file():
+        pytest.skip(f"no trained checkpoint at {path} (set FORECASTER_TEST_CHECKPOINT)")
+    return path

@@ -11,7 +11,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from forecaster.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.keys import ClientKeys
 from forecaster.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Message, Prediction
 
 REPO = Path(__file__).resolve().parents[1]
@@ -58,14 +59,20 @@ class Service:
         return self.log.read_text()
 
 
-def start_service(folder: Path, endpoints: dict[str, str], config: dict, predictor: str) -> Service:
-    """Start the service and wait until it prints ``ready``."""
+def start_service(
+    folder: Path,
+    endpoints: dict[str, str],
+    config: dict,
+    predictor: str,
+    extra_args: Sequence[str] = (),
+) -> Service:
+    """Start the service (``extra_args`` appended) and wait until it prints ``ready``."""
     folder.mkdir(parents=True, exist_ok=True)
     config_path = folder / "stream.json"
     config_path.write_text(json.dumps(config))
     log = folder / f"serve-{time.monotonic_ns()}.log"
     command = [sys.executable, "-m", "pipelines.serve", "--predictor", predictor]
-    command += ["--config", str(config_path), *endpoint_args(endpoints)]
+    command += ["--config", str(config_path), *endpoint_args(endpoints), *extra_args]
     with log.open("w") as sink:
         process = subprocess.Popen(command, cwd=REPO, stdout=sink, stderr=subprocess.STDOUT)
     service = Service(process, endpoints, log)
@@ -90,9 +97,13 @@ def stop_service(service: Service) -> None:
 
 @contextmanager
 def running_service(
-    folder: Path, endpoints: dict[str, str], config: dict, predictor: str = "constant-velocity"
+    folder: Path,
+    endpoints: dict[str, str],
+    config: dict,
+    predictor: str = "constant-velocity",
+    extra_args: Sequence[str] = (),
 ) -> Iterator[Service]:
-    service = start_service(folder, endpoints, config, predictor)
+    service = start_service(folder, endpoints, config, predictor, extra_args)
     try:
         yield service
     finally:
@@ -114,14 +125,19 @@ class Clients:
 
 
 @contextmanager
-def clients(endpoints: dict[str, str], streams: list[str]) -> Iterator[Clients]:
+def clients(
+    endpoints: dict[str, str], streams: list[str], curve: ClientKeys | None = None
+) -> Iterator[Clients]:
     probe = f"probe{time.monotonic_ns() % 10**9}"
     bundle = Clients(
-        FramePublisher(endpoints["frames"]),
+        FramePublisher(endpoints["frames"], curve=curve),
         PredictionSubscriber(
-            endpoints["predictions"], streams=[*streams, probe], kinds=(PRED, ERROR, FRAME)
+            endpoints["predictions"],
+            streams=[*streams, probe],
+            kinds=(PRED, ERROR, FRAME),
+            curve=curve,
         ),
-        ControlClient(endpoints["control"], timeout_s=REPLY_TIMEOUT_S),
+        ControlClient(endpoints["control"], timeout_s=REPLY_TIMEOUT_S, curve=curve),
     )
     try:
         handshake(bundle.publisher, bundle.subscriber, probe)

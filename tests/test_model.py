@@ -247,3 +247,67 @@ def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path):
         with torch.no_grad():
             torch_out = model.generator(observed[:batch], actions[:batch], noise[:batch]).numpy()
         np.testing.assert_allclose(onnx_out, torch_out, rtol=1e-4, atol=1e-5)
+
+
+def controlled_reference(g: Generator, observed, actions, noise, targets, weight: float):
+    """The oracle of a constant blend: each chain decoded from the blended context
+    (1 - w) [z1, emb(a)] + w [z2, emb(target)], z2 = bank + sigma * noise."""
+    parts = g.split(observed)
+    futures, codes = [], []
+    for j, chain in enumerate(g.chains):
+        x, scale = parts[j], g.velocity_scale[j, 0, : parts[j].shape[-1]]
+        velocity = torch.cat([torch.zeros_like(x[:, :1]), x.diff(dim=1)], 1) * scale
+        h = x.new_zeros(x.shape[0], chain.encoder.hidden_size)
+        for t in range(x.shape[1]):
+            h = chain.encoder(torch.cat([x[:, t], velocity[:, t]], -1), h)
+        mu, logvar = chain.posterior(h).chunk(2, -1)
+        z1 = mu + torch.exp(0.5 * logvar) * noise[:, j]
+        z2 = g.latent_bank[j, targets[:, j]] + torch.exp(0.5 * logvar) * noise[:, j]
+        context = (1 - weight) * chain.context(z1, actions[:, j]) + weight * chain.context(
+            z2, targets[:, j]
+        )
+        h = torch.tanh(chain.initial_hidden(context))
+        frame, step, frames = x[:, -1], x[:, -1] - x[:, -2], []
+        for _ in range(g.horizon):
+            h = chain.decoder(torch.cat([frame, step * scale, context], -1), h)
+            step = chain.velocity(h)
+            frame = frame + step
+            frames.append(frame)
+        futures.append(torch.stack(frames, 1))
+        codes.append((1 - weight) * z1 + weight * z2)
+    return g.aggregation(g.merge(futures), torch.stack(codes, 1))
+
+
+def test_blend_is_the_decoder_run_on_the_blended_context():
+    n, chains = fake_chains()
+    model = AMGAN(TINY, n, chains).eval()
+    perturb(model)
+    g = model.generator
+    g.set_velocity_scale(torch.linspace(0.5, 2.0, n))
+    g.set_latent_bank(torch.randn(g.latent_bank.shape, generator=torch.Generator().manual_seed(4)))
+    observed, actions, noise = inputs(TINY, n)
+    actions = actions.clamp_min(0)
+    targets = torch.tensor([[0, 1, 2, 3, 4], [5, 5, 5, 5, 5], [14, 0, 14, 0, 14]])
+    with torch.no_grad():
+        for weight in (0.0, 0.3, 1.0):
+            blend = torch.full((3, 5, TINY.predicted), weight)
+            got = g(observed, actions, noise, targets, blend)
+            expected = controlled_reference(g, observed, actions, noise, targets, weight)
+            torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+
+
+def test_zero_blend_is_bit_identical_to_no_control_and_the_bank_is_not_saved():
+    n, chains = fake_chains()
+    model = AMGAN(TINY, n, chains).eval()
+    perturb(model)
+    g = model.generator
+    g.set_latent_bank(torch.randn(g.latent_bank.shape))
+    observed, actions, noise = inputs(TINY, n)
+    zeros = torch.zeros(3, 5, TINY.predicted)
+    with torch.no_grad():
+        assert torch.equal(
+            g(observed, actions, noise, actions.flip(1), zeros), g(observed, actions, noise)
+        )
+        assert torch.equal(g(observed, actions, None, actions, zeros), g(observed, actions))
+    assert not any("latent_bank" in key for key in model.state_dict())
+    assert g.latent_bank.shape == (5, TINY.n_actions + 1, TINY.latent)

@@ -240,7 +240,7 @@ def test_stats_and_predictor_factory() -> None:
     assert set(stats["inference_ms"]) == {"count", "p50", "p90", "p99", "max"}
     baseline = make_stream_predictor("zero-velocity", None, "onnx", "h36m17")
     assert isinstance(baseline, IgnoresControls)
-    with pytest.raises(ForecasterError, match="model predictor not available yet"):
-        make_stream_predictor("model", None, "torch", "h36m17")
+    with pytest.raises(ForecasterError, match="not found"):
+        make_stream_predictor("model", "/nonexistent/model.pt", "torch", "h36m17")
     with pytest.raises(ForecasterError, match="choose one of"):
         make_stream_predictor("magic", None, "torch", "h36m17")

@@ -1,0 +1,186 @@
+"""Model-only part of ``forecaster bench``: the bare predictor call, per runtime, batch, threads.
+
+Each configuration is timed the same way: ``warmup`` untimed calls, then ``iterations``
+calls of ``predictor.predict(observed, horizon)`` each timed with ``time.perf_counter_ns``.
+``observed`` is a batch of real-looking windows (forward kinematics of smooth joint
+rotations, or the checkpoint's mean pose in expmap), so the arithmetic is the service's.
+Thread counts are set before the predictor is built: ``torch.set_num_threads`` for torch,
+the session's intra-op threads for onnxruntime.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from forecaster.errors import ForecasterError
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class ModelBenchConfig:
+    """What the model-only bench times.
+
+    Attributes:
+        checkpoint: a shipped model name, a ``.pt`` checkpoint (exported to ONNX once, in
+            memory, for onnxruntime), or an ``.onnx`` graph (onnxruntime only).
+        runtimes: ``torch`` and/or ``onnx``.
+        batches: batch sizes B.
+        threads: intra-op thread counts.
+        iterations: timed calls per configuration.
+        warmup: untimed calls before them.
+        horizon: frames predicted per call.
+    """
+
+    checkpoint: str
+    runtimes: tuple[str, ...] = ("torch", "onnx")
+    batches: tuple[int, ...] = (1, 8, 32)
+    threads: tuple[int, ...] = (1, 2)
+    iterations: int = 200
+    warmup: int = 20
+    horizon: int = 25
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.warmup < 0 or self.horizon < 1:
+            raise ForecasterError("bench: iterations and horizon must be >= 1, warmup >= 0")
+        if min(self.batches, default=0) < 1 or min(self.threads, default=0) < 1:
+            raise ForecasterError("bench: batch sizes and thread counts must be >= 1")
+
+
+@dataclass
+class Timing:
+    """One configuration's measured call times."""
+
+    runtime: str
+    threads: int
+    batch: int
+    ns: np.ndarray  # (iterations,) int64 call times
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON row: percentiles of the call in ms, and per forecast in the batch."""
+        ms = self.ns / 1e6
+        p50, p90, p99 = np.percentile(ms, [50, 90, 99])
+        return {
+            "runtime": self.runtime,
+            "threads": self.threads,
+            "batch": self.batch,
+            "iterations": int(len(ms)),
+            "p50_ms": round(float(p50), 4),
+            "p90_ms": round(float(p90), 4),
+            "p99_ms": round(float(p99), 4),
+            "mean_ms": round(float(ms.mean()), 4),
+            "per_forecast_p50_ms": round(float(p50) / self.batch, 4),
+        }
+
+
+def load_runtime(checkpoint: str, runtime: str, threads: int) -> Any:
+    """A predictor of ``checkpoint`` on ``runtime`` with ``threads`` intra-op threads.
+
+    Raises:
+        ForecasterError: the runtime is unavailable or the model cannot be loaded.
+    """
+    from forecaster.manifest import NAMES
+    from forecaster.runtime import OnnxPredictor, load_predictor
+
+    if runtime == "torch":
+        import torch
+
+        torch.set_num_threads(threads)
+    elif checkpoint not in NAMES and checkpoint.endswith(".pt"):
+        return OnnxPredictor(_exported(checkpoint), threads, Path(checkpoint).stem)
+    return load_predictor(checkpoint, runtime, threads)
+
+
+@functools.cache
+def _exported(checkpoint: str) -> bytes:
+    """The ONNX graph of a ``.pt`` checkpoint, exported once per bench."""
+    from forecaster.export import export_checkpoint
+
+    return export_checkpoint(checkpoint)
+
+
+def sample_windows(predictor: Any, batch: int, frames: int, seed: int = 0) -> np.ndarray:
+    """(batch, frames, D) raw observed features in the predictor's representation."""
+    normalizer = predictor.normalizer
+    rng = np.random.default_rng(seed)
+    if predictor.representation == "xyz" and predictor.layout == "h36m17":
+        from forecaster.soak import synthetic_motion
+
+        clip = synthetic_motion(frames + 4 * batch, 25.0, seed).reshape(frames + 4 * batch, -1)
+        return np.stack([clip[4 * row : 4 * row + frames] for row in range(batch)])
+    mean = np.asarray(normalizer.mean, np.float64)
+    std = np.asarray(normalizer.std, np.float64)
+    return mean + 0.5 * std * rng.standard_normal((batch, frames, mean.shape[0]))
+
+
+def time_calls(call: Callable[[], object], iterations: int, warmup: int) -> np.ndarray:
+    """(iterations,) int64 nanoseconds of ``call()``, after ``warmup`` untimed calls."""
+    for _ in range(warmup):
+        call()
+    times = np.empty(iterations, np.int64)
+    clock = time.perf_counter_ns
+    for index in range(iterations):
+        start = clock()
+        call()
+        times[index] = clock() - start
+    return times
+
+
+def run_model_bench(config: ModelBenchConfig, progress: Progress | None = None) -> dict[str, Any]:
+    """Time every (runtime, threads, batch) configuration.
+
+    Returns:
+        ``{"checkpoint", "horizon", "runs": [row, ...], "skipped": {runtime: reason},
+        "onnx_speedup_p50": {"t1_b1": torch p50 / onnx p50, ...}}`` plus ``timings``,
+        the raw :class:`Timing` list (not JSON; for the histogram).
+    """
+    say = progress or (lambda line: print(f"bench: {line}", file=sys.stderr, flush=True))
+    timings: list[Timing] = []
+    unavailable: dict[str, str] = {}
+    for runtime in config.runtimes:
+        for threads in config.threads:
+            try:
+                predictor = load_runtime(config.checkpoint, runtime, threads)
+            except ForecasterError as error:
+                unavailable[runtime] = str(error)
+                say(f"model {runtime}: skipped: {error}")
+                break
+            for batch in config.batches:
+                observed = sample_windows(predictor, batch, predictor.config.observed)
+                ns = time_calls(
+                    lambda p=predictor, x=observed: p.predict(x, config.horizon),
+                    config.iterations,
+                    config.warmup,
+                )
+                timing = Timing(runtime, threads, batch, ns)
+                timings.append(timing)
+                row = timing.summary()
+                say(
+                    f"model {runtime:5} {threads} thread(s) batch {batch:3}: "
+                    f"p50 {row['p50_ms']:8.3f} ms  p99 {row['p99_ms']:8.3f} ms"
+                )
+    return {
+        "checkpoint": config.checkpoint,
+        "horizon": config.horizon,
+        "runs": [timing.summary() for timing in timings],
+        "skipped": unavailable,
+        "onnx_speedup_p50": _speedups(timings),
+        "timings": timings,
+    }
+
+
+def _speedups(timings: Sequence[Timing]) -> dict[str, float]:
+    p50 = {(t.runtime, t.threads, t.batch): float(np.median(t.ns)) for t in timings}
+    return {
+        f"t{threads}_b{batch}": round(torch_ns / p50[("onnx", threads, batch)], 2)
+        for (runtime, threads, batch), torch_ns in p50.items()
+        if runtime == "torch" and ("onnx", threads, batch) in p50
+    }

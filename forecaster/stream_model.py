@@ -1,0 +1,118 @@
+"""The trained AM-GAN behind the service's :class:`~forecaster.controls.StreamPredictor`.
+
+Per tick the service hands over every due stream's window and controls; this makes ONE
+batched model call for all of them:
+
+* each row's :class:`~forecaster.controls.Controls` becomes the generator's control
+  inputs (``forecaster.control``): ``action`` ramps every chain to the target over
+  ``transition_frames`` predicted frames, each ``overrides`` chain follows its own action
+  from the first frame (blend 1), no action leaves the observed motion alone;
+* each window moves into the model's canonical body frame and the prediction back out
+  (``forecaster.canonical``), so streams may come in any global position and orientation.
+
+The frames are the service's layout in mm; the model must be an xyz model of that layout.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from forecaster.canonical import CanonicalFrame, torso_positions, torso_template
+from forecaster.control import ControlInputs, control_inputs
+from forecaster.controls import Controls
+from forecaster.errors import ForecasterError
+
+
+def stream_control_inputs(
+    controls: Sequence[Controls], chain_names: Sequence[str], horizon: int
+) -> ControlInputs:
+    """Per-row control inputs from the rows' :class:`Controls`.
+
+    Overrides of chains the model does not have (a one-chain model) are ignored.
+
+    Returns:
+        actions, target_actions (B, C) int64 and blend (B, C, horizon) float32, or blend
+        None when no row is controlled.
+    """
+    rows = []
+    for row in controls:
+        overrides = {chain: act for chain, act in row.overrides if chain in chain_names}
+        rows.append(
+            control_inputs(chain_names, 1, horizon, row.action, row.transition_frames, overrides)
+        )
+    if all(row.blend is None for row in rows):
+        blend = None
+    else:
+        zeros = np.zeros((1, len(chain_names), horizon), np.float32)
+        blend = np.concatenate([zeros if row.blend is None else row.blend for row in rows])
+    return ControlInputs(
+        np.concatenate([row.actions for row in rows]),
+        np.concatenate([row.target_actions for row in rows]),
+        blend,
+    )
+
+
+class ModelStreamPredictor:
+    """A ``TorchPredictor`` or ``OnnxPredictor`` serving live streams. Not thread-safe.
+
+    Args:
+        predictor: the loaded model (``forecaster.runtime.load_predictor``).
+        layout: the service's layout.
+        canonical: move windows into the model's body frame (off: the frames must already
+            be root-relative with the global rotation removed, as the training data).
+
+    Raises:
+        ForecasterError: the model is not an xyz model of ``layout``, or the layout has no
+            hip/torso joints for the canonical frame.
+    """
+
+    def __init__(self, predictor: Any, layout: str, canonical: bool = True) -> None:
+        if predictor.representation != "xyz" or predictor.layout != layout:
+            raise ForecasterError(
+                f"the service streams {layout} joint positions; model {predictor.name!r} "
+                f"predicts {predictor.representation} {predictor.layout} features"
+            )
+        self.predictor = predictor
+        self.layout = layout
+        self.name = predictor.name
+        self.runtime = predictor.runtime
+        self.template: np.ndarray | None = None
+        if canonical:
+            torso_positions(layout)  # fails early for layouts without a hip
+            template = predictor.torso_template
+            if template is None:  # the training mean pose is the normaliser's mean
+                template = torso_template(predictor.normalizer.mean, layout)
+            self.template = np.asarray(template, np.float64)
+
+    def predict(
+        self, observed: np.ndarray, horizon: int, controls: Sequence[Controls]
+    ) -> np.ndarray:
+        """Forecast every row in one model call (see ``StreamPredictor.predict``).
+
+        Args:
+            observed: (B, T_obs, J * 3) frames in mm, any global position/orientation.
+            horizon: frames to predict.
+            controls: B control states.
+
+        Returns:
+            (B, horizon, J * 3) float32 in the stream's frame.
+        """
+        batch, frames, size = observed.shape
+        if len(controls) != batch:
+            raise ForecasterError(f"{len(controls)} control states for {batch} rows")
+        inputs = stream_control_inputs(controls, self.predictor.chain_names, horizon)
+        window = np.asarray(observed, np.float64)
+        frame = None
+        if self.template is not None:
+            joints = window.reshape(batch, frames, -1, 3)
+            frame = CanonicalFrame.fit(joints, self.template, self.layout)
+            window = frame.to_model(joints, self.layout).reshape(batch, frames, size)
+        future = self.predictor.predict(
+            window, horizon, inputs.actions, None, inputs.target_actions, inputs.blend
+        )
+        if frame is not None:
+            future = frame.to_stream(future.reshape(batch, horizon, -1, 3))
+        return future.reshape(batch, horizon, size).astype(np.float32)

@@ -1,0 +1,138 @@
+"""``forecaster bench``: report shapes and files from tiny runs (no timing is asserted)."""
+
+from __future__ import annotations
+
+import cProfile
+import json
+import os
+
+import numpy as np
+import pytest
+
+from forecaster import bench
+from forecaster.bench_e2e import cpu_seconds, rss_mb
+from forecaster.bench_profile import KINDS, classify, profile_report
+from forecaster.bench_table import table_lines, targets
+from forecaster.checkpoint import save_checkpoint
+from forecaster.config import ModelConfig, RunConfig
+from forecaster.errors import ForecasterError
+from forecaster.features import Normalizer, feature_chains, used_chains
+from forecaster.model import AMGAN
+
+TINY = ModelConfig(
+    encoder_hidden=8,
+    decoder_hidden=8,
+    latent=2,
+    agg_hidden=8,
+    local_critic_hidden=4,
+    global_critic_hidden=4,
+    action_embedding=2,
+)
+E2E_KEYS = {"p50_ms", "p90_ms", "p99_ms", "max_ms", "pred_per_s", "skipped", "rss_mb", "cpu_pct"}
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    """A tiny untrained xyz h36m17 checkpoint."""
+    rng = np.random.RandomState(0)
+    frames = rng.normal(0, 100, (2, 40, 51)) + rng.uniform(-300, 300, 51)
+    frames[..., :3] = 0.0
+    normalizer = Normalizer.fit(list(frames))
+    chains = used_chains(feature_chains("xyz", "h36m17"), normalizer.used)
+    model = AMGAN(TINY, normalizer.n_used, chains)
+    path = tmp_path / "tiny.pt"
+    save_checkpoint(path, model, RunConfig(model=TINY), 1, normalizer.to_dict())
+    return str(path)
+
+
+def test_model_bench_writes_json_and_png(tmp_path, checkpoint, capsys):
+    out = tmp_path / "out"
+    args = ["--checkpoint", "default", checkpoint, "--skip", "e2e", "--iterations", "3"]
+    args += ["--warmup", "1", "--batches", "1", "2", "--threads", "1", "--out", str(out)]
+    assert bench.main([*args, "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "falling back to" in captured.err  # the shipped default is not there in tests
+    report = json.loads((out / "bench.json").read_text())
+    assert json.loads(captured.out) == report
+    assert set(report) == {"model", "e2e", "machine"} and report["e2e"] == {}
+    assert report["machine"]["cores"] == os.cpu_count() and report["machine"]["cpu"]
+    torch_runs = [run for run in report["model"]["runs"] if run["runtime"] == "torch"]
+    assert [(run["threads"], run["batch"]) for run in torch_runs] == [(1, 1), (1, 2)]
+    for run in torch_runs:
+        assert run["iterations"] == 3 and 0 < run["p50_ms"] <= run["p99_ms"]
+    assert (out / "bench.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_missing_models_are_named(tmp_path, capsys):
+    missing = str(tmp_path / "nope.pt")
+    assert bench.main(["--checkpoint", missing, "--skip", "e2e"]) == 1
+    assert "no model to bench" in capsys.readouterr().err
+    with pytest.raises(ForecasterError, match="nope.pt"):
+        bench.resolve_checkpoint([missing])
+
+
+@pytest.mark.slow
+def test_e2e_bench_one_stream(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["--skip", "model", "--predictor", "zero-velocity", "--streams", "1"]
+    assert bench.main([*args, "--duration", "3", "--out", str(out)]) == 0
+    report = json.loads((out / "bench.json").read_text())
+    assert report["model"] is None and set(report["e2e"]) == {"1"}
+    row = report["e2e"]["1"]
+    assert E2E_KEYS <= set(row)
+    assert row["predictions"] > 0 and row["pred_per_s"] > 0 and row["rss_mb"] > 0
+    assert row["service_exit_code"] == 0 and row["errors"] == {}
+    assert row["inference_p50_ms"] is not None and row["overhead_p50_ms"] is not None
+    assert (out / "bench.png").stat().st_size > 0
+    assert "end to end" in capsys.readouterr().out
+
+
+def test_soak_is_delegated(monkeypatch):
+    from forecaster import soak
+
+    calls = []
+    monkeypatch.setattr(soak, "main", lambda argv: calls.append(argv) or 0)
+    assert bench.main(["--soak", "--streams", "2"]) == 0
+    assert calls == [["--streams", "2"]]
+
+
+def test_process_probes_read_proc():
+    assert cpu_seconds(os.getpid()) > 0 and rss_mb(os.getpid()) > 10
+    with pytest.raises(ForecasterError, match="gone"):
+        rss_mb(2**22 + 12345)
+
+
+def test_profile_groups_own_time(tmp_path):
+    import zmq
+
+    profiler = cProfile.Profile()
+    profiler.enable()
+    with zmq.Context() as context, context.socket(zmq.PULL) as pull:
+        poller = zmq.Poller()
+        poller.register(pull, zmq.POLLIN)
+        poller.poll(20)
+        sum(np.arange(1000.0))
+    profiler.disable()
+    path = tmp_path / "p.prof"
+    profiler.dump_stats(path)
+    import pstats
+
+    seconds = classify(pstats.Stats(str(path)).stats)
+    assert set(seconds) == set(KINDS) and seconds["waiting"] > 0.01
+    text = profile_report(path, "unit")
+    assert "waiting" in text and "top 25 functions by own time" in text
+
+
+def test_targets_are_reported_not_asserted():
+    row = {"p50_ms": 2.0, "p99_ms": 5.0, "overhead_p50_ms": 0.5, "skipped": 0, "rss_mb": 100.0}
+    report = {
+        "model": {"runs": [{"runtime": "onnx", "threads": 1, "batch": 1, "p50_ms": 1.0}]},
+        "e2e": {"1": row},
+        "machine": {"cores": 2, "cpu": "x", "load_avg_1m": 0.1},
+    }
+    met = dict(targets(report))
+    assert met["onnxruntime 1 thread batch 1 p50 <= 3 ms"] is True
+    assert met["1 stream p99 <= 10 ms"] is True
+    assert met["32 streams RSS <= 500 MB"] is None
+    report["model"] = None
+    assert "targets" in "\n".join(table_lines(report))

@@ -1,0 +1,163 @@
+"""The model in the service: controls -> one batched call, the canonical frame
+(equivariance, Kabsch, canonical input), and ``forecaster serve --predictor model``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pipeline_harness import clients, running_service, send_and_wait, tcp_endpoints
+from tiny_model import save_tiny_checkpoint, synthetic_frames, tiny_predictor
+
+from forecaster.canonical import CanonicalFrame, fit_rotation, torso_template
+from forecaster.control import transition_ramp
+from forecaster.controls import Controls, make_stream_predictor
+from forecaster.errors import ForecasterError
+from forecaster.runtime import TorchPredictor
+from forecaster.skeleton import CHAIN_NAMES
+from forecaster.stream_model import ModelStreamPredictor, stream_control_inputs
+from forecaster.wire import Prediction
+
+ROWS = [
+    Controls(),
+    Controls(action="walking", transition_frames=10),
+    Controls(action="sitting", transition_frames=0, overrides=(("right_arm", "eating"),)),
+]
+
+
+def random_rotations(count: int, seed: int) -> np.ndarray:
+    """(count, 3, 3) random proper rotations."""
+    q, r = np.linalg.qr(np.random.default_rng(seed).standard_normal((count, 3, 3)))
+    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None]
+    q[np.linalg.det(q) < 0, :, 0] *= -1
+    return q
+
+
+def test_controls_become_per_row_blends():
+    inputs = stream_control_inputs(ROWS, CHAIN_NAMES, 25)
+    assert inputs.blend.shape == (3, 5, 25) and (inputs.actions == -1).all()
+    assert (inputs.blend[0] == 0).all() and (inputs.target_actions[0] == -1).all()
+    np.testing.assert_allclose(inputs.blend[1], np.tile(transition_ramp(10, 25), (5, 1)))
+    assert (inputs.blend[2] == 1).all()
+    assert inputs.target_actions[2].tolist() == [9, 9, 1, 9, 9]  # sitting, eating on the arm
+    assert stream_control_inputs([Controls()] * 2, CHAIN_NAMES, 25).blend is None
+
+
+def test_fit_rotation_recovers_rigid_rotations_and_never_reflects():
+    template = torso_template(synthetic_frames(1, 1)[0, 0], "h36m17")
+    rotations = random_rotations(6, 0)
+    torsos = np.einsum("kj,bij->bki", template, rotations)  # template @ R^T: rotated torsos
+    fitted = fit_rotation(torsos, template)
+    np.testing.assert_allclose(
+        np.einsum("bki,bij->bkj", torsos, fitted), template[None].repeat(6, 0), atol=1e-9
+    )
+    mirrored = fit_rotation(template[None] * [-1, 1, 1], template)
+    assert np.linalg.det(mirrored[0]) == pytest.approx(1.0)
+    np.testing.assert_array_equal(fit_rotation(np.zeros((1, 7, 3)), template)[0], np.eye(3))
+
+
+def test_predictions_move_with_a_rigid_motion_of_the_input():
+    predictor = ModelStreamPredictor(tiny_predictor(), "h36m17")
+    observed = synthetic_frames(3, 25, seed=4) + np.array([0.0, 0.0, 900.0] * 17)
+    rotations, shifts = random_rotations(3, 1), np.random.default_rng(2).uniform(-3e3, 3e3, (3, 3))
+
+    def move(frames: np.ndarray) -> np.ndarray:
+        joints = frames.reshape(3, frames.shape[1], 17, 3)
+        moved = np.einsum("btji,bki->btjk", joints, rotations) + shifts[:, None, None]
+        return moved.reshape(frames.shape)
+
+    plain = predictor.predict(observed.astype(np.float32), 25, ROWS)
+    moved = predictor.predict(move(observed).astype(np.float32), 25, ROWS)
+    np.testing.assert_allclose(moved, move(plain.astype(np.float64)), atol=0.05)  # mm
+    assert plain.shape == (3, 25, 51) and plain.dtype == np.float32
+
+
+def test_one_model_call_per_tick_for_every_row():
+    calls = []
+    inner = tiny_predictor()
+    original = inner.predict
+
+    def spy(observed, horizon, *args):
+        calls.append(observed.shape[0])
+        return original(observed, horizon, *args)
+
+    inner.predict = spy
+    ModelStreamPredictor(inner, "h36m17").predict(
+        synthetic_frames(3, 25).astype(np.float32), 25, ROWS
+    )
+    assert calls == [3]
+
+
+def test_the_model_must_fit_the_service_layout():
+    with pytest.raises(ForecasterError, match="h36m32"):
+        ModelStreamPredictor(tiny_predictor(), "h36m32")
+    with pytest.raises(ForecasterError, match="not found"):
+        make_stream_predictor("model", "/nonexistent.onnx", "onnx", "h36m17")
+
+
+def test_canonicalisation_barely_changes_the_error_on_canonical_h36m(trained_checkpoint, data_dir):
+    from forecaster.features import to_features
+    from forecaster.h36m import ACTIONS, load_subjects
+
+    predictor = TorchPredictor.from_checkpoint(trained_checkpoint)
+    sequences = load_subjects(data_dir, ["S11"], ACTIONS, (1,))
+    windows = [
+        to_features(seq[start : start + 50], "xyz", "h36m17")
+        for seq in sequences.values()
+        for start in range(0, len(seq) - 50, 97)
+    ]
+    windows = np.stack(windows)
+    observed, future = windows[:, :25], windows[:, 25:]
+
+    def error(prediction: np.ndarray) -> float:
+        diff = (prediction - future).reshape(len(future), 25, 17, 3)
+        return float(np.linalg.norm(diff, axis=-1).mean())
+
+    controls = [Controls()] * len(observed)
+    plain = error(
+        ModelStreamPredictor(predictor, "h36m17", canonical=False).predict(observed, 25, controls)
+    )
+    canonical = error(ModelStreamPredictor(predictor, "h36m17").predict(observed, 25, controls))
+    print(f"canonical H3.6M S11, {len(observed)} windows: {plain:.2f} mm -> {canonical:.2f} mm")
+    assert abs(canonical / plain - 1) < 0.05
+
+
+def test_frame_maps_are_inverse_rigid_transforms():
+    window = synthetic_frames(2, 5).reshape(2, 5, 17, 3) + 100.0
+    frame = CanonicalFrame.fit(
+        window, torso_template(window[0, 0].ravel() - 100.0, "h36m17"), "h36m17"
+    )
+    model_frame = frame.to_model(window, "h36m17")
+    np.testing.assert_allclose(model_frame[:, :, 0], 0.0, atol=1e-9)  # hip at the origin
+    back = frame.to_stream(model_frame[:, -1:])
+    np.testing.assert_allclose(back[:, 0], window[:, -1], atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("runtime", ["onnx", "torch"])
+def test_serve_with_the_model_predictor_end_to_end(tmp_path: Path, runtime: str):
+    checkpoint = save_tiny_checkpoint(tmp_path / "served.pt")
+    endpoints = tcp_endpoints()
+    config = {"silence_timeout_s": 5.0, "poll_interval_s": 0.02}
+    args = ["--checkpoint", str(checkpoint), "--runtime", runtime]
+    frames = synthetic_frames(1, 30)[0].reshape(30, 17, 3).astype(np.float32) + 500.0
+    with running_service(tmp_path, endpoints, config, "model", args) as service:
+        assert f"predictor served ({runtime})" in service.output()
+        with clients(endpoints, ["live"]) as bundle:
+            reply = bundle.control.request("set_action", action="walking")
+            assert reply["ok"], reply
+            start = time.time()
+            answer = None
+            for seq, joints in enumerate(frames):
+                expect = Prediction if seq >= 24 else None
+                if expect is None:
+                    bundle.publisher.publish("live", joints, start + seq / 25, seq=seq)
+                    continue
+                answer = send_and_wait(bundle, "live", seq, joints, start + seq / 25, Prediction)
+            assert isinstance(answer, Prediction) and answer.model == "served"
+            assert answer.joints.shape == (25, 17, 3) and np.isfinite(answer.joints).all()
+            assert answer.controls["action"] == "walking"
+            # the root stays at the last observed hip: the prediction is in the stream's frame
+            np.testing.assert_allclose(answer.joints[:, 0], frames[None, -1, 0].repeat(25, 0))
