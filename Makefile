@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup test run demo lint clean
+.PHONY: setup test run evaluate lint clean
 
 setup: $(STAMP)
 
@@ -25,8 +25,11 @@ test: lint
 	$(PY) -m pytest -q
 
 run: $(STAMP)
-	$(VENV)/bin/forecaster evaluate --protocol srnn8 --predictor zero-velocity
-	$(VENV)/bin/forecaster evaluate --protocol dense256 --predictor zero-velocity
+	$(VENV)/bin/forecaster demo
+
+evaluate: $(STAMP)
+	$(VENV)/bin/forecaster evaluate --protocol srnn8 --predictor model --checkpoint benchmark
+	$(VENV)/bin/forecaster evaluate --protocol dense256 --predictor model --checkpoint default
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -58,8 +58,12 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
     config = json.loads((run / "config.json").read_text())
     with open(run / "metrics.csv") as handle:
         rows = list(csv.DictReader(handle))
-    last = rows[-1]
     checkpoint = resolve(name, ".pt")
+    from forecaster.checkpoint import read_checkpoint
+
+    shipped_step = int(read_checkpoint(checkpoint)["step"])
+    last = next(r for r in rows if int(r["step"]) == shipped_step)
+    final = rows[-1]
     predictor = load_predictor("model", name, "torch")
     model = config["model"]
     protocols = ["srnn8", "dense256"] if model["representation"] == "expmap" else ["dense256"]
@@ -78,9 +82,10 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
         "Human3.6M is for non-commercial research; these weights inherit that restriction.",
         "",
         "## Training",
-        f"- steps: {last['step']} at batch {config['train']['batch_size']}, "
-        f"lr {config['train']['lr']} (cosine to x{config['train']['lr_min_ratio']})",
-        f"- wall time: {float(last['wall_s']) / 60:.1f} min on one CPU core "
+        f"- shipped weights: step {shipped_step} of a {final['step']}-step run at batch "
+        f"{config['train']['batch_size']}, lr {config['train']['lr']} (cosine to "
+        f"x{config['train']['lr_min_ratio']})",
+        f"- wall time to that step: {float(last['wall_s']) / 60:.1f} min on one CPU core "
         "(2-core machine, two runs side by side)",
         f"- run: `forecaster train --preset realtime --out {run} ...` (config: "
         f"`{run}/config.json` as copied below)",
