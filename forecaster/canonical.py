@@ -8,11 +8,14 @@ the prediction back:
 
 * translation: each frame's hip position is subtracted (the training frames are
   root-relative frame by frame); the prediction is put back at the last observed hip;
-* rotation: one rotation per window, from the last observed frame's torso (hips, spine,
-  thorax, shoulders) fitted onto the training-mean torso (the template) by weighted
-  Kabsch/Umeyama about the hip (Kabsch 1976; Umeyama 1991, without scale). One rotation
-  for the whole window keeps the observed motion rigid; a per-frame fit would turn the
-  torso's own bending into spurious rotation.
+* rotation: one rotation per window, from the last observed frame's pelvis (hip, both
+  hip joints, lower spine) fitted onto the training-mean pelvis (the template) by
+  Kabsch/Umeyama about the hip (Kabsch 1976; Umeyama 1991, without scale). The hips fix
+  the left-right axis; the rotation about it comes from the spine joint, whose bend
+  varies (11.7 degrees mean on canonical S11 input): the thorax and shoulders bend more
+  and made the fit worse (S11 error +1.0% with the thorax, +1.3% with the shoulders too,
+  against +0.4% without). One rotation for the whole window keeps the observed motion
+  rigid; a per-frame fit would turn the torso's own bending into spurious rotation.
 
 Both maps are exact rigid transforms, so the service is equivariant: a rigidly moved
 input stream gets the same prediction, rigidly moved.
@@ -27,10 +30,10 @@ import numpy as np
 from forecaster.errors import ForecasterError
 from forecaster.skeleton import layout_joints
 
-# joints of the 32-joint tree fitted onto the template (hip first: the fixed point),
-# with their weights; the hips fix the left-right axis, spine/thorax/shoulders the rest
-TORSO_JOINTS_32: tuple[int, ...] = (0, 1, 6, 12, 13, 17, 25)
-TORSO_WEIGHTS: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 0.5, 0.5)
+# joints of the 32-joint tree fitted onto the template (hip first: the fixed point):
+# Hips, RightUpLeg, LeftUpLeg, Spine1 (h36m17: hip, r_hip, l_hip, spine), with weights
+TORSO_JOINTS_32: tuple[int, ...] = (0, 1, 6, 12)
+TORSO_WEIGHTS: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
 MIN_SPREAD_MM2 = 1e-6  # a torso with (nearly) no extent: keep the rotation at identity
 
 
@@ -63,6 +66,19 @@ def torso_template(mean_pose: np.ndarray, layout: str) -> np.ndarray:
     pose = np.asarray(mean_pose, dtype=np.float64).reshape(-1, 3)
     template = pose[list(torso_positions(layout))]
     return template - template[:1]
+
+
+def model_template(stored: dict | None, mean_pose: np.ndarray, layout: str) -> np.ndarray:
+    """A model's template: the one stored with it where it is of :data:`TORSO_JOINTS_32`,
+    else :func:`torso_template` of its training-mean pose (the same numbers).
+
+    Args:
+        stored: the model's ``torso_template`` entry (``joints_32``, ``positions_mm``) or None.
+        mean_pose: (J * 3,) the xyz model's ``Normalizer.mean``.
+    """
+    if stored is not None and tuple(stored.get("joints_32", ())) == TORSO_JOINTS_32:
+        return np.asarray(stored["positions_mm"], dtype=np.float64)
+    return torso_template(mean_pose, layout)
 
 
 def fit_rotation(torso: np.ndarray, template: np.ndarray) -> np.ndarray:

@@ -35,7 +35,7 @@ import numpy as np
 
 from forecaster.client import ControlClient, PredictionSubscriber
 from forecaster.controls import PREDICTORS, RUNTIMES
-from forecaster.demo_report import format_summary, render_outputs
+from forecaster.demo_report import clip_segments, format_summary, render_outputs
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.processes import Children, signals_interrupt
 from forecaster.recording import Recording, load_frames, save_frames, save_predictions
@@ -203,7 +203,9 @@ def _run(args: argparse.Namespace) -> int:
     if serve_code != 0:
         summary["problems"].append(f"serve exited with code {serve_code}:\n{serve.tail()}")
     if not args.no_video:
-        summary["outputs"] = render_outputs(session, scenario, args.duration, out, clip.joints)
+        summary["outputs"] = render_outputs(
+            session, scenario, args.duration, out, clip.joints, clip_segments(args.clip)
+        )
     _save_recordings(session, out)
     summary["ok"] = not summary["problems"]
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

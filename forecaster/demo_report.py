@@ -8,6 +8,7 @@ it measures); each frame shows what a live viewer had at that moment
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -32,13 +33,31 @@ def snapshot_moments(scenario: Scenario, duration_s: float) -> list[tuple[float,
     settle = min(2.0, 0.8 * (over_s - set_s))  # long enough for the transition to show
     late = max(clear_s + settle, duration_s - 0.5)
     return [
-        (max(1.5, set_s - 1.0), "no control: the forecast follows the observed motion"),
+        (max(1.5, set_s - 1.0), "no control yet"),
         (set_s + settle, f"set_action {scenario.action}"),
         (over_s + settle, f"+ {scenario.chain} follows {scenario.chain_action}"),
         (clear_s + settle, "controls cleared"),
         ((clear_s + settle + late) / 2, "no control"),
         (late, "no control"),
     ]
+
+
+def clip_segments(path: str | Path) -> list[tuple[int, str]]:
+    """``(first clip frame, source)`` of each part of a clip made by ``forecaster.demo_clip``
+    (from its ``source`` metadata); empty for any other recording."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            source = json.loads(str(data["source"]))
+    except (OSError, KeyError, ValueError):
+        return []
+    parts = [(source[key]["clip_frames"][0], key) for key in ("first", "blend", "second")]
+    names = {key: source[key].get("sequence", "cross-fade") for _, key in parts}
+    return [(start, f"{source['subject']} {names[key]}") for start, key in parts]
+
+
+def _segment(segments: list[tuple[int, str]], frame: int) -> str:
+    current = [name for start, name in segments if start <= frame]
+    return f"  |  clip: {current[-1]}" if current else ""
 
 
 def _captioned(image: np.ndarray, caption: str) -> np.ndarray:
@@ -49,12 +68,18 @@ def _captioned(image: np.ndarray, caption: str) -> np.ndarray:
 
 
 def render_outputs(
-    session: Session, scenario: Scenario, duration_s: float, out: Path, clip: np.ndarray
+    session: Session,
+    scenario: Scenario,
+    duration_s: float,
+    out: Path,
+    clip: np.ndarray,
+    segments: list[tuple[int, str]] = (),
 ) -> dict[str, Any]:
     """Write ``out/demo.mp4`` and ``out/contact_sheet.png`` from a recorded session.
 
     Args:
         clip: (T, J, 3) the frames replayed; the fixed view is fitted to them.
+        segments: the clip's parts (:func:`clip_segments`), named in the captions.
 
     Returns:
         ``{"video": path, "video_frames": n, "contact_sheet": path}``.
@@ -71,7 +96,8 @@ def render_outputs(
                 continue
             at, caption = moments[len(shots)]
             if arrival - t0 >= at:
-                shots.append(_captioned(image, f"t = {arrival - t0:4.1f} s   {caption}"))
+                where = _segment(list(segments), message.seq % len(clip))
+                shots.append(_captioned(image, f"t = {arrival - t0:4.1f} s   {caption}{where}"))
         if renderer.last_image is not None:
             while len(shots) < len(moments):  # a short run: the last frame stands in
                 shots.append(_captioned(renderer.last_image, moments[len(shots)][1]))

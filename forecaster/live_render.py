@@ -55,6 +55,18 @@ def _legend(image: np.ndarray, horizon_s: float | None) -> None:
         x += 26 + cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, LEGEND_SCALE, 1)[0][0] + 18
 
 
+def _draw_chain(
+    image: np.ndarray, joints: np.ndarray, layout: str, camera: render.Camera, chain: str
+) -> None:
+    """The bones of one chain of (J, 3) ``joints``, in the highlight colour."""
+    owner = render.joint_chains(layout)
+    pixels = np.round(camera.project(joints)).astype(np.int32)
+    for parent, child in render.layout_edges(layout):
+        if owner[child] == chain:
+            a, b = tuple(int(v) for v in pixels[parent]), tuple(int(v) for v in pixels[child])
+            cv2.line(image, a, b, render.HIGHLIGHT, 2, cv2.LINE_AA)
+
+
 class StreamRenderer:
     """Turns one stream's messages into video frames, as they arrive. Not thread-safe.
 
@@ -137,6 +149,9 @@ class StreamRenderer:
         image = render.compose_frame(
             self.camera, self.layout, frame.joints, joints, overlay, highlight=highlight
         )
+        if pred is not None:
+            for chain in highlight:  # on top: the observed pose would hide it
+                _draw_chain(image, pred.joints[-1], self.layout, self.camera, chain)
         _legend(image, None if pred is None else pred.horizon / pred.rate_hz)
         return image
 

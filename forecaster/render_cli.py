@@ -163,7 +163,11 @@ def _render_predictions(args: argparse.Namespace, out: Path) -> str:
             observed = frames[max(0, at + 1 - args.observed) : at + 1]
         chain = args.highlight or next(iter(controls[k].get("overrides", {})), None)
         title = args.title or f"prediction {preds.seq[k]} (input frame {preds.input_seq[k]})"
-        render_control_strip(observed, preds.joints[k], args.n_transition, chain, out, layout,
+        steered = controls[k].get("action") is not None
+        n_transition = args.n_transition
+        if n_transition is None:  # the prediction's own, where it was steered
+            n_transition = int(controls[k].get("transition_frames", 0)) if steered else 0
+        render_control_strip(observed, preds.joints[k], n_transition, chain, out, layout,
                              args.step or 2, title)  # fmt: skip
         return f"a strip of prediction {preds.seq[k]} to {out}"
     everything = preds.joints.reshape(-1, 3)
@@ -206,7 +210,9 @@ def _render_control(args: argparse.Namespace, out: Path) -> str:
         raise ForecasterError("control strips are images: give --out FILE.png")
     with np.load(args.input, allow_pickle=False) as data:
         arrays = {key: data[key] for key in data.files}
-    n_transition = int(arrays.get("n_transition", args.n_transition))
+    n_transition = args.n_transition
+    if n_transition is None:
+        n_transition = int(arrays.get("n_transition", 0))
     chain = args.highlight or (str(arrays["highlight"]) if "highlight" in arrays else None)
     layout = args.layout or (str(arrays["layout"]) if "layout" in arrays else None)
     title = args.title or (str(arrays["title"]) if "title" in arrays else "")
@@ -245,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     group.add_argument("--data-dir", help="Human3.6M, for the observed frames and the truth")
     group.add_argument("--subject", default="S11", help="the subject evaluated (default S11)")
     group = parser.add_argument_group("strips of control")
-    group.add_argument("--n-transition", type=int, default=0, help="transition frames")
+    group.add_argument("--n-transition", type=int, metavar="N",
+                       help="transition frames (default: the file's, else 0)")  # fmt: skip
     group.add_argument("--highlight", choices=CHAIN_NAMES, help="the controlled chain")
     return parser
 

@@ -108,8 +108,8 @@ class _RawPredictor:
         config: the model configuration (representation, layout, frame counts).
         chain_names: the model's chains, in the order of actions, noise and blend rows.
         name: the predictor's name in tables and messages.
-        torso_template: (K, 3) canonical torso for serving (``forecaster.canonical``),
-            None where the model carries none.
+        torso_template: the stored canonical-frame template (``{"joints_32": [...],
+            "positions_mm": [[x, y, z], ...]}``, ``forecaster.canonical``), or None.
     """
 
     runtime = ""
@@ -120,7 +120,7 @@ class _RawPredictor:
         config: ModelConfig,
         chain_names: Sequence[str],
         name: str,
-        torso_template: np.ndarray | None = None,
+        torso_template: dict[str, Any] | None = None,
     ) -> None:
         self.normalizer = normalizer
         self.config = config
@@ -238,7 +238,7 @@ class TorchPredictor(_RawPredictor):
         normalizer: the normaliser of the features it was trained on.
         config: the model configuration (representation, layout, frame counts).
         name: the predictor's name in tables and messages.
-        torso_template: (K, 3) canonical torso for serving, or None.
+        torso_template: the stored canonical-frame template, or None.
     """
 
     runtime = "torch"
@@ -249,7 +249,7 @@ class TorchPredictor(_RawPredictor):
         normalizer: Normalizer,
         config: ModelConfig,
         name: str = "amgan",
-        torso_template: np.ndarray | None = None,
+        torso_template: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(normalizer, config, generator.chain_names, name, torso_template)
         self.generator = generator
@@ -265,13 +265,12 @@ class TorchPredictor(_RawPredictor):
 
         model, meta = load_checkpoint(path)
         normalizer = Normalizer.from_dict(meta["normalizer"])
-        template = meta.get("torso_template")
         return cls(
             model.generator,
             normalizer,
             meta["config"].model,
             name or Path(path).stem,
-            None if template is None else np.asarray(template["positions_mm"], np.float64),
+            meta.get("torso_template"),
         )
 
     def _generate(
@@ -345,13 +344,12 @@ class OnnxPredictor(_RawPredictor):
             )
         except Exception as error:  # onnxruntime raises its own exception types
             raise ForecasterError(f"onnxruntime cannot load the model: {error}") from None
-        template = meta.get("torso_template")
         super().__init__(
             Normalizer.from_dict(meta["normalizer"]),
             ModelConfig(**meta["config"]),
             meta["chain_names"],
             name or (meta.get("name") if isinstance(model, bytes) else Path(model).stem),
-            None if template is None else np.asarray(template["positions_mm"], np.float64),
+            meta.get("torso_template"),
         )
         self.metadata = meta
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from forecaster.canonical import CanonicalFrame, torso_positions, torso_template
+from forecaster.canonical import CanonicalFrame, model_template, torso_positions
 from forecaster.control import ControlInputs, control_inputs
 from forecaster.controls import Controls
 from forecaster.errors import ForecasterError
@@ -82,10 +82,8 @@ class ModelStreamPredictor:
         self.template: np.ndarray | None = None
         if canonical:
             torso_positions(layout)  # fails early for layouts without a hip
-            template = predictor.torso_template
-            if template is None:  # the training mean pose is the normaliser's mean
-                template = torso_template(predictor.normalizer.mean, layout)
-            self.template = np.asarray(template, np.float64)
+            stored = predictor.torso_template
+            self.template = model_template(stored, predictor.normalizer.mean, layout)
 
     def predict(
         self, observed: np.ndarray, horizon: int, controls: Sequence[Controls]

@@ -11,7 +11,13 @@ import pytest
 from pipeline_harness import clients, running_service, send_and_wait, tcp_endpoints
 from tiny_model import save_tiny_checkpoint, synthetic_frames, tiny_predictor
 
-from forecaster.canonical import CanonicalFrame, fit_rotation, torso_template
+from forecaster.canonical import (
+    TORSO_JOINTS_32,
+    CanonicalFrame,
+    fit_rotation,
+    model_template,
+    torso_template,
+)
 from forecaster.control import transition_ramp
 from forecaster.controls import Controls, make_stream_predictor
 from forecaster.errors import ForecasterError
@@ -55,7 +61,7 @@ def test_fit_rotation_recovers_rigid_rotations_and_never_reflects():
     )
     mirrored = fit_rotation(template[None] * [-1, 1, 1], template)
     assert np.linalg.det(mirrored[0]) == pytest.approx(1.0)
-    np.testing.assert_array_equal(fit_rotation(np.zeros((1, 7, 3)), template)[0], np.eye(3))
+    np.testing.assert_array_equal(fit_rotation(np.zeros((1, 4, 3)), template)[0], np.eye(3))
 
 
 def test_predictions_move_with_a_rigid_motion_of_the_input():
@@ -161,3 +167,13 @@ def test_serve_with_the_model_predictor_end_to_end(tmp_path: Path, runtime: str)
             assert answer.controls["action"] == "walking"
             # the root stays at the last observed hip: the prediction is in the stream's frame
             np.testing.assert_allclose(answer.joints[:, 0], frames[None, -1, 0].repeat(25, 0))
+
+
+def test_a_stored_template_is_used_only_for_the_current_joints():
+    mean = synthetic_frames(1, 1)[0, 0]
+    derived = torso_template(mean, "h36m17")
+    stored = {"joints_32": list(TORSO_JOINTS_32), "positions_mm": (derived + 1.0).tolist()}
+    np.testing.assert_array_equal(model_template(stored, mean, "h36m17"), derived + 1.0)
+    stale = {"joints_32": [0, 1, 6, 12, 13], "positions_mm": np.zeros((5, 3)).tolist()}
+    np.testing.assert_array_equal(model_template(stale, mean, "h36m17"), derived)
+    np.testing.assert_array_equal(model_template(None, mean, "h36m17"), derived)
