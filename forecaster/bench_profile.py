@@ -5,12 +5,15 @@
 time split into
 
 * ``waiting``: blocked in ``zmq.Poller.poll`` for input (idle, not work);
-* ``model``: the predictor's arithmetic (onnxruntime's ``run``, torch operators, and the
-  numpy of ``forecaster/runtime.py``, ``model.py``, ``features.py``, ``predictors.py``);
+* ``model``: the network's arithmetic (onnxruntime's ``run``, torch operators,
+  ``forecaster/model.py``);
+* ``model I/O``: the numpy around it (normalising, canonical frames, control inputs:
+  ``runtime.py``, ``stream_model.py``, ``canonical.py``, ``control.py``, ``controls.py``,
+  ``features.py``, and the baselines of ``predictors.py``);
 * ``messaging``: ZeroMQ send / receive;
 * ``wire``: encoding and decoding messages (``forecaster/wire.py``, msgpack);
 * ``service``: the Python of the service itself (``service.py``, ``stream.py``,
-  ``controls.py``, ``commands.py``, ``pipelines/serve.py``), numpy resampling included;
+  ``commands.py``, ``pipelines/serve.py``), numpy resampling included;
 
 then the top functions by own time and by cumulative time. Library helpers (numpy's
 Python functions, builtins) count towards the kind of whatever called them. cProfile
@@ -24,16 +27,20 @@ import pstats
 from collections import defaultdict
 from pathlib import Path
 
-KINDS = ("waiting", "model", "messaging", "wire", "service", "other")
+KINDS = ("waiting", "model", "model I/O", "messaging", "wire", "service", "other")
 _OWN = (  # (substring of "file:function", kind), first match wins
     ("zmq/sugar/poll.py:poll", "waiting"),
     ("zmq_poll", "waiting"),
     ("onnxruntime", "model"),
     ("torch", "model"),
-    ("forecaster/runtime.py", "model"),
     ("forecaster/model.py", "model"),
-    ("forecaster/features.py", "model"),
-    ("forecaster/predictors.py", "model"),
+    ("forecaster/runtime.py", "model I/O"),
+    ("forecaster/stream_model.py", "model I/O"),
+    ("forecaster/canonical.py", "model I/O"),
+    ("forecaster/control.py", "model I/O"),
+    ("forecaster/controls.py", "model I/O"),
+    ("forecaster/features.py", "model I/O"),
+    ("forecaster/predictors.py", "model I/O"),
     ("zmq", "messaging"),
     ("forecaster/wire.py", "wire"),
     ("msgpack", "wire"),
@@ -103,6 +110,7 @@ def profile_report(path: str | Path, title: str = "") -> str:
         buffer = io.StringIO()
         stats = pstats.Stats(str(path), stream=buffer)
         stats.strip_dirs().sort_stats(order).print_stats(TOP)
-        body = buffer.getvalue().split("\n", 4)[-1]  # drop pstats' banner
+        text = buffer.getvalue()
+        body = text[max(text.find("   ncalls"), 0) :]  # from the column header: no banner
         lines += ["", f"top {TOP} functions by {label} time", body.rstrip()]
     return "\n".join(lines) + "\n"

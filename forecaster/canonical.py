@@ -8,14 +8,20 @@ the prediction back:
 
 * translation: each frame's hip position is subtracted (the training frames are
   root-relative frame by frame); the prediction is put back at the last observed hip;
-* rotation: one rotation per window, from the last observed frame's pelvis (hip, both
-  hip joints, lower spine) fitted onto the training-mean pelvis (the template) by
-  Kabsch/Umeyama about the hip (Kabsch 1976; Umeyama 1991, without scale). The hips fix
-  the left-right axis; the rotation about it comes from the spine joint, whose bend
-  varies (11.7 degrees mean on canonical S11 input): the thorax and shoulders bend more
-  and made the fit worse (S11 error +1.0% with the thorax, +1.3% with the shoulders too,
-  against +0.4% without). One rotation for the whole window keeps the observed motion
-  rigid; a per-frame fit would turn the torso's own bending into spurious rotation.
+* rotation: one rotation per window, fitted from the last observed frame onto the
+  training-mean pose (the template) by weighted Kabsch/Umeyama about the hip (Kabsch
+  1976; Umeyama 1991, without scale). Joint j weighs ``1 / (var_j + (20 mm)^2)``, var_j
+  its positional variance over the training frames (the maximum-likelihood rotation if
+  each joint scatters isotropically around its mean): the hip joints, fixed in the
+  training frame, pin the left-right axis, and the rotation about that axis, which no
+  pelvis joint shows, comes from the whole body, steady joints counting most. One
+  rotation for the whole window keeps the observed motion rigid; a per-frame fit would
+  turn the body's own movement into spurious rotation.
+
+Measured with the shipped ``default`` model on canonical S11 input (277 windows, all
+actions), where the ideal rotation is the identity: mean error +1.8% against no
+canonicalisation, where the pelvis and lower spine alone gave +4.3% and
+hips+spine+thorax+shoulders +6.8%.
 
 Both maps are exact rigid transforms, so the service is equivariant: a rigidly moved
 input stream gets the same prediction, rigidly moved.
@@ -24,83 +30,99 @@ input stream gets the same prediction, rigidly moved.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from forecaster.errors import ForecasterError
+from forecaster.features import Normalizer
 from forecaster.skeleton import layout_joints
 
-# joints of the 32-joint tree fitted onto the template (hip first: the fixed point):
-# Hips, RightUpLeg, LeftUpLeg, Spine1 (h36m17: hip, r_hip, l_hip, spine), with weights
-TORSO_JOINTS_32: tuple[int, ...] = (0, 1, 6, 12)
-TORSO_WEIGHTS: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
-MIN_SPREAD_MM2 = 1e-6  # a torso with (nearly) no extent: keep the rotation at identity
+HIP_32 = 0  # the root joint of the 32-joint tree: the fixed point of the fit
+VARIANCE_FLOOR_MM2 = 400.0  # (20 mm)^2: keeps the weights of constant joints finite
+MIN_SPREAD_MM2 = 1e-6  # a body with (nearly) no extent: keep the rotation at identity
 
 
-def torso_positions(layout: str) -> tuple[int, ...]:
-    """Positions of :data:`TORSO_JOINTS_32` within a layout (the hip first).
+def hip_position(layout: str) -> int:
+    """Position of the hip joint within a layout.
 
     Raises:
-        ForecasterError: the layout lacks one of them (``h36m22`` has no hip joints).
+        ForecasterError: the layout has no hip (``h36m22``).
     """
     joints = layout_joints(layout)
-    missing = [j for j in TORSO_JOINTS_32 if j not in joints]
-    if missing:
+    if HIP_32 not in joints:
         raise ForecasterError(
-            f"layout {layout!r} lacks the hip/torso joints the canonical frame needs "
-            f"(32-joint indices {missing}); serve an h36m17 or h36m32 model"
+            f"layout {layout!r} has no hip joint for the canonical frame; "
+            "serve an h36m17 or h36m32 model"
         )
-    return tuple(joints.index(j) for j in TORSO_JOINTS_32)
+    return joints.index(HIP_32)
 
 
-def torso_template(mean_pose: np.ndarray, layout: str) -> np.ndarray:
-    """The template: the training-mean pose's torso joints, hip at the origin.
+@dataclass(frozen=True)
+class Template:
+    """The canonical pose the rotation is fitted onto.
+
+    Attributes:
+        positions: (J, 3) training-mean pose, mm, hip at the origin.
+        weights: (J,) weight of each joint in the fit.
+    """
+
+    positions: np.ndarray
+    weights: np.ndarray
+
+    @classmethod
+    def from_normalizer(cls, normalizer: Normalizer, layout: str) -> Template:
+        """From an xyz model's training statistics (its normaliser's mean and std)."""
+        hip = hip_position(layout)
+        pose = np.asarray(normalizer.mean, np.float64).reshape(-1, 3)
+        std = np.where(normalizer.used, normalizer.std, 0.0).reshape(-1, 3)
+        variance = (std**2).mean(axis=1)  # (J,)
+        weights = 1.0 / (variance + VARIANCE_FLOOR_MM2)
+        return cls(pose - pose[hip], weights / weights.max())
+
+    def to_dict(self, layout: str) -> dict[str, Any]:
+        """The form stored with a model (checkpoint entry ``torso_template``)."""
+        return {
+            "joints_32": list(layout_joints(layout)),
+            "positions_mm": self.positions.tolist(),
+            "weights": self.weights.tolist(),
+        }
+
+    @classmethod
+    def for_model(cls, stored: dict | None, normalizer: Normalizer, layout: str) -> Template:
+        """The template stored with a model where it is of this kind and layout, else the
+        one of its normaliser (the same numbers)."""
+        if (
+            stored is not None
+            and "weights" in stored
+            and tuple(stored.get("joints_32", ())) == layout_joints(layout)
+        ):
+            return cls(
+                np.asarray(stored["positions_mm"], np.float64),
+                np.asarray(stored["weights"], np.float64),
+            )
+        return cls.from_normalizer(normalizer, layout)
+
+
+def fit_rotation(body: np.ndarray, template: Template) -> np.ndarray:
+    """Rotations taking hip-relative poses onto the template (weighted Kabsch).
 
     Args:
-        mean_pose: (J * 3,) or (J, 3) mean root-relative training pose, mm
-            (an xyz model's ``Normalizer.mean``).
+        body: (B, J, 3) hip-relative joints, row vectors.
+        template: the canonical pose.
 
     Returns:
-        (K, 3) float64, K = len(TORSO_JOINTS_32).
+        (B, 3, 3) proper rotations A minimising ``sum_j w_j |body_j A - template_j|^2``
+        (row vectors: canonical = x @ A); identity where the body is degenerate.
     """
-    pose = np.asarray(mean_pose, dtype=np.float64).reshape(-1, 3)
-    template = pose[list(torso_positions(layout))]
-    return template - template[:1]
-
-
-def model_template(stored: dict | None, mean_pose: np.ndarray, layout: str) -> np.ndarray:
-    """A model's template: the one stored with it where it is of :data:`TORSO_JOINTS_32`,
-    else :func:`torso_template` of its training-mean pose (the same numbers).
-
-    Args:
-        stored: the model's ``torso_template`` entry (``joints_32``, ``positions_mm``) or None.
-        mean_pose: (J * 3,) the xyz model's ``Normalizer.mean``.
-    """
-    if stored is not None and tuple(stored.get("joints_32", ())) == TORSO_JOINTS_32:
-        return np.asarray(stored["positions_mm"], dtype=np.float64)
-    return torso_template(mean_pose, layout)
-
-
-def fit_rotation(torso: np.ndarray, template: np.ndarray) -> np.ndarray:
-    """Rotations taking hip-relative torsos onto the template (weighted Kabsch).
-
-    Args:
-        torso: (B, K, 3) hip-relative torso joints, row vectors.
-        template: (K, 3) the canonical torso.
-
-    Returns:
-        (B, 3, 3) proper rotations A minimising ``sum_k w_k |torso_k A - template_k|^2``
-        (row vectors: canonical = x @ A); identity where the torso is degenerate.
-    """
-    weights = np.asarray(TORSO_WEIGHTS)[:, None]
-    cross = np.einsum("bki,kj->bij", torso * weights, template)  # (B, 3, 3)
+    weighted = body * template.weights[:, None]
+    cross = np.einsum("bki,kj->bij", weighted, template.positions)  # (B, 3, 3)
     u, s, vt = np.linalg.svd(cross)
     d = np.sign(np.linalg.det(u @ vt))
     d = np.where(d == 0, 1.0, d)
     u[..., :, 2] *= d[:, None]  # no reflection
     rotation = u @ vt
-    degenerate = s.sum(axis=-1) < MIN_SPREAD_MM2
-    rotation[degenerate] = np.eye(3)
+    rotation[s.sum(axis=-1) < MIN_SPREAD_MM2] = np.eye(3)
     return rotation
 
 
@@ -111,31 +133,31 @@ class CanonicalFrame:
     Attributes:
         rotation: (B, 3, 3) canonical = (x - hip) @ rotation.
         origin: (B, 3) the last observed hip, where the prediction is put back.
+        hip: position of the hip joint in the layout.
     """
 
     rotation: np.ndarray
     origin: np.ndarray
+    hip: int
 
     @classmethod
-    def fit(cls, window: np.ndarray, template: np.ndarray, layout: str) -> CanonicalFrame:
-        """Estimate each window's frame from its last observed torso.
+    def fit(cls, window: np.ndarray, template: Template, layout: str) -> CanonicalFrame:
+        """Estimate each window's frame from its last observed pose.
 
         Args:
             window: (B, T, J, 3) observed joints, mm, any global position/orientation.
-            template: (K, 3) the canonical torso (:func:`torso_template`).
+            template: the canonical pose (:class:`Template`).
             layout: the joints' layout.
         """
-        positions = list(torso_positions(layout))
+        hip = hip_position(layout)
         last = np.asarray(window[:, -1], dtype=np.float64)  # (B, J, 3)
-        hip = last[:, positions[0]]
-        torso = last[:, positions] - hip[:, None]
-        return cls(fit_rotation(torso, template), hip)
+        origin = last[:, hip]
+        return cls(fit_rotation(last - origin[:, None], template), origin, hip)
 
-    def to_model(self, window: np.ndarray, layout: str) -> np.ndarray:
+    def to_model(self, window: np.ndarray) -> np.ndarray:
         """(B, T, J, 3) stream frames -> hip-relative (per frame), rotated, float64."""
-        hip = torso_positions(layout)[0]
         x = np.asarray(window, dtype=np.float64)
-        return np.einsum("btji,bik->btjk", x - x[:, :, hip : hip + 1], self.rotation)
+        return np.einsum("btji,bik->btjk", x - x[:, :, self.hip : self.hip + 1], self.rotation)
 
     def to_stream(self, future: np.ndarray) -> np.ndarray:
         """(B, H, J, 3) model-frame prediction -> the stream's frame, float64."""

@@ -12,7 +12,8 @@ loads with ``torch.load(..., weights_only=True)``:
     model         AMGAN state dict (generator and critics)
     training      optional: optimiser states, RNG state, best score, wall time
     latent_bank   optional: (C, n_actions + 1, L) action-transfer targets (forecaster.control)
-    torso_template  optional: the canonical torso for serving (forecaster.canonical)
+    torso_template  optional: the canonical-frame template, mean pose and joint weights
+                  (forecaster.canonical.Template)
 
 Files are written to a temporary name and renamed, so a run killed mid-write leaves the
 previous checkpoint intact.

@@ -5,7 +5,7 @@ The service calls every predictor the same way:
     predict(observed (B, T_obs, D), horizon, controls: Sequence[Controls]) -> (B, horizon, D)
 
 one :class:`Controls` per batch row. The baselines ignore it (:class:`IgnoresControls`);
-the AM-GAN model turns it into per-chain action indices with :meth:`Controls.chain_actions`.
+the AM-GAN model turns it into per-chain transfer/override blends (``forecaster.stream_model``).
 :func:`make_stream_predictor` is the one place where a predictor is chosen.
 """
 

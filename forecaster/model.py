@@ -303,7 +303,7 @@ class Generator(nn.Module):
         b_hh = torch.stack([cell.bias_hh for cell in cells])[:, None]  # (C, 1, 3H)
         h = torch.zeros_like(gates_in[:, :, 0, : w_hh.shape[1]])  # (C, B, H); traces batch-free
         for step_gates in gates_in.unbind(2):  # unbind: one gradient buffer, not T
-            h = _gru_update(step_gates, h, w_hh, b_hh)
+            h = _gru_update(step_gates, h, w_hh, b_hh, cells[0].hidden_size)
         return h
 
     def _decode(
@@ -364,7 +364,8 @@ class Generator(nn.Module):
             context = gates_context
             if blend is not None:
                 context = gates_context + weights[:, :, step] * gates_delta
-            h = _gru_update(torch.baddbmm(context, motion, w_motion), h, w_hh, b_hh)
+            gates_in = torch.baddbmm(context, motion, w_motion)
+            h = _gru_update(gates_in, h, w_hh, b_hh, cells[0].hidden_size)
             velocity = torch.baddbmm(b_out, h, w_out)  # residual: predict the velocity
             frame = frame + velocity
             outputs.append(frame)
@@ -384,7 +385,7 @@ class Generator(nn.Module):
 
 
 def _gru_update(
-    gates_in: torch.Tensor, h: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor
+    gates_in: torch.Tensor, h: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, hidden: int
 ) -> torch.Tensor:
     """One GRU step for C stacked cells (``nn.GRUCell``'s equations, gate order r, z, n).
 
@@ -393,14 +394,18 @@ def _gru_update(
         h: (C, B, H) previous hidden state.
         w_hh: (C, H, 3H) transposed hidden weights.
         b_hh: (C, 1, 3H) hidden biases.
+        hidden: H, as a Python int: ``h.shape[-1]`` would trace to Shape/Gather nodes and
+            slicing to one Slice per gate, per step; static ``split`` sizes export as one
+            Split node (a third fewer ONNX nodes, which bound onnxruntime's time here).
 
     Returns:
         (C, B, H) the next hidden state.
     """
     gates_h = torch.baddbmm(b_hh, h, w_hh)  # (C, B, 3H)
-    split = 2 * h.shape[-1]
-    r, z = torch.sigmoid(gates_in[..., :split] + gates_h[..., :split]).chunk(2, dim=-1)
-    n = torch.tanh(gates_in[..., split:] + r * gates_h[..., split:])
+    in_rz, in_n = torch.split(gates_in, [2 * hidden, hidden], dim=-1)
+    h_rz, h_n = torch.split(gates_h, [2 * hidden, hidden], dim=-1)
+    r, z = torch.split(torch.sigmoid(in_rz + h_rz), [hidden, hidden], dim=-1)
+    n = torch.tanh(in_n + r * h_n)
     return n + z * (h - n)
 
 

@@ -4,7 +4,7 @@ From ``RUN_DIR/best.pt`` it writes, into ``forecaster/assets/models`` (or ``--ou
 
 * ``<name>.pt``: a slim checkpoint (no optimiser or RNG state) with the latent bank
   (``forecaster.control.build_latent_bank``, training subjects S1, S6, S7, S8, S9 only)
-  and, for xyz models, the torso template of the canonical frame (``forecaster.canonical``);
+  and, for xyz models, the template of the canonical frame (``forecaster.canonical``);
 * ``<name>.onnx``: the same model as one ONNX graph carrying its metadata
   (``forecaster.export``);
 * ``MANIFEST.json``: SHA-256 and size of every model file there (``forecaster.manifest``).
@@ -54,7 +54,7 @@ def package(
     """
     import numpy as np
 
-    from forecaster.canonical import TORSO_JOINTS_32, torso_template
+    from forecaster.canonical import Template
     from forecaster.checkpoint import load_checkpoint, save_checkpoint
     from forecaster.control import BANK_WINDOWS, build_latent_bank
     from forecaster.export import export_model
@@ -72,11 +72,8 @@ def package(
     model.generator.set_latent_bank(bank)
     extra: dict[str, Any] = {"latent_bank": bank}
     if config.model.representation == "xyz":
-        template = torso_template(data.normalizer.mean, config.model.layout)
-        extra["torso_template"] = {
-            "joints_32": list(TORSO_JOINTS_32),
-            "positions_mm": template.tolist(),
-        }
+        layout = config.model.layout
+        extra["torso_template"] = Template.from_normalizer(data.normalizer, layout).to_dict(layout)
     out_dir.mkdir(parents=True, exist_ok=True)
     save_checkpoint(
         out_dir / f"{name}.pt", model, config, meta["step"], meta["normalizer"], extra=extra

@@ -108,8 +108,8 @@ class _RawPredictor:
         config: the model configuration (representation, layout, frame counts).
         chain_names: the model's chains, in the order of actions, noise and blend rows.
         name: the predictor's name in tables and messages.
-        torso_template: the stored canonical-frame template (``{"joints_32": [...],
-            "positions_mm": [[x, y, z], ...]}``, ``forecaster.canonical``), or None.
+        torso_template: the stored canonical-frame template (``joints_32``,
+            ``positions_mm``, ``weights``; ``forecaster.canonical.Template``), or None.
     """
 
     runtime = ""

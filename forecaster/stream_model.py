@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from forecaster.canonical import CanonicalFrame, model_template, torso_positions
+from forecaster.canonical import CanonicalFrame, Template, hip_position
 from forecaster.control import ControlInputs, control_inputs
 from forecaster.controls import Controls
 from forecaster.errors import ForecasterError
@@ -66,7 +66,7 @@ class ModelStreamPredictor:
 
     Raises:
         ForecasterError: the model is not an xyz model of ``layout``, or the layout has no
-            hip/torso joints for the canonical frame.
+            hip joint for the canonical frame.
     """
 
     def __init__(self, predictor: Any, layout: str, canonical: bool = True) -> None:
@@ -79,11 +79,11 @@ class ModelStreamPredictor:
         self.layout = layout
         self.name = predictor.name
         self.runtime = predictor.runtime
-        self.template: np.ndarray | None = None
+        self.template: Template | None = None
         if canonical:
-            torso_positions(layout)  # fails early for layouts without a hip
+            hip_position(layout)  # fails early for layouts without a hip
             stored = predictor.torso_template
-            self.template = model_template(stored, predictor.normalizer.mean, layout)
+            self.template = Template.for_model(stored, predictor.normalizer, layout)
 
     def predict(
         self, observed: np.ndarray, horizon: int, controls: Sequence[Controls]
@@ -107,7 +107,7 @@ class ModelStreamPredictor:
         if self.template is not None:
             joints = window.reshape(batch, frames, -1, 3)
             frame = CanonicalFrame.fit(joints, self.template, self.layout)
-            window = frame.to_model(joints, self.layout).reshape(batch, frames, size)
+            window = frame.to_model(joints).reshape(batch, frames, size)
         future = self.predictor.predict(
             window, horizon, inputs.actions, None, inputs.target_actions, inputs.blend
         )

@@ -157,7 +157,12 @@ class ControlServer:
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster serve``."""
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
-    parser.add_argument("--predictor", choices=PREDICTORS, default="zero-velocity")
+    parser.add_argument(
+        "--predictor",
+        choices=PREDICTORS,
+        default="model",
+        help="the shipped AM-GAN model by default",
+    )
     parser.add_argument(
         "--checkpoint",
         metavar="NAME_OR_PATH",

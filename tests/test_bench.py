@@ -47,11 +47,12 @@ def checkpoint(tmp_path):
 
 def test_model_bench_writes_json_and_png(tmp_path, checkpoint, capsys):
     out = tmp_path / "out"
-    args = ["--checkpoint", "default", checkpoint, "--skip", "e2e", "--iterations", "3"]
+    missing = str(tmp_path / "missing.pt")
+    args = ["--checkpoint", missing, checkpoint, "--skip", "e2e", "--iterations", "3"]
     args += ["--warmup", "1", "--batches", "1", "2", "--threads", "1", "--out", str(out)]
     assert bench.main([*args, "--json"]) == 0
     captured = capsys.readouterr()
-    assert "falling back to" in captured.err  # the shipped default is not there in tests
+    assert f"falling back to {checkpoint}" in captured.err and "missing.pt" in captured.err
     report = json.loads((out / "bench.json").read_text())
     assert json.loads(captured.out) == report
     assert set(report) == {"model", "e2e", "machine"} and report["e2e"] == {}

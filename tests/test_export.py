@@ -102,12 +102,7 @@ def test_onnxruntime_equals_torch_on_real_windows_in_every_mode(exported, s11_wi
 def test_the_graph_has_no_gru_with_the_wrong_reset_and_the_guard_catches_one(exported):
     graph = onnx.load(str(exported[2]))
     assert graph.opset_import[0].version >= OPSET >= 17
-    gru = [node for node in graph.graph.node if node.op_type == "GRU"]
-    assert all(
-        attribute.i == 1 for node in gru for attribute in node.attribute
-        if attribute.name == "linear_before_reset"
-    )  # fmt: skip
-    check_gru_nodes(graph)
+    check_gru_nodes(graph)  # any GRU node must compute PyTorch's GRU (there are none today)
     for reset in (0, None):  # explicitly 0, and absent (the ONNX default is 0)
         attributes = {"hidden_size": 4} | ({} if reset is None else {"linear_before_reset": reset})
         node = helper.make_node("GRU", ["x", "w", "r"], ["y"], name="gru0", **attributes)

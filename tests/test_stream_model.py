@@ -11,13 +11,7 @@ import pytest
 from pipeline_harness import clients, running_service, send_and_wait, tcp_endpoints
 from tiny_model import save_tiny_checkpoint, synthetic_frames, tiny_predictor
 
-from forecaster.canonical import (
-    TORSO_JOINTS_32,
-    CanonicalFrame,
-    fit_rotation,
-    model_template,
-    torso_template,
-)
+from forecaster.canonical import CanonicalFrame, Template, fit_rotation
 from forecaster.control import transition_ramp
 from forecaster.controls import Controls, make_stream_predictor
 from forecaster.errors import ForecasterError
@@ -52,16 +46,19 @@ def test_controls_become_per_row_blends():
 
 
 def test_fit_rotation_recovers_rigid_rotations_and_never_reflects():
-    template = torso_template(synthetic_frames(1, 1)[0, 0], "h36m17")
+    template = Template.from_normalizer(tiny_predictor().normalizer, "h36m17")
+    pose = template.positions
     rotations = random_rotations(6, 0)
-    torsos = np.einsum("kj,bij->bki", template, rotations)  # template @ R^T: rotated torsos
-    fitted = fit_rotation(torsos, template)
+    bodies = np.einsum("kj,bij->bki", pose, rotations)  # pose @ R^T: rotated poses
+    fitted = fit_rotation(bodies, template)
     np.testing.assert_allclose(
-        np.einsum("bki,bij->bkj", torsos, fitted), template[None].repeat(6, 0), atol=1e-9
+        np.einsum("bki,bij->bkj", bodies, fitted), pose[None].repeat(6, 0), atol=1e-9
     )
-    mirrored = fit_rotation(template[None] * [-1, 1, 1], template)
+    mirrored = fit_rotation(pose[None] * [-1, 1, 1], template)
     assert np.linalg.det(mirrored[0]) == pytest.approx(1.0)
-    np.testing.assert_array_equal(fit_rotation(np.zeros((1, 4, 3)), template)[0], np.eye(3))
+    np.testing.assert_array_equal(fit_rotation(np.zeros((1, 17, 3)), template)[0], np.eye(3))
+    # the root, constant in training, weighs most
+    assert template.weights[0] == template.weights.max() == 1.0 and (template.weights > 0).all()
 
 
 def test_predictions_move_with_a_rigid_motion_of_the_input():
@@ -132,10 +129,9 @@ def test_canonicalisation_barely_changes_the_error_on_canonical_h36m(trained_che
 
 def test_frame_maps_are_inverse_rigid_transforms():
     window = synthetic_frames(2, 5).reshape(2, 5, 17, 3) + 100.0
-    frame = CanonicalFrame.fit(
-        window, torso_template(window[0, 0].ravel() - 100.0, "h36m17"), "h36m17"
-    )
-    model_frame = frame.to_model(window, "h36m17")
+    template = Template.from_normalizer(tiny_predictor().normalizer, "h36m17")
+    frame = CanonicalFrame.fit(window, template, "h36m17")
+    model_frame = frame.to_model(window)
     np.testing.assert_allclose(model_frame[:, :, 0], 0.0, atol=1e-9)  # hip at the origin
     back = frame.to_stream(model_frame[:, -1:])
     np.testing.assert_allclose(back[:, 0], window[:, -1], atol=1e-9)
@@ -170,10 +166,15 @@ def test_serve_with_the_model_predictor_end_to_end(tmp_path: Path, runtime: str)
 
 
 def test_a_stored_template_is_used_only_for_the_current_joints():
-    mean = synthetic_frames(1, 1)[0, 0]
-    derived = torso_template(mean, "h36m17")
-    stored = {"joints_32": list(TORSO_JOINTS_32), "positions_mm": (derived + 1.0).tolist()}
-    np.testing.assert_array_equal(model_template(stored, mean, "h36m17"), derived + 1.0)
-    stale = {"joints_32": [0, 1, 6, 12, 13], "positions_mm": np.zeros((5, 3)).tolist()}
-    np.testing.assert_array_equal(model_template(stale, mean, "h36m17"), derived)
-    np.testing.assert_array_equal(model_template(None, mean, "h36m17"), derived)
+    normalizer = tiny_predictor().normalizer
+    derived = Template.from_normalizer(normalizer, "h36m17")
+    moved = Template(derived.positions + 1.0, derived.weights)
+    stored = moved.to_dict("h36m17")
+    np.testing.assert_array_equal(
+        Template.for_model(stored, normalizer, "h36m17").positions, moved.positions
+    )
+    stale = {"joints_32": [0, 1, 6, 12], "positions_mm": np.zeros((4, 3)).tolist()}
+    for old in (stale, None):  # a template of another kind (no weights), or none
+        np.testing.assert_array_equal(
+            Template.for_model(old, normalizer, "h36m17").positions, derived.positions
+        )
