@@ -145,14 +145,16 @@ class StreamBuffer:
             raise ValueError("window() needs a full buffer")
         config = self._config
         times = np.fromiter((t for t, _ in self._history), np.float64, len(self._history))
+        # np.array of equal-shaped frames: np.stack's Python-level checks cost 2x more
+        frames = np.array([f for _, f in self._history])  # (N, J, 3)
         if len(times) == 1:  # buffer_frames == 1
-            return np.stack([f for _, f in self._history]).astype(np.float32)
+            return frames.astype(np.float32, copy=False)
         instants = times[-1] - self._steps * config.frame_period_s
         tol = config.time_tolerance_s
         # input at the model's rate: the frames are the window (no float64 round trip)
         if len(times) == config.buffer_frames and np.abs(times - instants).max() <= tol:
-            return np.stack([f for _, f in self._history]).astype(np.float32, copy=False)
-        frames = np.stack([f for _, f in self._history]).astype(np.float64)
+            return frames.astype(np.float32, copy=False)
+        frames = frames.astype(np.float64)
         lower = np.searchsorted(times, instants, side="right") - 1
         np.maximum(lower, 0, out=lower)  # np.clip costs several times more on 25 values
         np.minimum(lower, len(times) - 2, out=lower)
