@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from forecaster.errors import ForecasterError, run_guarded
+from forecaster.soak import rss_kb
 
 REPO = Path(__file__).resolve().parents[1]  # the child processes run ``-m`` from here
 START_TIMEOUT_S = 120.0  # a loaded machine starts python and onnxruntime slowly
@@ -111,15 +112,8 @@ def cpu_seconds(pid: int) -> float:
 
 
 def rss_mb(pid: int) -> float:
-    """Resident memory of a process in MiB, from ``/proc/<pid>/status``."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        raise ForecasterError(f"process {pid} is gone") from None
-    for line in status.splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise ForecasterError(f"no VmRSS for process {pid}")
+    """Resident memory of a process in MiB (``forecaster.soak.rss_kb`` reads /proc)."""
+    return rss_kb(pid) / 1024
 
 
 class _Process:
