@@ -195,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data-dir", help="Human3.6M expmap release")
     parser.add_argument("--out", required=True, help="output .pt")
     parser.add_argument("--steps", type=int, default=ClassifierConfig.steps)
+    parser.add_argument("--seed", type=int, default=ClassifierConfig.seed)
+    parser.add_argument("--hidden", type=int, default=ClassifierConfig.hidden)
+    parser.add_argument("--kernel", type=int, default=ClassifierConfig.kernel)
     parser.add_argument("--views", nargs="+", default=list(VIEWS), choices=VIEWS)
     args = parser.parse_args(argv)
 
@@ -202,7 +205,9 @@ def main(argv: list[str] | None = None) -> int:
         from forecaster.h36m import default_data_dir
 
         root = Path(args.data_dir) if args.data_dir else default_data_dir()
-        cfg = ClassifierConfig(steps=args.steps)
+        cfg = ClassifierConfig(
+            steps=args.steps, seed=args.seed, hidden=args.hidden, kernel=args.kernel
+        )
         feats, labels = _windows(load_subjects(root, TRAIN_SUBJECTS), cfg.layout)
         train = WindowDataset(feats, labels, observed=cfg.window, future=0,
                               length=cfg.steps * cfg.batch, seed=cfg.seed)  # fmt: skip

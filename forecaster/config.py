@@ -144,6 +144,15 @@ class TrainConfig:
         protocol_validation: also run the benchmark protocol (srnn8 for expmap,
             dense256 for xyz) at each validation, when ``forecaster.evaluate`` exists.
         num_threads: torch intra-op threads (0 = torch's default).
+        init_from: a checkpoint whose model weights start the run ("" = fresh weights);
+            the optimisers and the step counter start anew.
+        steer_weight: weight of the steering classifier's cross-entropy on controlled
+            forecasts (``forecaster.steering``; 0 = off).
+        steer_classifier: the frozen steering classifier (``python -m
+            forecaster.classifier``), never the one ``evaluate-control`` measures with.
+        steer_fraction: fraction of each batch re-generated under a random control.
+        steer_keep: weight of the L1 of uncontrolled chains to the real future.
+        steer_bone: weight of the bone-length drift (per mm) of controlled forecasts.
     """
 
     alpha: float = 0.003
@@ -170,6 +179,12 @@ class TrainConfig:
     val_windows: int = 512
     protocol_validation: bool = True
     num_threads: int = 1
+    init_from: str = ""
+    steer_weight: float = 0.0
+    steer_classifier: str = ""
+    steer_fraction: float = 0.5
+    steer_keep: float = 1.0
+    steer_bone: float = 0.01
 
     def __post_init__(self) -> None:
         _check_choice("train.ground_truth_loss", self.ground_truth_loss, GROUND_TRUTH_LOSSES)
@@ -195,6 +210,14 @@ class TrainConfig:
             )
         if self.num_threads < 0:
             raise ForecasterError(f"train.num_threads must be >= 0, got {self.num_threads}")
+        if self.steer_weight < 0:
+            raise ForecasterError(f"train.steer_weight must be >= 0, got {self.steer_weight}")
+        if self.steer_weight > 0 and not self.steer_classifier:
+            raise ForecasterError("train.steer_weight > 0 needs train.steer_classifier (a path)")
+        if not 0 < self.steer_fraction <= 1:
+            raise ForecasterError(
+                f"train.steer_fraction must be in (0, 1], got {self.steer_fraction}"
+            )
 
 
 @dataclass(frozen=True)

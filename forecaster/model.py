@@ -209,6 +209,7 @@ class Generator(nn.Module):
         noise: torch.Tensor | None = None,
         target_actions: torch.Tensor | None = None,
         blend: torch.Tensor | None = None,
+        target_codes: torch.Tensor | None = None,
     ) -> GeneratorOutput:
         """Forecast, keeping the intermediate results the losses need.
 
@@ -226,6 +227,8 @@ class Generator(nn.Module):
                 is blending their gate contributions; the initial hidden state uses the
                 step-0 weight and the aggregation the last step's blended z. None (or
                 zeros): the uncontrolled forecast, bit for bit.
+            target_codes: (B, C, L) target codes z2 in place of the latent bank's rows
+                (training: the posterior mean of a window of the target action).
 
         Returns:
             The :class:`GeneratorOutput` (``mu``/``logvar``: the observed motion's posterior).
@@ -245,7 +248,10 @@ class Generator(nn.Module):
             logvars.append(logvar)
             contexts.append(chain.context(z, actions[:, j]))
             if blend is not None:
-                z2 = self.latent_bank[j].index_select(0, targets[:, j])  # (B, L)
+                if target_codes is None:
+                    z2 = self.latent_bank[j].index_select(0, targets[:, j])  # (B, L)
+                else:
+                    z2 = target_codes[:, j]
                 if eps is not None:
                     z2 = z2 + torch.exp(0.5 * logvar) * eps
                 target_contexts.append(chain.context(z2, targets[:, j]))

@@ -44,6 +44,7 @@ from forecaster.config import PRESETS, RunConfig, apply_overrides, load_config, 
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.model import AMGAN, GeneratorOutput
 from forecaster.run_log import RunLog
+from forecaster.steering import STEER_TERMS, Steering
 from forecaster.training_data import TrainingData, load_data, validation_error
 
 
@@ -63,6 +64,11 @@ class Trainer:
         self.model = AMGAN(config.model, data.normalizer.n_used, data.chain_dims)
         self.model.generator.set_velocity_scale(torch.from_numpy(data.velocity_std))
         train = config.train
+        if train.init_from:
+            self.model.load_state_dict(read_checkpoint(train.init_from)["model"])
+        self.steering = (
+            Steering(config, data.normalizer, self.model) if train.steer_weight > 0 else None
+        )
         self.generator_optimizer = torch.optim.Adam(
             self.model.generator.parameters(), lr=train.lr, betas=train.betas
         )
@@ -129,7 +135,8 @@ class Trainer:
         return train.lr * ratio
 
     def _batches(self, rng: torch.Generator) -> list[tuple[torch.Tensor, ...]]:
-        """This step's (observed, future, per-chain actions) batches, one per critic update."""
+        """This step's (observed, future, per-chain actions, labels) batches, one per critic
+        update (the per-chain actions with label dropout, the labels without)."""
         train = self.config.train
         count = train.critic_steps if self.critic_optimizer is not None else 1
         dataset = self.data.train
@@ -141,7 +148,7 @@ class Trainer:
             n_chains = len(self.model.chain_names)
             actions = action[:, None].repeat(1, n_chains)  # (B, C)
             drop = torch.rand(actions.shape, generator=rng) < train.action_dropout
-            batches.append((observed, future, actions.masked_fill(drop, -1)))
+            batches.append((observed, future, actions.masked_fill(drop, -1), action))
         return batches
 
     def _noise(self, observed: torch.Tensor, rng: torch.Generator) -> torch.Tensor:
@@ -158,15 +165,18 @@ class Trainer:
             group["lr"] = self.learning_rate(self.step)
         batches = self._batches(rng)
         logs: dict[str, float] = {}
-        for observed, future, actions in batches[:-1]:
+        for observed, future, actions, _ in batches[:-1]:
             with torch.no_grad():
                 fake = self.model.generator.generate(observed, actions, self._noise(observed, rng))
             logs = self._critic_update(observed, future, fake, rng)
-        observed, future, actions = batches[-1]
+        observed, future, actions, labels = batches[-1]
         out = self.model.generator.generate(observed, actions, self._noise(observed, rng))
         if self.critic_optimizer is not None:
             logs = self._critic_update(observed, future, _detached(out), rng)
-        logs.update(self._generator_update(observed, future, out))
+        steer = None
+        if self.steering is not None:
+            steer = self.steering.loss(self.model, observed, future, actions, labels, out.mu, rng)
+        logs.update(self._generator_update(observed, future, out, steer))
         self.step += 1
         return logs
 
@@ -182,8 +192,8 @@ class Trainer:
         self.critic_optimizer.step()
         return logs
 
-    def _generator_update(self, observed, future, out) -> dict[str, float]:
-        """One generator step (the critics are frozen for it)."""
+    def _generator_update(self, observed, future, out, steer=None) -> dict[str, float]:
+        """One generator step (the critics are frozen for it), plus the steering loss."""
         for p in self.critic_params:
             p.requires_grad_(False)
         try:
@@ -193,6 +203,9 @@ class Trainer:
         finally:
             for p in self.critic_params:
                 p.requires_grad_(True)
+        if steer is not None:
+            total = total + steer[0]
+            terms.update(steer[1])
         self.generator_optimizer.zero_grad(set_to_none=True)
         total.backward()
         params = list(self.model.generator.parameters())
@@ -238,6 +251,8 @@ def loss_names(config: RunConfig) -> list[str]:
         names += ["w_chain", "stability", "critic_w_chain", "gp_local"]
     if config.model.global_critic:
         names += ["w_pose", "critic_w_pose", "gp_global"]
+    if config.train.steer_weight > 0:
+        names += list(STEER_TERMS)
     return names
 
 

@@ -1,0 +1,193 @@
+"""A training signal that makes control steer (for the control API of ``forecaster.control``).
+
+A generator trained only to continue the observed motion learns to ignore its decoder
+context: the previous frames already predict the next one, so swapping the context for
+a target action's (AM-GAN's "Action transfer" and "Fine-grained pose control") changes
+little. Here a part of every batch is forecast again under a random control, drawn the
+way ``forecaster.control`` builds them:
+
+* transfer: every chain ramps to the target action over ``PAPER_TRANSITION`` frames;
+* chain control: one random chain takes the target action from the first frame, the
+  others stay uncontrolled.
+
+The target code z2 of each row is the posterior mean of another window of the batch,
+and the target action is that window's label: the paper's z2 "from motion of the target
+action". (At inference the latent bank's per-action mean of such codes stands in.) The
+controlled forecast is scored, in mm, by:
+
+* ``steer_action``: cross-entropy of a frozen *steering* classifier
+  (``forecaster.classifier``, trained on the training subjects) on the frames after the
+  transition (whole-body view) or on the controlled chain's joints (that chain's view).
+  It is trained with another seed and width than the classifier ``evaluate-control``
+  measures with, which never enters training, so success cannot be earned by fooling
+  the measuring classifier in particular;
+* ``steer_keep``: L1 of the uncontrolled chains to the real future (they keep following
+  the observed motion), in normalised units like the ground-truth loss;
+* ``steer_bone``: bone-length drift from the last observed frame (mm);
+* ``steer_consistency``: eq. 8 on the controlled forecast (no jump at the junction).
+
+Only ``xyz`` models of the classifier's layout can be steered.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from forecaster import losses
+from forecaster.classifier import ClassifierBank, view_joints
+from forecaster.config import RunConfig
+from forecaster.control import PAPER_TRANSITION, transition_ramp
+from forecaster.errors import ForecasterError
+from forecaster.features import Normalizer
+from forecaster.model import AMGAN
+from forecaster.render import layout_edges
+from forecaster.skeleton import CHAIN_NAMES
+
+STEER_TERMS = ("steer_action", "steer_keep", "steer_bone", "steer_consistency", "steer_hit")
+
+
+class Steering:
+    """The steering losses of one run (see the module docstring).
+
+    Args:
+        config: the run configuration (``train.steer_*``).
+        normalizer: the run's normaliser (model features <-> mm).
+        model: the network being trained (for its chains).
+
+    Raises:
+        ForecasterError: a model that is not ``xyz`` on the classifier's layout, a model
+            without the five named chains, or a classifier that cannot be loaded.
+    """
+
+    def __init__(self, config: RunConfig, normalizer: Normalizer, model: AMGAN) -> None:
+        self.train = config.train
+        self.bank = ClassifierBank.load(config.train.steer_classifier)
+        layout = config.model.layout
+        if config.model.representation != "xyz" or layout != self.bank.cfg.layout:
+            raise ForecasterError(
+                f"steering needs an xyz model on the classifier's layout "
+                f"{self.bank.cfg.layout!r}; this run is {config.model.representation} "
+                f"{layout!r}"
+            )
+        if tuple(model.chain_names) != CHAIN_NAMES:
+            raise ForecasterError(
+                f"steering needs the chains {', '.join(CHAIN_NAMES)}; this model has "
+                f"{', '.join(model.chain_names)} (model.sub_gans=false?)"
+            )
+        for classifier in self.bank.models.values():
+            classifier.eval()
+            classifier.requires_grad_(False)
+        self.views = {view: torch.tensor(view_joints(view, layout)) for view in self.bank.models}
+        used = torch.from_numpy(normalizer.used)
+        self.used = torch.nonzero(used).squeeze(1)
+        self.mean = torch.from_numpy(normalizer.mean).float()
+        self.std = torch.from_numpy(normalizer.std).float()[used]
+        self.edges = torch.tensor(layout_edges(layout))  # (E, 2)
+        self.horizon = config.model.predicted
+        features = model.generator.order.new_zeros(model.n_features, dtype=torch.bool)
+        self.chain_masks = []  # per chain: (D,) True where the feature belongs to the chain
+        for name in CHAIN_NAMES:
+            mask = features.clone()
+            mask[model.chain_dims[name]] = True
+            self.chain_masks.append(mask)
+
+    def to_mm(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, T, D) normalised features -> (B, T, J, 3) root-relative mm, differentiable."""
+        full = self.mean.expand(*x.shape[:-1], -1)
+        full = full.index_copy(-1, self.used, x * self.std + self.mean[self.used])
+        return full.view(*x.shape[:-1], -1, 3)
+
+    def controls(
+        self, rows: int, labels: torch.Tensor, rng: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Random controls for ``rows`` rows: the first half transfer, the rest chain control.
+
+        Args:
+            rows: n, rows to steer.
+            labels: (B,) true action labels of the batch (B >= n).
+
+        Returns:
+            ``donor`` (n,) batch row whose code and label are the target, ``chain`` (n,)
+            controlled chain (-1 = every chain, transfer), ``targets`` (n, C) target action
+            per chain (-1 = none) and ``blend`` (n, C, T_fut).
+        """
+        donor = torch.randint(0, labels.shape[0], (rows,), generator=rng)
+        n_chains = len(CHAIN_NAMES)
+        chain = torch.randint(0, n_chains, (rows,), generator=rng)
+        chain[: rows // 2] = -1
+        ramp = torch.from_numpy(transition_ramp(PAPER_TRANSITION, self.horizon))
+        everyone = chain[:, None] < 0  # (n, 1)
+        picked = torch.arange(n_chains)[None] == chain[:, None]  # (n, C)
+        blend = torch.where(everyone[..., None], ramp, picked[..., None].float())
+        blend = blend.expand(rows, n_chains, self.horizon).contiguous()
+        targets = torch.where(everyone | picked, labels[donor][:, None], -1)
+        return donor, chain, targets, blend
+
+    def loss(
+        self,
+        model: AMGAN,
+        observed: torch.Tensor,
+        future: torch.Tensor,
+        actions: torch.Tensor,
+        labels: torch.Tensor,
+        codes: torch.Tensor,
+        rng: torch.Generator,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The weighted steering loss and its unweighted terms.
+
+        Args:
+            model: the network being trained.
+            observed: (B, T_obs, D) observed frames (normalised).
+            future: (B, T_fut, D) their real futures.
+            actions: (B, C) the generator's per-chain source labels (-1 = none).
+            labels: (B,) true action labels.
+            codes: (B, C, L) posterior means of the batch (the donors' target codes).
+            rng: this step's generator.
+        """
+        train = self.train
+        rows = max(2, round(train.steer_fraction * observed.shape[0]))
+        donor, chain, targets, blend = self.controls(rows, labels, rng)
+        noise = torch.randn((rows, *codes.shape[1:]), generator=rng)
+        out = model.generator.generate(
+            observed[:rows], actions[:rows], noise, targets, blend, codes[donor]
+        )
+        mm = self.to_mm(out.future)  # (n, T, J, 3)
+        target = labels[donor]
+        transfer = chain < 0
+        logits, wanted = [], []
+        if transfer.any():
+            logits.append(self._logits("body", mm[transfer][:, PAPER_TRANSITION:]))
+            wanted.append(target[transfer])
+        for j, name in enumerate(CHAIN_NAMES):
+            rows_j = chain == j
+            if rows_j.any():
+                logits.append(self._logits(name, mm[rows_j]))
+                wanted.append(target[rows_j])
+        logit, want = torch.cat(logits), torch.cat(wanted)
+        keep = torch.zeros(rows, out.future.shape[-1], dtype=torch.bool)  # (n, D) uncontrolled
+        for j, mask in enumerate(self.chain_masks):
+            keep[chain == j] = ~mask
+        error = (out.future - future[:rows]).abs() * keep[:, None]
+        last = self.to_mm(observed[:rows, -1:])  # (n, 1, J, 3)
+        terms = {
+            "steer_action": F.cross_entropy(logit, want),
+            "steer_keep": error.sum() / (keep.sum() * out.future.shape[1]).clamp_min(1),
+            "steer_bone": (self._bones(mm) - self._bones(last)).abs().mean(),
+            "steer_consistency": losses.consistency(observed[:rows, -1], out.future),
+        }
+        total = (
+            train.steer_weight * terms["steer_action"]
+            + train.steer_keep * terms["steer_keep"]
+            + train.steer_bone * terms["steer_bone"]
+            + train.mu * terms["steer_consistency"]
+        )
+        terms["steer_hit"] = (logit.argmax(-1) == want).float().mean().detach()
+        return total, terms
+
+    def _logits(self, view: str, mm: torch.Tensor) -> torch.Tensor:
+        return self.bank.models[view](mm.index_select(2, self.views[view]))
+
+    def _bones(self, mm: torch.Tensor) -> torch.Tensor:
+        """(n, T, J, 3) -> (n, T, E) bone lengths."""
+        return (mm[:, :, self.edges[:, 0]] - mm[:, :, self.edges[:, 1]]).norm(dim=-1)

@@ -1,0 +1,120 @@
+"""The steering loss that makes control matter in training (forecaster.steering)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from forecaster.classifier import (
+    VIEWS,
+    ActionClassifier,
+    ClassifierBank,
+    ClassifierConfig,
+    view_joints,
+)
+from forecaster.config import apply_overrides
+from forecaster.control import PAPER_TRANSITION, transition_ramp
+from forecaster.errors import ForecasterError
+from forecaster.steering import STEER_TERMS, Steering
+from forecaster.train import Trainer, fit
+from tests.test_train import TINY, state, synthetic_data
+
+
+@pytest.fixture
+def classifier_path(tmp_path):
+    cfg = ClassifierConfig(hidden=8, layers=2)
+    torch.manual_seed(0)
+    models = {v: ActionClassifier(cfg, len(view_joints(v, cfg.layout))).eval() for v in VIEWS}
+    path = tmp_path / "steer.pt"
+    ClassifierBank(cfg, models).save(path)
+    return path
+
+
+def steered(classifier_path, *extra):
+    return apply_overrides(
+        TINY, ["steer_weight=1.0", f"steer_classifier={classifier_path}", *extra]
+    )
+
+
+def test_to_mm_inverts_the_normaliser(classifier_path):
+    config = steered(classifier_path)
+    data = synthetic_data(config)
+    trainer = Trainer(config, data)
+    observed = data.validation[0][:3]  # (3, T, D) normalised
+    mm = trainer.steering.to_mm(observed)
+    expected = data.normalizer.denormalize(observed.numpy())
+    assert mm.shape == (3, observed.shape[1], 17, 3)
+    np.testing.assert_allclose(mm.flatten(2).numpy(), expected, atol=1e-3)
+
+
+def test_controls_follow_the_control_api(classifier_path):
+    config = steered(classifier_path)
+    trainer = Trainer(config, synthetic_data(config))
+    labels = torch.tensor([0, 1, 2, 3, 4, 5, 6, 7])
+    rng = torch.Generator().manual_seed(0)
+    donor, chain, targets, blend = trainer.steering.controls(8, labels, rng)
+    ramp = torch.from_numpy(transition_ramp(PAPER_TRANSITION, config.model.predicted))
+    assert (chain[:4] == -1).all() and ((chain[4:] >= 0) & (chain[4:] < 5)).all()
+    for row in range(8):
+        if chain[row] < 0:  # transfer: every chain ramps to the donor's action
+            assert torch.equal(blend[row], ramp.expand(5, -1))
+            assert (targets[row] == labels[donor[row]]).all()
+        else:  # chain control: one chain at weight 1, the others untouched
+            picked = torch.zeros(5, dtype=torch.bool)
+            picked[chain[row]] = True
+            assert (blend[row][picked] == 1).all() and (blend[row][~picked] == 0).all()
+            assert (targets[row][picked] == labels[donor[row]]).all()
+            assert (targets[row][~picked] == -1).all()
+
+
+def test_steering_trains_the_action_pathway(classifier_path):
+    """The steering loss reaches the action embeddings, which the plain losses barely do."""
+    config = steered(classifier_path, "action_dropout=0.0")
+    trainer = Trainer(config, synthetic_data(config))
+    with torch.no_grad():  # an untrained decoder's output layer is zero: no gradient yet
+        for p in trainer.model.generator.parameters():
+            p.add_(0.1 * torch.randn(p.shape, generator=torch.Generator().manual_seed(2)))
+    observed, future, actions, labels = trainer._batches(torch.Generator().manual_seed(0))[-1]
+    out = trainer.model.generator.generate(observed, actions)
+    rng = torch.Generator().manual_seed(1)
+    total, terms = trainer.steering.loss(
+        trainer.model, observed, future, actions, labels, out.mu, rng
+    )
+    assert set(terms) == set(STEER_TERMS)
+    assert all(torch.isfinite(v) for v in terms.values())
+    total.backward()
+    for chain in trainer.model.generator.chains:
+        grad = chain.action_embedding.weight.grad
+        assert grad is not None and grad.abs().sum() > 0
+
+
+def test_steered_run_logs_its_terms_and_stays_deterministic(classifier_path, tmp_path):
+    config = steered(classifier_path)
+    data = synthetic_data(config)
+    a = fit(config, data, tmp_path / "a", progress=False)
+    b = fit(config, data, tmp_path / "b", progress=False)
+    header = (tmp_path / "a" / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert set(STEER_TERMS) <= set(header)
+    for key, value in state(a.model).items():
+        assert torch.equal(value, state(b.model)[key]), key
+
+
+def test_init_from_starts_from_a_checkpoint(classifier_path, tmp_path):
+    data = synthetic_data(TINY)
+    first = fit(TINY, data, tmp_path / "first", progress=False)
+    config = steered(classifier_path, f"init_from={tmp_path / 'first' / 'last.pt'}")
+    second = Trainer(config, data)
+    for key, value in state(first.model).items():
+        assert torch.equal(value, state(second.model)[key]), key
+    assert second.step == 0
+
+
+def test_steering_needs_a_classifier_and_an_xyz_model(classifier_path):
+    with pytest.raises(ForecasterError, match="steer_classifier"):
+        apply_overrides(TINY, ["steer_weight=0.5"])
+    config = steered(classifier_path, "sub_gans=false")
+    with pytest.raises(ForecasterError, match="chains"):
+        Trainer(config, synthetic_data(config))
+    with pytest.raises(ForecasterError, match="cannot load classifier"):
+        Steering(steered("/nonexistent/steer.pt"), None, None)  # type: ignore[arg-type]
