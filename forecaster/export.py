@@ -15,9 +15,10 @@ serve from the file alone sits in its ``metadata_props`` under the key :data:`ME
 as JSON: format, name, step, model config, chain names, normaliser (mean/std/used),
 representation, layout, horizon, and the torso template where the model has one.
 
-The generator's GRUs are written out as matrix products (``forecaster.model``), so the
-graph has no ``GRU`` node; :func:`check_gru_nodes` still rejects any GRU node whose
-``linear_before_reset`` is not 1: PyTorch's GRU applies the reset gate after the hidden
+The chain encoders are written as one ONNX ``GRU`` node each (onnxruntime runs a whole
+sequence in one kernel; ``Generator._encode_gru_nodes``); the decoders feed their output
+back, so they stay matrix products per step. :func:`check_gru_nodes` rejects any GRU
+node whose ``linear_before_reset`` is not 1: PyTorch's GRU applies the reset gate after the hidden
 linear layer, ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``, which is ONNX's
 ``linear_before_reset=1``; with the ONNX default 0 the graph computes something else
 without any error.
@@ -136,6 +137,10 @@ def export_model(model: AMGAN, meta: dict[str, Any], name: str) -> bytes:
         # constant-folding notes about strided slices are harmless here
         warnings.filterwarnings("ignore", category=DeprecationWarning)
         warnings.filterwarnings("ignore", message="Constant folding")
+        # the encoders' initial GRU states are zeros of the input's (dynamic) batch size,
+        # not a traced constant, so the fixed-batch warning does not apply (the parity
+        # tests run batches of 1 and 8)
+        warnings.filterwarnings("ignore", message="Exporting a model to ONNX with a batch_size")
         torch.onnx.export(
             model.generator,
             example_inputs(model),

@@ -290,6 +290,8 @@ class Generator(nn.Module):
         Returns:
             (C, B, H) each chain's last hidden state.
         """
+        if torch.onnx.is_in_onnx_export():
+            return self._encode_gru_nodes(observed)
         width = self.width
         cells = [chain.encoder for chain in self.chains]
         frames = torch.stack([_pad_last(x, width) for x in observed])  # (C, B, T, width)
@@ -311,6 +313,26 @@ class Generator(nn.Module):
         for step_gates in gates_in.unbind(2):  # unbind: one gradient buffer, not T
             h = _gru_update(step_gates, h, w_hh, b_hh, cells[0].hidden_size)
         return h
+
+    def _encode_gru_nodes(self, observed: list[torch.Tensor]) -> torch.Tensor:
+        """:meth:`_encode` as one ``aten::gru`` per chain: one ONNX ``GRU`` node each.
+
+        The same arithmetic as the chain-batched cell loop (the export parity tests hold
+        them to 1e-4), in 5 graph nodes instead of ~13 per observed frame; onnxruntime's
+        time on this model is bound by its node count. Eager torch keeps the loop, which
+        is what training differentiates.
+        """
+        states = []
+        for j, (chain, frames) in enumerate(zip(self.chains, observed, strict=True)):
+            previous = torch.cat([frames[:, :1], frames[:, :-1]], dim=1)
+            scale = self.velocity_scale[j, :, : frames.shape[-1]]  # (1, d_j)
+            inputs = torch.cat([frames, (frames - previous) * scale], dim=-1)  # (B, T, 2 d_j)
+            cell = chain.encoder
+            h0 = inputs.new_zeros(1, inputs.shape[0], cell.hidden_size)
+            weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
+            _, h = torch.gru(inputs, h0, weights, True, 1, 0.0, False, False, True)
+            states.append(h[0])
+        return torch.stack(states)  # (C, B, H)
 
     def _decode(
         self,
@@ -407,7 +429,13 @@ def _gru_update(
     Returns:
         (C, B, H) the next hidden state.
     """
-    gates_h = torch.baddbmm(b_hh, h, w_hh)  # (C, B, 3H)
+    return _gru_gates(gates_in, torch.baddbmm(b_hh, h, w_hh), h, hidden)
+
+
+def _gru_gates(
+    gates_in: torch.Tensor, gates_h: torch.Tensor, h: torch.Tensor, hidden: int
+) -> torch.Tensor:
+    """One GRU step from both gate contributions: (C, B, 3H) each, (C, B, H) state."""
     in_rz, in_n = torch.split(gates_in, [2 * hidden, hidden], dim=-1)
     h_rz, h_n = torch.split(gates_h, [2 * hidden, hidden], dim=-1)
     r, z = torch.split(torch.sigmoid(in_rz + h_rz), [hidden, hidden], dim=-1)

@@ -18,6 +18,7 @@ from forecaster.export import OPSET, check_gru_nodes, export_model, main, read_m
 from forecaster.features import to_features
 from forecaster.h36m import load_subjects
 from forecaster.runtime import OnnxPredictor, TorchPredictor, load_predictor
+from forecaster.skeleton import CHAIN_NAMES
 
 TOLERANCE = 1e-4  # model (normalised) units
 ACTIONS = ("walking", "eating", "sitting", "directions")
@@ -102,7 +103,9 @@ def test_onnxruntime_equals_torch_on_real_windows_in_every_mode(exported, s11_wi
 def test_the_graph_has_no_gru_with_the_wrong_reset_and_the_guard_catches_one(exported):
     graph = onnx.load(str(exported[2]))
     assert graph.opset_import[0].version >= OPSET >= 17
-    check_gru_nodes(graph)  # any GRU node must compute PyTorch's GRU (there are none today)
+    grus = [node for node in graph.graph.node if node.op_type == "GRU"]
+    assert len(grus) == len(CHAIN_NAMES)  # the encoders: one GRU node per chain
+    check_gru_nodes(graph)  # and each computes PyTorch's GRU (the parity tests agree)
     for reset in (0, None):  # explicitly 0, and absent (the ONNX default is 0)
         attributes = {"hidden_size": 4} | ({} if reset is None else {"linear_before_reset": reset})
         node = helper.make_node("GRU", ["x", "w", "r"], ["y"], name="gru0", **attributes)
