@@ -59,6 +59,13 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument("--threads", nargs="+", type=int, default=[1, 2], metavar="N")
     model.add_argument("--iterations", type=int, default=200, help="timed calls per setting")
     model.add_argument("--warmup", type=int, default=20, help="untimed calls first")
+    model.add_argument(
+        "--paced-calls",
+        type=int,
+        default=50,
+        metavar="N",
+        help="calls one frame period (40 ms) apart, per runtime (0 = none)",
+    )
     e2e = parser.add_argument_group("end to end")
     e2e.add_argument("--streams", nargs="+", type=int, default=[1, 8, 32], metavar="N")
     e2e.add_argument("--duration", type=float, default=20.0, metavar="S", help="per stream count")
@@ -131,6 +138,7 @@ def _bench(args: argparse.Namespace) -> int:
             tuple(args.threads),
             args.iterations,
             args.warmup,
+            paced_calls=args.paced_calls,
         )
         model = run_model_bench(config, _say)
         timings = model.pop("timings")

@@ -6,6 +6,12 @@ calls of ``predictor.predict(observed, horizon)`` each timed with ``time.perf_co
 rotations, or the checkpoint's mean pose in expmap), so the arithmetic is the service's.
 Thread counts are set before the predictor is built: ``torch.set_num_threads`` for torch,
 the session's intra-op threads for onnxruntime.
+
+Back-to-back calls find the caches, branch predictors and clock of a busy core; a
+service with one 25 Hz stream calls the model once per 40 ms frame and sleeps in
+between, and on this VM such a call takes ~2-3x longer. So each runtime is also timed
+*paced*: batch 1, one thread, ``paced_calls`` calls ``pace_s`` apart (``paced`` in the
+JSON): the figure to hold a one-stream end-to-end latency against.
 """
 
 from __future__ import annotations
@@ -38,6 +44,8 @@ class ModelBenchConfig:
         iterations: timed calls per configuration.
         warmup: untimed calls before them.
         horizon: frames predicted per call.
+        paced_calls: calls of the paced timing (0 = none).
+        pace_s: seconds from one paced call's start to the next (a 25 Hz frame period).
     """
 
     checkpoint: str
@@ -47,10 +55,14 @@ class ModelBenchConfig:
     iterations: int = 200
     warmup: int = 20
     horizon: int = 25
+    paced_calls: int = 50
+    pace_s: float = 0.04
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.warmup < 0 or self.horizon < 1:
             raise ForecasterError("bench: iterations and horizon must be >= 1, warmup >= 0")
+        if self.paced_calls < 0 or not self.pace_s > 0:
+            raise ForecasterError("bench: paced calls must be >= 0 and the pace > 0 s")
         if min(self.batches, default=0) < 1 or min(self.threads, default=0) < 1:
             raise ForecasterError("bench: batch sizes and thread counts must be >= 1")
 
@@ -134,16 +146,34 @@ def time_calls(call: Callable[[], object], iterations: int, warmup: int) -> np.n
     return times
 
 
+def time_paced(call: Callable[[], object], calls: int, pace_s: float) -> np.ndarray:
+    """(calls,) int64 nanoseconds of ``call()`` started every ``pace_s`` seconds (sleeping
+    in between, as a service waiting for its next frame does), after one untimed call."""
+    call()
+    times = np.empty(calls, np.int64)
+    clock = time.perf_counter_ns
+    due = time.monotonic()
+    for index in range(calls):
+        due += pace_s
+        time.sleep(max(0.0, due - time.monotonic()))
+        start = clock()
+        call()
+        times[index] = clock() - start
+    return times
+
+
 def run_model_bench(config: ModelBenchConfig, progress: Progress | None = None) -> dict[str, Any]:
     """Time every (runtime, threads, batch) configuration.
 
     Returns:
         ``{"checkpoint", "horizon", "runs": [row, ...], "skipped": {runtime: reason},
-        "onnx_speedup_p50": {"t1_b1": torch p50 / onnx p50, ...}}`` plus ``timings``,
+        "onnx_speedup_p50": {"t1_b1": torch p50 / onnx p50, ...}, "paced": [row, ...]}``
+        plus ``timings``,
         the raw :class:`Timing` list (not JSON; for the histogram).
     """
     say = progress or (lambda line: print(f"bench: {line}", file=sys.stderr, flush=True))
     timings: list[Timing] = []
+    paced: list[dict[str, Any]] = []
     unavailable: dict[str, str] = {}
     for runtime in config.runtimes:
         for threads in config.threads:
@@ -153,6 +183,20 @@ def run_model_bench(config: ModelBenchConfig, progress: Progress | None = None) 
                 unavailable[runtime] = str(error)
                 say(f"model {runtime}: skipped: {error}")
                 break
+            if threads == 1 and config.paced_calls:
+                observed = sample_windows(predictor, 1, predictor.config.observed)
+                ns = time_paced(
+                    lambda p=predictor, x=observed: p.predict(x, config.horizon),
+                    config.paced_calls,
+                    config.pace_s,
+                )
+                row = Timing(runtime, 1, 1, ns).summary()
+                paced.append(row)
+                say(
+                    f"model {runtime:5} 1 thread(s) batch   1, a call every "
+                    f"{config.pace_s * 1e3:.0f} ms: p50 {row['p50_ms']:8.3f} ms  "
+                    f"p99 {row['p99_ms']:8.3f} ms"
+                )
             for batch in config.batches:
                 observed = sample_windows(predictor, batch, predictor.config.observed)
                 ns = time_calls(
@@ -173,6 +217,7 @@ def run_model_bench(config: ModelBenchConfig, progress: Progress | None = None) 
         "runs": [timing.summary() for timing in timings],
         "skipped": unavailable,
         "onnx_speedup_p50": _speedups(timings),
+        "paced": paced,
         "timings": timings,
     }
 

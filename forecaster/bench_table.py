@@ -39,6 +39,11 @@ def model_lines(model: Mapping[str, Any]) -> list[str]:
             f"{_fmt(row['p50_ms'], 8, 3)} {_fmt(row['p90_ms'], 8, 3)} "
             f"{_fmt(row['p99_ms'], 8, 3)} {_fmt(row['per_forecast_p50_ms'], 16, 3)}"
         )
+    for row in model.get("paced", []):
+        lines.append(
+            f"{row['runtime']:<7} {1:>8} {1:>6} {_fmt(row['p50_ms'], 8, 3)} "
+            f"{_fmt(row['p90_ms'], 8, 3)} {_fmt(row['p99_ms'], 8, 3)}  paced: a call per frame"
+        )
     for runtime, reason in model["skipped"].items():
         lines.append(f"{runtime}: not measured: {reason}")
     if model["onnx_speedup_p50"]:

@@ -153,6 +153,9 @@ class TrainConfig:
         steer_fraction: fraction of each batch re-generated under a random control.
         steer_keep: weight of the L1 of uncontrolled chains to the real future.
         steer_bone: weight of the bone-length drift (per mm) of controlled forecasts.
+        steer_accel: weight of the acceleration hinge (per mm/frame^2) on them.
+        steer_chain_share: fraction of the controlled rows that are chain control (the
+            rest is action transfer).
     """
 
     alpha: float = 0.003
@@ -185,6 +188,8 @@ class TrainConfig:
     steer_fraction: float = 0.5
     steer_keep: float = 1.0
     steer_bone: float = 0.01
+    steer_accel: float = 0.0
+    steer_chain_share: float = 0.5
 
     def __post_init__(self) -> None:
         _check_choice("train.ground_truth_loss", self.ground_truth_loss, GROUND_TRUTH_LOSSES)
@@ -214,6 +219,10 @@ class TrainConfig:
             raise ForecasterError(f"train.steer_weight must be >= 0, got {self.steer_weight}")
         if self.steer_weight > 0 and not self.steer_classifier:
             raise ForecasterError("train.steer_weight > 0 needs train.steer_classifier (a path)")
+        if not 0 <= self.steer_chain_share <= 1:
+            raise ForecasterError(
+                f"train.steer_chain_share must be in [0, 1], got {self.steer_chain_share}"
+            )
         if not 0 < self.steer_fraction <= 1:
             raise ForecasterError(
                 f"train.steer_fraction must be in (0, 1], got {self.steer_fraction}"

@@ -24,7 +24,10 @@ controlled forecast is scored, in mm, by:
 * ``steer_keep``: L1 of the uncontrolled chains to the real future (they keep following
   the observed motion), in normalised units like the ground-truth loss;
 * ``steer_bone``: bone-length drift from the last observed frame (mm);
-* ``steer_consistency``: eq. 8 on the controlled forecast (no jump at the junction).
+* ``steer_consistency``: eq. 8 on the controlled forecast (no jump at the junction);
+* ``steer_accel``: joint accelerations (mm/frame^2, the junction with the last two
+  observed frames included) above the 99th percentile of real training motion, a hinge:
+  a transfer may be quick, not quicker than real people move.
 
 Only ``xyz`` models of the classifier's layout can be steered.
 """
@@ -39,12 +42,21 @@ from forecaster.classifier import ClassifierBank, view_joints
 from forecaster.config import RunConfig
 from forecaster.control import PAPER_TRANSITION, transition_ramp
 from forecaster.errors import ForecasterError
-from forecaster.features import Normalizer
 from forecaster.model import AMGAN
 from forecaster.render import layout_edges
 from forecaster.skeleton import CHAIN_NAMES
+from forecaster.training_data import TrainingData
 
-STEER_TERMS = ("steer_action", "steer_keep", "steer_bone", "steer_consistency", "steer_hit")
+STEER_TERMS = (
+    "steer_action",
+    "steer_keep",
+    "steer_bone",
+    "steer_consistency",
+    "steer_accel",
+    "steer_hit",
+)
+ACCEL_WINDOWS = 2048  # training windows whose accelerations set the hinge's threshold
+ACCEL_PERCENTILE = 99.0
 
 
 class Steering:
@@ -52,7 +64,7 @@ class Steering:
 
     Args:
         config: the run configuration (``train.steer_*``).
-        normalizer: the run's normaliser (model features <-> mm).
+        data: the run's training data (normaliser, and real motion for the threshold).
         model: the network being trained (for its chains).
 
     Raises:
@@ -60,7 +72,7 @@ class Steering:
             without the five named chains, or a classifier that cannot be loaded.
     """
 
-    def __init__(self, config: RunConfig, normalizer: Normalizer, model: AMGAN) -> None:
+    def __init__(self, config: RunConfig, data: TrainingData, model: AMGAN) -> None:
         self.train = config.train
         self.bank = ClassifierBank.load(config.train.steer_classifier)
         layout = config.model.layout
@@ -79,6 +91,7 @@ class Steering:
             classifier.eval()
             classifier.requires_grad_(False)
         self.views = {view: torch.tensor(view_joints(view, layout)) for view in self.bank.models}
+        normalizer = data.normalizer
         used = torch.from_numpy(normalizer.used)
         self.used = torch.nonzero(used).squeeze(1)
         self.mean = torch.from_numpy(normalizer.mean).float()
@@ -91,6 +104,11 @@ class Steering:
             mask = features.clone()
             mask[model.chain_dims[name]] = True
             self.chain_masks.append(mask)
+        count = min(ACCEL_WINDOWS, len(data.train))
+        real = torch.stack([data.train[i][0] for i in range(count)])  # (N, T_obs, D)
+        self.accel_limit = float(
+            torch.quantile(_accel(self.to_mm(real)).flatten(), ACCEL_PERCENTILE / 100)
+        )
 
     def to_mm(self, x: torch.Tensor) -> torch.Tensor:
         """(B, T, D) normalised features -> (B, T, J, 3) root-relative mm, differentiable."""
@@ -101,7 +119,8 @@ class Steering:
     def controls(
         self, rows: int, labels: torch.Tensor, rng: torch.Generator
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Random controls for ``rows`` rows: the first half transfer, the rest chain control.
+        """Random controls for ``rows`` rows: the first transfer, the last ``steer_chain_share``
+        of them chain control.
 
         Args:
             rows: n, rows to steer.
@@ -115,7 +134,7 @@ class Steering:
         donor = torch.randint(0, labels.shape[0], (rows,), generator=rng)
         n_chains = len(CHAIN_NAMES)
         chain = torch.randint(0, n_chains, (rows,), generator=rng)
-        chain[: rows // 2] = -1
+        chain[: round(rows * (1 - self.train.steer_chain_share))] = -1
         ramp = torch.from_numpy(transition_ramp(PAPER_TRANSITION, self.horizon))
         everyone = chain[:, None] < 0  # (n, 1)
         picked = torch.arange(n_chains)[None] == chain[:, None]  # (n, C)
@@ -169,18 +188,21 @@ class Steering:
         for j, mask in enumerate(self.chain_masks):
             keep[chain == j] = ~mask
         error = (out.future - future[:rows]).abs() * keep[:, None]
-        last = self.to_mm(observed[:rows, -1:])  # (n, 1, J, 3)
+        last = self.to_mm(observed[:rows, -2:])  # (n, 2, J, 3)
+        accel = _accel(torch.cat([last, mm], dim=1))  # (n, T_fut, J)
         terms = {
             "steer_action": F.cross_entropy(logit, want),
             "steer_keep": error.sum() / (keep.sum() * out.future.shape[1]).clamp_min(1),
-            "steer_bone": (self._bones(mm) - self._bones(last)).abs().mean(),
+            "steer_bone": (self._bones(mm) - self._bones(last[:, -1:])).abs().mean(),
             "steer_consistency": losses.consistency(observed[:rows, -1], out.future),
+            "steer_accel": (accel - self.accel_limit).clamp_min(0).mean(),
         }
         total = (
             train.steer_weight * terms["steer_action"]
             + train.steer_keep * terms["steer_keep"]
             + train.steer_bone * terms["steer_bone"]
             + train.mu * terms["steer_consistency"]
+            + train.steer_accel * terms["steer_accel"]
         )
         terms["steer_hit"] = (logit.argmax(-1) == want).float().mean().detach()
         return total, terms
@@ -191,3 +213,8 @@ class Steering:
     def _bones(self, mm: torch.Tensor) -> torch.Tensor:
         """(n, T, J, 3) -> (n, T, E) bone lengths."""
         return (mm[:, :, self.edges[:, 0]] - mm[:, :, self.edges[:, 1]]).norm(dim=-1)
+
+
+def _accel(mm: torch.Tensor) -> torch.Tensor:
+    """(n, T, J, 3) -> (n, T - 2, J) norms of the second differences (mm / frame^2)."""
+    return (mm[:, 2:] - 2 * mm[:, 1:-1] + mm[:, :-2]).norm(dim=-1)

@@ -66,9 +66,7 @@ class Trainer:
         train = config.train
         if train.init_from:
             self.model.load_state_dict(read_checkpoint(train.init_from)["model"])
-        self.steering = (
-            Steering(config, data.normalizer, self.model) if train.steer_weight > 0 else None
-        )
+        self.steering = Steering(config, data, self.model) if train.steer_weight > 0 else None
         self.generator_optimizer = torch.optim.Adam(
             self.model.generator.parameters(), lr=train.lr, betas=train.betas
         )

@@ -50,6 +50,7 @@ def test_model_bench_writes_json_and_png(tmp_path, checkpoint, capsys):
     missing = str(tmp_path / "missing.pt")
     args = ["--checkpoint", missing, checkpoint, "--skip", "e2e", "--iterations", "3"]
     args += ["--warmup", "1", "--batches", "1", "2", "--threads", "1", "--out", str(out)]
+    args += ["--paced-calls", "3"]
     assert bench.main([*args, "--json"]) == 0
     captured = capsys.readouterr()
     assert f"falling back to {checkpoint}" in captured.err and "missing.pt" in captured.err
@@ -61,6 +62,11 @@ def test_model_bench_writes_json_and_png(tmp_path, checkpoint, capsys):
     assert [(run["threads"], run["batch"]) for run in torch_runs] == [(1, 1), (1, 2)]
     for run in torch_runs:
         assert run["iterations"] == 3 and 0 < run["p50_ms"] <= run["p99_ms"]
+    paced = report["model"]["paced"]
+    assert [(row["runtime"], row["batch"], row["iterations"]) for row in paced][0] == (
+        "torch", 1, 3
+    )  # fmt: skip
+    assert "paced: a call per frame" in captured.err
     assert (out / "bench.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

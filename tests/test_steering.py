@@ -17,6 +17,7 @@ from forecaster.config import apply_overrides
 from forecaster.control import PAPER_TRANSITION, transition_ramp
 from forecaster.errors import ForecasterError
 from forecaster.steering import STEER_TERMS, Steering
+from forecaster.steering import _accel as steering_accel
 from forecaster.train import Trainer, fit
 from tests.test_train import TINY, state, synthetic_data
 
@@ -118,3 +119,13 @@ def test_steering_needs_a_classifier_and_an_xyz_model(classifier_path):
         Trainer(config, synthetic_data(config))
     with pytest.raises(ForecasterError, match="cannot load classifier"):
         Steering(steered("/nonexistent/steer.pt"), None, None)  # type: ignore[arg-type]
+
+
+def test_acceleration_hinge_threshold_is_real_motion_and_penalises_jumps(classifier_path):
+    config = steered(classifier_path, "steer_accel=1.0")
+    data = synthetic_data(config)
+    steering = Trainer(config, data).steering
+    real = torch.stack([data.train[i][0] for i in range(64)])
+    accel = steering_accel(steering.to_mm(real))
+    assert 0 < steering.accel_limit <= float(accel.max())
+    assert float((accel > steering.accel_limit).float().mean()) < 0.05  # ~1 % above it
