@@ -83,7 +83,7 @@ def score(out: Path) -> dict[str, dict]:
     from forecaster.runtime import TorchPredictor
 
     sequences = load_subjects(default_data_dir(), [VALIDATION_SUBJECTS[0]])
-    predictors = {"zero_velocity": make_baseline("zero_velocity")}
+    predictors = {"zero-velocity": make_baseline("zero-velocity")}
     for variant in VARIANTS:
         if (out / variant / "last.pt").exists():
             predictors[variant] = TorchPredictor.from_checkpoint(out / variant / "last.pt")
@@ -91,7 +91,7 @@ def score(out: Path) -> dict[str, dict]:
     for name, predictor in predictors.items():
         ev = evaluate_predictor(predictor, "srnn8", sequences=sequences)
         step = None
-        if name != "zero_velocity":
+        if name != "zero-velocity":
             from forecaster.checkpoint import read_checkpoint
 
             step = read_checkpoint(out / name / "last.pt")["step"]
@@ -103,18 +103,29 @@ def score(out: Path) -> dict[str, dict]:
     return table
 
 
+LABELS = {
+    "zero-velocity": "zero-velocity",
+    "full": "AM-GAN (complete)",
+    "no_local_critics": "remove local critics",
+    "no_global_critic": "remove global critic",
+    "single_gan": "remove sub-GANs (one GAN)",
+}
+
+
 def format_markdown(table: dict[str, dict]) -> str:
-    """Table 3's layout: one row per variant, walking and discussion side by side."""
+    """Table 3's layout: a block per action (walking, discussion, then the mean over all
+    actions), a row per variant, a column per horizon."""
     horizons = list(next(iter(table.values()))["walking"])
-    columns = [*TABLE_ACTIONS, "average"]
-    head = "| variant | steps | " + " | ".join(
-        f"{c} {h}" for c in columns for h in horizons
-    )  # fmt: skip
-    lines = [head + " |", "|" + "---|" * (2 + len(columns) * len(horizons))]
-    for name, row in table.items():
-        cells = [f"{row[c][h]:.3f}" for c in columns for h in horizons]
-        lines.append(f"| {name} | {row['step'] or '-'} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    lines = []
+    for column in (*TABLE_ACTIONS, "average"):
+        title = "mean over actions" if column == "average" else column
+        lines += [f"| {title} (S11) | " + " | ".join(horizons) + " |"]
+        lines += ["|---|" + "---:|" * len(horizons)]
+        for name, row in table.items():
+            cells = " | ".join(f"{row[column][h]:.3f}" for h in horizons)
+            lines.append(f"| {LABELS.get(name, name)} | {cells} |")
+        lines.append("")
+    return "\n".join(lines).rstrip()
 
 
 def build_parser() -> argparse.ArgumentParser:

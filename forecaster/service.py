@@ -193,6 +193,16 @@ class ForecastService:
 
     # -- inference ----------------------------------------------------------------------
 
+    def waiting_for_frames(self) -> bool:
+        """Whether some stream ready to predict has no new frame yet this tick.
+
+        The serve loop keeps gathering a tick's burst of frames into one batch while this
+        holds (and frames keep coming); with every ready stream pending, or one stream,
+        there is nothing to wait for.
+        """
+        ready = [state.pending for state in self.streams.values() if state.buffer.full]
+        return any(ready) and not all(ready)
+
     def predict(self, now: float) -> list[list[bytes]]:
         """One batched inference for every stream with a new frame since its last prediction.
 

@@ -44,6 +44,11 @@ class StreamConfig:
             error report; this only guards memory. ``limits`` reports smaller excesses.
         max_drain_messages: most frame messages read per tick before predicting.
         poll_interval_s: longest sleep between housekeeping passes (silence timeouts).
+        batch_gap_s: after a frame, while other ready streams have none yet, the serve
+            loop waits this long for more before predicting, so frames captured together
+            (a burst of streams on one clock) share one batched inference instead of
+            queueing behind each other's.
+        batch_max_wait_s: the longest it gathers a burst after its first frame.
         stats_window: latencies kept for the percentiles of ``stats``.
         default_transition_frames: ``set_action``'s transition when a request gives none.
         limits: decoder limits for frames and control requests.
@@ -65,6 +70,8 @@ class StreamConfig:
     max_transport_bytes: int = 1_048_576
     max_drain_messages: int = 10_000
     poll_interval_s: float = 0.05
+    batch_gap_s: float = 0.0005
+    batch_max_wait_s: float = 0.003
     stats_window: int = 2000
     default_transition_frames: int = 10
     limits: WireLimits = field(default_factory=WireLimits)
@@ -80,6 +87,9 @@ class StreamConfig:
         ):
             if getattr(self, name) < 1:
                 raise ForecasterError(f"StreamConfig.{name} must be >= 1")
+        for name in ("batch_gap_s", "batch_max_wait_s"):
+            if getattr(self, name) < 0:
+                raise ForecasterError(f"StreamConfig.{name} must be >= 0")
         for name in ("rate_hz", "interpolate_gap_s", "silence_timeout_s", "poll_interval_s"):
             if not getattr(self, name) > 0:
                 raise ForecasterError(f"StreamConfig.{name} must be > 0")

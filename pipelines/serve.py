@@ -300,6 +300,32 @@ def _announce(
     )
 
 
+GATHER_NAP_S = 0.0001  # the burst gatherer's polling period
+
+
+def _gather(service: ForecastService, frames: FrameInput, output: PredictionOutput) -> None:
+    """Ingest every waiting frame; while ready streams still lack this tick's frame, keep
+    ingesting what arrives within ``batch_gap_s`` (up to ``batch_max_wait_s``), so one
+    batched inference answers the whole burst."""
+    config = service.config
+    start = time.monotonic()
+    quiet_since = start
+    while True:
+        messages = frames.drain(config.max_drain_messages)
+        for parts, t_receive in messages:
+            output.send(service.ingest(parts, t_receive, time.monotonic()))
+        now = time.monotonic()
+        if messages:
+            quiet_since = now
+        if (
+            now - start >= config.batch_max_wait_s
+            or now - quiet_since >= config.batch_gap_s
+            or not service.waiting_for_frames()
+        ):
+            return
+        time.sleep(GATHER_NAP_S)  # zmq_poll counts whole milliseconds: too coarse here
+
+
 def _loop(
     service: ForecastService,
     frames: FrameInput,
@@ -315,8 +341,7 @@ def _loop(
     while not stopping:
         poller.poll(int(config.poll_interval_s * 1000))
         try:
-            for parts, t_receive in frames.drain(config.max_drain_messages):
-                output.send(service.ingest(parts, t_receive, time.monotonic()))
+            _gather(service, frames, output)
             control.serve_waiting(service)
             for parts in service.predict(time.monotonic()):
                 output.send(parts)

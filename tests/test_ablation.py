@@ -49,11 +49,14 @@ def test_markdown_table_has_a_row_per_variant_and_every_horizon():
     row = {h: 0.5 for h in ("80", "160", "320", "400", "560", "1000")}
     table = {
         name: {"step": 4000, "walking": row, "discussion": row, "average": row}
-        for name in ("zero_velocity", *ablation.VARIANTS)
+        for name in ("zero-velocity", *ablation.VARIANTS)
     }
-    lines = ablation.format_markdown(table).splitlines()
-    assert len(lines) == 2 + len(table)
-    assert all(line.count("|") == 3 + 3 * 6 for line in lines)
+    blocks = ablation.format_markdown(table).split("\n\n")
+    assert len(blocks) == 3  # walking, discussion, mean over actions
+    for block in blocks:
+        lines = block.splitlines()
+        assert len(lines) == 2 + len(table)
+        assert all(line.count("|") == 2 + 6 for line in lines)
 
 
 def test_scoring_nothing_is_one_clear_error(tmp_path, capsys):

@@ -244,3 +244,22 @@ def test_stats_and_predictor_factory() -> None:
         make_stream_predictor("model", "/nonexistent/model.pt", "torch", "h36m17")
     with pytest.raises(ForecasterError, match="choose one of"):
         make_stream_predictor("magic", None, "torch", "h36m17")
+
+
+def test_waiting_for_frames_only_while_a_ready_stream_lacks_this_ticks_frame() -> None:
+    service, _ = _service()
+    for seq in range(25):
+        _push(service, "a", seq)
+    assert not service.waiting_for_frames()  # one stream: nothing to wait for
+    service.predict(0.0)
+    for seq in range(24):
+        _push(service, "b", seq)  # b is still filling its buffer: not waited for
+    _push(service, "a", 25)
+    assert not service.waiting_for_frames()
+    service.predict(0.0)
+    _push(service, "b", 24)  # now b is ready and pending, a is not
+    assert service.waiting_for_frames()
+    _push(service, "a", 26)
+    assert not service.waiting_for_frames()
+    service.predict(0.0)
+    assert len(service.predictor.calls[-1][0]) == 2  # one batch for the burst
