@@ -12,10 +12,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import time
 from pathlib import Path
-
-import numpy as np
 
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluate import Evaluation, evaluate_predictor, load_predictor
@@ -23,23 +20,62 @@ from forecaster.manifest import MODELS_DIR, resolve
 from forecaster.protocols import HORIZONS_MS
 
 
-def _time_forecast(name: str, runtime: str, calls: int = 300) -> dict[str, float]:
-    """p50 / p99 ms of one batch-1 forecast on one thread."""
-    import torch
+def _time_forecast(name: str, runtimes: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    """runtime -> p50 / p99 ms of one batch-1 forecast on one thread, back to back and
+    paced one frame period apart (``forecaster.bench_model``; timed before anything else
+    runs in this process)."""
+    from forecaster.bench_model import ModelBenchConfig, run_model_bench
 
-    torch.set_num_threads(1)
-    predictor = load_predictor("model", name, runtime)
-    d = predictor.normalizer.mean.shape[0]
-    observed = np.random.RandomState(0).randn(1, predictor.config.observed, d) * 0.01
-    observed += predictor.normalizer.mean
-    for _ in range(20):
-        predictor.predict(observed, 25)
-    times = []
-    for _ in range(calls):
-        begin = time.perf_counter_ns()
-        predictor.predict(observed, 25)
-        times.append((time.perf_counter_ns() - begin) / 1e6)
-    return {"p50_ms": float(np.percentile(times, 50)), "p99_ms": float(np.percentile(times, 99))}
+    config = ModelBenchConfig(name, runtimes, batches=(1,), threads=(1,), iterations=300)
+    report = run_model_bench(config, lambda line: None)
+    paced = {row["runtime"]: row for row in report["paced"]}
+    return {
+        row["runtime"]: {
+            "p50_ms": row["p50_ms"],
+            "p99_ms": row["p99_ms"],
+            "paced_p50_ms": paced[row["runtime"]]["p50_ms"],
+        }
+        for row in report["runs"]
+    }
+
+
+def lineage(run: Path) -> list[tuple[Path, dict, list[dict]]]:
+    """The run and the runs its weights started from (``train.init_from``), newest first:
+    (run folder, config, metrics rows); a start outside a run folder ends the chain."""
+    chain = []
+    seen = set()
+    while run not in seen and (run / "metrics.csv").is_file():
+        seen.add(run)
+        config = json.loads((run / "config.json").read_text())
+        with open(run / "metrics.csv") as handle:
+            chain.append((run, config, list(csv.DictReader(handle))))
+        start = config["train"].get("init_from", "")
+        if not start:
+            break
+        run = Path(start).parent
+    return chain
+
+
+def _control_lines(name: str) -> list[str]:
+    """The ``evaluate-control`` summary of an xyz model, as card lines."""
+    from forecaster.classifier import ClassifierBank
+    from forecaster.evaluate_control import CLASSIFIER, evaluate_control
+    from forecaster.h36m import VALIDATION_SUBJECTS, default_data_dir, load_subjects
+
+    subject = VALIDATION_SUBJECTS[0]
+    seqs = load_subjects(default_data_dir(), [subject])
+    predictor = load_predictor("model", name, "torch")
+    summary, _ = evaluate_control(predictor, ClassifierBank.load(CLASSIFIER), seqs, subject,
+                                  6, progress=False)  # fmt: skip
+    keys = ("transfer_success", "chain_success", "uncontrolled_kept", "max_speed_ratio",
+            "max_accel_ratio", "bone_error_mm", "apd")  # fmt: skip
+    lines = ["", f"## Control on {subject} (`forecaster evaluate-control --checkpoint {name}`)", ""]
+    lines += ["| metric | value |", "|---|---|"]
+    lines += [f"| {key} | {summary[key]:.3f} |" for key in keys]
+    best, single = summary["best_of_10"], summary["single_sample"]
+    lines.append(f"| best-of-10 / single MPJPE at 400 ms (mm) | {best['400']:.1f} / "
+                 f"{single['400']:.1f} |")  # fmt: skip
+    return lines
 
 
 def _table(ev: Evaluation) -> list[str]:
@@ -55,9 +91,9 @@ def _table(ev: Evaluation) -> list[str]:
 
 def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
     """Evaluate and time the shipped model ``name``; write its markdown card."""
-    config = json.loads((run / "config.json").read_text())
-    with open(run / "metrics.csv") as handle:
-        rows = list(csv.DictReader(handle))
+    timing = _time_forecast(name, runtimes)
+    chain = lineage(run)
+    _, config, rows = chain[0]
     checkpoint = resolve(name, ".pt")
     from forecaster.checkpoint import read_checkpoint
 
@@ -68,7 +104,6 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
     model = config["model"]
     protocols = ["srnn8", "dense256"] if model["representation"] == "expmap" else ["dense256"]
     tables = {p: evaluate_predictor(predictor, p, progress=True) for p in protocols}
-    timing = {rt: _time_forecast(name, rt) for rt in runtimes}
     size_mb = sum(p.stat().st_size for p in MODELS_DIR.glob(f"{name}.*") if p.suffix != ".md")
     lines = [
         f"# Model card: `{name}`",
@@ -89,6 +124,17 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
         "(2-core machine, two runs side by side)",
         f"- run: `forecaster train --preset realtime --out {run} ...` (config: "
         f"`{run}/config.json` as copied below)",
+    ]
+    for earlier, earlier_config, earlier_rows in chain[1:]:
+        lines.append(
+            f"- started from `{earlier}` ({earlier_rows[-1]['step']} steps, "
+            f"{float(earlier_rows[-1]['wall_s']) / 60:.1f} min; steering weight "
+            f"{earlier_config['train'].get('steer_weight', 0.0)})"
+        )
+    if len(chain) > 1:
+        total = float(last["wall_s"]) + sum(float(r[-1]["wall_s"]) for _, _, r in chain[1:])
+        lines.append(f"- training time in all: {total / 60:.1f} min")
+    lines += [
         "",
         "## Size and latency",
         f"- files: {size_mb / 1e6:.2f} MB ({checkpoint.name} and its ONNX graph)",
@@ -96,11 +142,14 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
     for rt, t in timing.items():
         lines.append(
             f"- one 25-to-25 forecast, batch 1, one thread, {rt}: p50 {t['p50_ms']:.2f} ms, "
-            f"p99 {t['p99_ms']:.2f} ms"
+            f"p99 {t['p99_ms']:.2f} ms back to back; p50 {t['paced_p50_ms']:.2f} ms at one "
+            "call per 40 ms frame"
         )
     for protocol, ev in tables.items():
         lines += ["", f"## Validation on S11: {protocol} ({ev.metric})", ""]
         lines += _table(ev)
+    if model["representation"] == "xyz":
+        lines += _control_lines(name)
     lines += [
         "",
         f"Measured by `python -m forecaster.model_card --name {name} --run {run}`.",

@@ -1,0 +1,27 @@
+"""Model cards follow a fine-tuned run back to the runs its weights started from."""
+
+from __future__ import annotations
+
+import json
+
+from forecaster.model_card import lineage
+
+
+def _run(folder, init_from: str, steps: int, wall_s: float) -> None:
+    folder.mkdir()
+    config = {"model": {}, "train": {"init_from": init_from, "steer_weight": 0.5}}
+    (folder / "config.json").write_text(json.dumps(config))
+    (folder / "metrics.csv").write_text(f"step,wall_s\n1,0.5\n{steps},{wall_s}\n")
+
+
+def test_lineage_follows_init_from_and_stops_at_a_plain_file_or_a_loop(tmp_path):
+    _run(tmp_path / "base", "", 14000, 3000.0)
+    _run(tmp_path / "tune", str(tmp_path / "base" / "last.pt"), 6000, 1500.0)
+    _run(tmp_path / "tune2", str(tmp_path / "tune" / "last.pt"), 5000, 1200.0)
+    chain = lineage(tmp_path / "tune2")
+    assert [run.name for run, _, _ in chain] == ["tune2", "tune", "base"]
+    assert chain[-1][2][-1] == {"step": "14000", "wall_s": "3000.0"}
+    _run(tmp_path / "outside", str(tmp_path / "weights.pt"), 10, 1.0)
+    assert [run.name for run, _, _ in lineage(tmp_path / "outside")] == ["outside"]
+    _run(tmp_path / "loop", str(tmp_path / "loop" / "last.pt"), 10, 1.0)
+    assert len(lineage(tmp_path / "loop")) == 1
