@@ -59,10 +59,33 @@ def _bind(socket: zmq.Socket, endpoint: str, role: str, keys: ServerKeys | None)
     return socket.getsockopt_string(zmq.LAST_ENDPOINT)
 
 
-class FrameInput:
+class _BoundSocket:
+    """A socket the serve loop binds (a CURVE server when ``keys`` are given) and closes
+    without lingering. Not thread-safe: the serve loop alone uses it."""
+
+    def __init__(
+        self,
+        context: zmq.Context,
+        kind: int,
+        endpoint: str,
+        role: str,
+        keys: ServerKeys | None,
+        options: dict[int, int | bytes],
+    ) -> None:
+        self.socket = context.socket(kind)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        for option, value in options.items():
+            self.socket.setsockopt(option, value)
+        self.endpoint = _bind(self.socket, endpoint, role, keys)
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.socket.close(linger=0)
+
+
+class FrameInput(_BoundSocket):
     """The frame input: a bound SUB socket receiving every topic (bad ones get an error
-    report too); a CURVE server when ``keys`` are given. Not thread-safe: the serve loop
-    alone uses it."""
+    report too)."""
 
     def __init__(
         self,
@@ -71,12 +94,12 @@ class FrameInput:
         config: StreamConfig,
         keys: ServerKeys | None = None,
     ) -> None:
-        self.socket = context.socket(zmq.SUB)
-        self.socket.setsockopt(zmq.LINGER, 0)
-        self.socket.setsockopt(zmq.RCVHWM, config.socket_hwm)
-        self.socket.setsockopt(zmq.MAXMSGSIZE, config.max_transport_bytes)
-        self.socket.setsockopt(zmq.SUBSCRIBE, b"")
-        self.endpoint = _bind(self.socket, endpoint, "frames", keys)
+        options = {
+            zmq.RCVHWM: config.socket_hwm,
+            zmq.MAXMSGSIZE: config.max_transport_bytes,
+            zmq.SUBSCRIBE: b"",
+        }
+        super().__init__(context, zmq.SUB, endpoint, "frames", keys, options)
 
     def drain(self, limit: int) -> list[tuple[list[bytes], float]]:
         """Up to ``limit`` waiting messages, each with its wall-clock receive time."""
@@ -89,15 +112,10 @@ class FrameInput:
             messages.append((parts, time.time()))
         return messages
 
-    def close(self) -> None:
-        """Close the socket."""
-        self.socket.close(linger=0)
 
-
-class PredictionOutput:
+class PredictionOutput(_BoundSocket):
     """The output: a bound PUB socket for ``pred.``, ``frame.`` and ``error.`` messages.
-    Slow subscribers lose messages beyond the high-water mark, never slow the service.
-    Not thread-safe: the serve loop alone uses it."""
+    Slow subscribers lose messages beyond the high-water mark, never slow the service."""
 
     def __init__(
         self,
@@ -106,25 +124,18 @@ class PredictionOutput:
         config: StreamConfig,
         keys: ServerKeys | None = None,
     ) -> None:
-        self.socket = context.socket(zmq.PUB)
-        self.socket.setsockopt(zmq.LINGER, 0)
-        self.socket.setsockopt(zmq.SNDHWM, config.socket_hwm)
-        self.endpoint = _bind(self.socket, endpoint, "predictions", keys)
+        options = {zmq.SNDHWM: config.socket_hwm}
+        super().__init__(context, zmq.PUB, endpoint, "predictions", keys, options)
 
     def send(self, parts: list[bytes]) -> None:
         """Publish one multipart message (already fully encoded)."""
         if parts:
             self.socket.send_multipart(parts)
 
-    def close(self) -> None:
-        """Close the socket."""
-        self.socket.close(linger=0)
 
-
-class ControlServer:
+class ControlServer(_BoundSocket):
     """The control endpoint: a bound ROUTER socket; REQ clients (or DEALER clients that
-    send the empty delimiter frame) connect. Every request is answered.
-    Not thread-safe: the serve loop alone uses it."""
+    send the empty delimiter frame) connect. Every request is answered."""
 
     def __init__(
         self,
@@ -133,10 +144,8 @@ class ControlServer:
         config: StreamConfig,
         keys: ServerKeys | None = None,
     ) -> None:
-        self.socket = context.socket(zmq.ROUTER)
-        self.socket.setsockopt(zmq.LINGER, 0)
-        self.socket.setsockopt(zmq.MAXMSGSIZE, config.max_transport_bytes)
-        self.endpoint = _bind(self.socket, endpoint, "control", keys)
+        options = {zmq.MAXMSGSIZE: config.max_transport_bytes}
+        super().__init__(context, zmq.ROUTER, endpoint, "control", keys, options)
 
     def serve_waiting(self, service: ForecastService) -> None:
         """Answer every waiting request."""
@@ -148,10 +157,6 @@ class ControlServer:
             split = 2 if len(parts) >= 2 and parts[1] == b"" else 1
             reply = service.control(parts[split:], time.monotonic())
             self.socket.send_multipart([*parts[:split], reply])
-
-    def close(self) -> None:
-        """Close the socket."""
-        self.socket.close(linger=0)
 
 
 def build_parser() -> argparse.ArgumentParser:
