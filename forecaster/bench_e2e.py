@@ -251,6 +251,10 @@ def _summarise(config: E2EConfig, window: _Window, rows: np.ndarray, exit_code: 
         "p99_ms": _ms(p99),
         "max_ms": _ms(latency.max() if len(latency) else np.nan),
         "service_p50_ms": _ms(np.median(service) if len(service) else np.nan),
+        # the two transport legs: replay (scheduled capture time) -> service receive, and
+        # service publish -> subscriber (decoded)
+        "to_service_p50_ms": _ms(_median_ms(inside[:, 2] - inside[:, 1])),
+        "to_subscriber_p50_ms": _ms(_median_ms(inside[:, 0] - inside[:, 3])),
         "inference_p50_ms": inference.get("p50"),
         "inference_p99_ms": inference.get("p99"),
         "batch_p50": stats["batch_size"].get("p50"),
@@ -265,6 +269,10 @@ def _summarise(config: E2EConfig, window: _Window, rows: np.ndarray, exit_code: 
         "service_exit_code": exit_code,
     }
     return E2EResult(summary, latency)
+
+
+def _median_ms(seconds: np.ndarray) -> float:
+    return float(np.median(seconds)) * 1e3 if len(seconds) else np.nan
 
 
 def _ms(value: float) -> float | None:

@@ -68,6 +68,13 @@ def e2e_lines(e2e: Mapping[str, Mapping[str, Any]]) -> list[str]:
             f"{_fmt(row.get('overhead_p50_ms'), 13, 3)} {_fmt(row.get('cpu_pct'), 6, 1)} "
             f"{_fmt(row.get('rss_mb'), 7, 1)}"
         )
+    lines.append("p50 legs (ms): replay -> service | in service (inference) | -> subscriber")
+    for streams, row in e2e.items():
+        lines.append(
+            f"{streams:>7} {_fmt(row.get('to_service_p50_ms'), 9, 3)} | "
+            f"{_fmt(row.get('service_p50_ms'), 7, 3)} ({_fmt(row.get('inference_p50_ms'), 1, 3)})"
+            f" | {_fmt(row.get('to_subscriber_p50_ms'), 1, 3)}"
+        )
     return lines
 
 

@@ -90,6 +90,9 @@ def test_e2e_bench_one_stream(tmp_path, capsys):
     assert row["predictions"] > 0 and row["pred_per_s"] > 0 and row["rss_mb"] > 0
     assert row["service_exit_code"] == 0 and row["errors"] == {}
     assert row["inference_p50_ms"] is not None and row["overhead_p50_ms"] is not None
+    legs = row["to_service_p50_ms"] + row["service_p50_ms"] + row["to_subscriber_p50_ms"]
+    assert 0 < row["to_service_p50_ms"] and 0 < row["to_subscriber_p50_ms"]
+    assert legs == pytest.approx(row["p50_ms"], rel=0.5)  # medians of parts ~ the whole's
     assert (out / "bench.png").stat().st_size > 0
     assert "end to end" in capsys.readouterr().out
 
