@@ -134,4 +134,8 @@ def _make_model_predictor(checkpoint: str | None, runtime: str, layout: str) -> 
     from forecaster.runtime import load_predictor
     from forecaster.stream_model import ModelStreamPredictor
 
+    if runtime == "torch":  # one inference thread, as the onnxruntime session has: the
+        import torch  # ZeroMQ I/O threads and co-located producers share the cores
+
+        torch.set_num_threads(1)
     return ModelStreamPredictor(load_predictor(checkpoint or "default", runtime), layout)

@@ -47,12 +47,14 @@ def add_endpoint_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--frames",
         metavar="ENDPOINT",
-        help=f"frame input, bound by serve (default {defaults.frames_endpoint})",
+        help=f"frame input, bound by serve (default {defaults.frames_endpoint}; publishers: "
+        "a comma-separated list connects to every shard)",
     )
     group.add_argument(
         "--predictions",
         metavar="ENDPOINT",
-        help=f"prediction output, bound by serve (default {defaults.predictions_endpoint})",
+        help=f"prediction output, bound by serve (default {defaults.predictions_endpoint}; "
+        "subscribers: a comma-separated list connects to every shard)",
     )
     group.add_argument(
         "--control",
@@ -69,6 +71,19 @@ def endpoints_from(args: argparse.Namespace, config: StreamConfig | None = None)
         predictions=args.predictions or config.predictions_endpoint,
         control=args.control or config.control_endpoint,
     )
+
+
+def endpoint_list(value: str) -> list[str]:
+    """A client's endpoints: a comma-separated list connects to every shard of a service
+    sharded over several ``serve`` instances (``docs/protocol.md``, "Scale-out").
+
+    Raises:
+        ForecasterError: an empty entry in the list.
+    """
+    endpoints = [part.strip() for part in value.split(",")]
+    if not all(endpoints):
+        raise ForecasterError(f"empty endpoint in {value!r}; separate endpoints by commas")
+    return endpoints
 
 
 def add_client_security_arguments(parser: argparse.ArgumentParser) -> None:

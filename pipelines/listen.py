@@ -29,6 +29,7 @@ from pipelines.endpoints import (
     add_client_security_arguments,
     add_endpoint_arguments,
     client_keys_from,
+    endpoint_list,
     endpoints_from,
 )
 
@@ -111,7 +112,7 @@ def _summary_lines(summaries: dict[str, _Summary], elapsed: float) -> list[str]:
 def _listen(args: argparse.Namespace) -> int:
     kinds = (PRED, ERROR) if args.errors else (PRED,)
     kinds += (FRAME,) if args.render else ()  # the video shows the echoed input frames
-    endpoint = endpoints_from(args).predictions
+    endpoint = endpoint_list(endpoints_from(args).predictions)
     deadline = None if args.duration is None else time.monotonic() + args.duration
     received = 0
     summaries: dict[str, _Summary] = {}
@@ -121,7 +122,7 @@ def _listen(args: argparse.Namespace) -> int:
         PredictionSubscriber(endpoint, streams=args.stream, kinds=kinds, curve=curve) as subscriber,
         _render_to(args) as renderer,
     ):
-        print(f"{PROG}: listening on {endpoint}", file=sys.stderr, flush=True)
+        print(f"{PROG}: listening on {', '.join(endpoint)}", file=sys.stderr, flush=True)
         while args.count is None or received < args.count:
             now = time.monotonic()
             if deadline is not None and now >= deadline:

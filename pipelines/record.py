@@ -27,6 +27,7 @@ from pipelines.endpoints import (
     add_client_security_arguments,
     add_endpoint_arguments,
     client_keys_from,
+    endpoint_list,
     endpoints_from,
 )
 
@@ -60,12 +61,16 @@ def _collect(args: argparse.Namespace) -> list[Frame | Prediction]:
 
     signal.signal(signal.SIGTERM, stop)
     messages: list[Frame | Prediction] = []
-    endpoint = endpoints_from(args).predictions
+    endpoint = endpoint_list(endpoints_from(args).predictions)
     curve = client_keys_from(args)
     with PredictionSubscriber(
         endpoint, streams=streams, kinds=(args.kind,), curve=curve
     ) as subscriber:
-        print(f"{PROG}: recording {args.kind}.* from {endpoint}", file=sys.stderr, flush=True)
+        print(
+            f"{PROG}: recording {args.kind}.* from {', '.join(endpoint)}",
+            file=sys.stderr,
+            flush=True,
+        )
         try:
             while not stopping and (args.count is None or len(messages) < args.count):
                 if deadline is not None and time.monotonic() >= deadline:

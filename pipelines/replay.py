@@ -27,6 +27,7 @@ from pipelines.endpoints import (
     add_client_security_arguments,
     add_endpoint_arguments,
     client_keys_from,
+    endpoint_list,
     endpoints_from,
 )
 
@@ -105,9 +106,10 @@ def _replay(args: argparse.Namespace) -> int:
         raise ForecasterError("--speed must be > 0")
     names = stream_ids(args.files, args.stream)
     recordings = [load_frames(file, args.layout) for file in args.files]
-    endpoint = endpoints_from(args).frames
+    endpoint = endpoint_list(endpoints_from(args).frames)
     total = sum(len(rec.t) for rec in recordings)
-    print(f"{PROG}: {len(names)} streams ({', '.join(names)}), {total} frames -> {endpoint}")
+    targets = ", ".join(endpoint)
+    print(f"{PROG}: {len(names)} streams ({', '.join(names)}), {total} frames -> {targets}")
     sent = 0
     curve = client_keys_from(args)
     with FramePublisher(endpoint, layout=args.layout, curve=curve) as publisher:

@@ -194,6 +194,12 @@ def build_parser() -> argparse.ArgumentParser:
 def _configure(args: argparse.Namespace) -> StreamConfig:
     config = load_stream_config(args.config) if args.config else StreamConfig()
     ends = endpoints_from(args, config)
+    for role, endpoint in (("frames", ends.frames), ("predictions", ends.predictions)):
+        if "," in endpoint:
+            raise ForecasterError(
+                f"serve binds one {role} endpoint, got {endpoint!r}; run one serve per shard "
+                "(--shard K/N) and give the list to the clients"
+            )
     return dataclasses.replace(
         config,
         layout=args.layout or config.layout,

@@ -151,3 +151,18 @@ def test_two_instances_serve_each_stream_exactly_once(tmp_path):
         assert status["shard"] == f"{index}/2"
         assert set(status["streams"]) <= set(names_for(index, 2, 3)) | set(probes)
         assert status["other_shard_frames"] > 0
+
+
+def test_clients_take_a_list_of_shards_and_serve_binds_one(capsys):
+    from forecaster.errors import ForecasterError
+    from pipelines import serve
+    from pipelines.endpoints import endpoint_list
+
+    assert endpoint_list("tcp://a:1, tcp://b:2") == ["tcp://a:1", "tcp://b:2"]
+    assert endpoint_list("tcp://a:1") == ["tcp://a:1"]
+    with pytest.raises(ForecasterError, match="empty endpoint"):
+        endpoint_list("tcp://a:1,,tcp://b:2")
+    both = "tcp://127.0.0.1:5590,tcp://127.0.0.1:5591"
+    assert serve.main(["--predictor", "zero-velocity", "--frames", both]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "binds one frames endpoint" in err[0]
