@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -127,7 +128,15 @@ class ClassifierBank:
                 model = ActionClassifier(cfg, len(view_joints(view, cfg.layout)))
                 model.load_state_dict(state)
                 models[view] = model.eval()
-        except (OSError, RuntimeError, KeyError, TypeError, EOFError) as error:
+        except (
+            OSError,
+            RuntimeError,
+            KeyError,
+            TypeError,
+            ValueError,
+            EOFError,
+            pickle.UnpicklingError,
+        ) as error:
             raise ForecasterError(f"cannot load classifier {path}: {error}") from None
         return cls(cfg, models)
 

@@ -137,6 +137,40 @@ def _pair_table(name: str, table: dict, actions: list[str]) -> str:
     return "\n".join(lines)
 
 
+EXAMPLES = {  # file -> (source, target action, controlled chain or None), as the paper's
+    "transfer": ("walking", "sitting", None),  # Fig. 5 (transfer) and Fig. 6 (chain control)
+    "chain": ("walking", "directions", "right_arm"),
+}
+
+
+def write_examples(predictor, seqs: dict, subject: str, transition: int, out: Path) -> None:
+    """Control-strip arrays (``forecaster render``'s ``.npz`` input) for :data:`EXAMPLES`,
+    from the first srnn8 window of the source action."""
+    layout = predictor.layout
+    wins = _windows(seqs, subject, layout, predictor.config.observed)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for name, (source, target, chain) in EXAMPLES.items():
+            obs = wins[source][0][:1]
+            if chain is None:
+                moved = forecast(predictor, obs, action=target, transition=transition)
+                title = f"{source} -> {target} ({transition} transition frames)"
+            else:
+                moved = forecast(predictor, obs, chain_actions={chain: target})
+                title = f"{source}, {chain} -> {target}"
+            np.savez(
+                out / f"{name}.npz",
+                observed=_joints(obs[0]),
+                predicted=_joints(moved[0, 0]),
+                n_transition=transition if chain is None else 0,
+                highlight=chain or "",
+                layout=layout,
+                title=title,
+            )
+    except OSError as error:
+        raise ForecasterError(f"cannot write examples to {out}: {error}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="forecaster evaluate-control",
@@ -150,6 +184,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--subject", default=VALIDATION_SUBJECTS[0])
     parser.add_argument("--transition", type=int, default=PAPER_TRANSITION)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--examples",
+        type=Path,
+        metavar="DIR",
+        help="also write transfer.npz and chain.npz (walking -> sitting; walking with the "
+        "right arm doing directions) for 'forecaster render'",
+    )
     args = parser.parse_args(argv)
 
     def body() -> int:
@@ -167,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
         summary, tables = evaluate_control(
             predictor, bank, seqs, args.subject, args.transition, not args.json
         )
+        if args.examples is not None:
+            write_examples(predictor, seqs, args.subject, args.transition, args.examples)
         accuracy = accuracy_by_action(bank, seqs, "body")
         summary["classifier_accuracy"] = float(np.mean(list(accuracy.values())))
         summary["classifier_accuracy_by_action"] = accuracy

@@ -1,0 +1,135 @@
+"""Control measurement: the pure metrics, the classifiers, and evaluate-control end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from forecaster import control_metrics as cm
+from forecaster import evaluate_control
+from forecaster.classifier import (
+    VIEWS,
+    ActionClassifier,
+    ClassifierBank,
+    ClassifierConfig,
+    view_joints,
+)
+from forecaster.errors import ForecasterError
+from forecaster.h36m import ACTIONS, load_subjects
+from forecaster.render_cli import main as render_main
+from forecaster.skeleton import CHAIN_NAMES
+from tests.tiny_model import save_tiny_checkpoint
+
+RNG = np.random.default_rng(3)
+
+
+def tiny_bank(seed: int = 0) -> ClassifierBank:
+    cfg = ClassifierConfig(hidden=8, layers=2, seed=seed)
+    torch.manual_seed(seed)
+    models = {v: ActionClassifier(cfg, len(view_joints(v, cfg.layout))).eval() for v in VIEWS}
+    return ClassifierBank(cfg, models)
+
+
+# -- metrics -------------------------------------------------------------------------
+
+
+def test_speed_and_acceleration_of_uniform_motion():
+    steps = np.arange(10, dtype=float)[:, None, None] * np.array([3.0, 4.0, 0.0])  # 5 mm/frame
+    xyz = np.broadcast_to(steps, (10, 17, 3))
+    np.testing.assert_allclose(cm.joint_speed(xyz), 5.0)
+    np.testing.assert_allclose(cm.joint_accel(xyz), 0.0, atol=1e-12)
+    speed, accel = cm.real_motion_p99([xyz, xyz])
+    assert speed == pytest.approx(5.0) and accel == pytest.approx(0.0, abs=1e-12)
+
+
+def test_bone_error_is_zero_for_a_rigid_motion_and_grows_with_stretch():
+    pose = RNG.normal(0, 200, (17, 3))
+    moved = np.stack([pose + [10.0 * t, 0, 0] for t in range(5)])[None]  # (1, 5, 17, 3)
+    assert cm.bone_length_error(moved, pose[None], "h36m17") == pytest.approx(0, abs=1e-9)
+    assert cm.bone_length_error(moved * 1.1, pose[None], "h36m17") > 1.0
+
+
+def test_apd_and_best_of_k():
+    truth = RNG.normal(0, 100, (2, 25, 17, 3))
+    same = np.repeat(truth[:, None], 4, axis=1)
+    assert cm.average_pairwise_distance(same) == 0.0
+    samples = (
+        same + RNG.normal(0, 1, same.shape) * np.array([50, 1, 20, 80])[None, :, None, None, None]
+    )
+    assert cm.average_pairwise_distance(samples) > 0
+    best = cm.best_of_k_error(samples, truth, [0, 9, 24])
+    single = np.linalg.norm(samples[:, 0] - truth, axis=-1).mean(-1)[:, [0, 9, 24]].mean(0)
+    assert (best <= single + 1e-9).all() and (best < 3).all()  # sample 1 (noise 1 mm) wins
+
+
+# -- classifiers ---------------------------------------------------------------------
+
+
+def test_chain_views_partition_the_body_view():
+    joints = [j for chain in CHAIN_NAMES for j in view_joints(chain, "h36m17")]
+    assert sorted(joints) == view_joints("body", "h36m17")
+    with pytest.raises(ForecasterError, match="unknown view"):
+        view_joints("tail", "h36m17")
+
+
+def test_classifier_bank_round_trip_and_any_window_length(tmp_path):
+    bank = tiny_bank()
+    windows = RNG.normal(0, 300, (3, 19, 17, 3))
+    before = {v: bank.predict(windows, v) for v in VIEWS}
+    bank.save(tmp_path / "c.pt")
+    loaded = ClassifierBank.load(tmp_path / "c.pt")
+    for view in VIEWS:
+        assert np.array_equal(loaded.predict(windows, view), before[view])
+        assert loaded.predict(windows[:, :8], view).shape == (3,)
+    assert set(before["body"]) <= set(range(len(ACTIONS)))
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ForecasterError, match="cannot load classifier"):
+        ClassifierBank.load(tmp_path / "bad.pt")
+
+
+# -- end to end ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def s11(data_dir):
+    return load_subjects(data_dir, ["S11"], ["walking", "eating", "sitting", "directions"])
+
+
+def test_evaluate_control_runs_end_to_end_on_a_tiny_model(tmp_path, s11):
+    from forecaster.runtime import TorchPredictor
+
+    predictor = TorchPredictor.from_checkpoint(save_tiny_checkpoint(tmp_path / "tiny.pt"))
+    summary, tables = evaluate_control.evaluate_control(
+        predictor, tiny_bank(), s11, "S11", 6, progress=False
+    )
+    for key in ("transfer_success", "chain_success", "uncontrolled_kept"):
+        assert 0.0 <= summary[key] <= 1.0, key
+    assert summary["max_speed_ratio"] > 0 and summary["max_accel_ratio"] >= 0
+    assert summary["apd"] > 0  # the tiny model's posterior has spread: samples differ
+    assert set(summary["best_of_10"]) == set(summary["single_sample"])
+    pairs = set(tables["transfer"])
+    assert len(pairs) == 4 * 3 and all(s != t for s, t in pairs)  # every ordered pair, s != t
+    json.dumps(summary)  # the --json output is plain JSON
+
+
+def test_examples_render_as_control_strips(tmp_path, s11):
+    from forecaster.runtime import TorchPredictor
+
+    predictor = TorchPredictor.from_checkpoint(save_tiny_checkpoint(tmp_path / "tiny.pt"))
+    evaluate_control.write_examples(predictor, s11, "S11", 6, tmp_path / "ex")
+    chain = np.load(tmp_path / "ex" / "chain.npz")
+    assert str(chain["highlight"]) == "right_arm" and int(chain["n_transition"]) == 0
+    assert chain["observed"].shape == (25, 17, 3) and chain["predicted"].shape == (25, 17, 3)
+    for name in evaluate_control.EXAMPLES:
+        out = tmp_path / f"{name}.png"
+        assert render_main([str(tmp_path / "ex" / f"{name}.npz"), "--out", str(out)]) == 0
+        assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_evaluate_control_refuses_the_test_subject(capsys):
+    assert evaluate_control.main(["--subject", "S5"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "held-out" in err[0]
