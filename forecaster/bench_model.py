@@ -1,11 +1,12 @@
 """Model-only part of ``forecaster bench``: the bare predictor call, per runtime, batch, threads.
 
 Each configuration is timed the same way: ``warmup`` untimed calls, then ``iterations``
-calls of ``predictor.predict(observed, horizon)`` each timed with ``time.perf_counter_ns``.
+calls of ``predictor.predict(observed, horizon)`` each timed with ``time.perf_counter_ns``,
+spread over interleaved rounds (:func:`run_model_bench`).
 ``observed`` is a batch of real-looking windows (forward kinematics of smooth joint
 rotations, or the checkpoint's mean pose in expmap), so the arithmetic is the service's.
-Thread counts are set before the predictor is built: ``torch.set_num_threads`` for torch,
-the session's intra-op threads for onnxruntime.
+Thread counts: ``torch.set_num_threads`` before each torch block, the session's intra-op
+threads for onnxruntime.
 
 Back-to-back calls find the caches, branch predictors and clock of a busy core; a
 service with one 25 Hz stream calls the model once per 40 ms frame and sleeps in
@@ -46,6 +47,8 @@ class ModelBenchConfig:
         horizon: frames predicted per call.
         paced_calls: calls of the paced timing (0 = none).
         pace_s: seconds from one paced call's start to the next (a 25 Hz frame period).
+        rounds: the timed calls of each configuration are split over this many
+            interleaved rounds (see :func:`run_model_bench`).
     """
 
     checkpoint: str
@@ -57,10 +60,13 @@ class ModelBenchConfig:
     horizon: int = 25
     paced_calls: int = 50
     pace_s: float = 0.04
+    rounds: int = 5
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.warmup < 0 or self.horizon < 1:
             raise ForecasterError("bench: iterations and horizon must be >= 1, warmup >= 0")
+        if self.rounds < 1:
+            raise ForecasterError("bench: rounds must be >= 1")
         if self.paced_calls < 0 or not self.pace_s > 0:
             raise ForecasterError("bench: paced calls must be >= 0 and the pace > 0 s")
         if min(self.batches, default=0) < 1 or min(self.threads, default=0) < 1:
@@ -163,54 +169,69 @@ def time_paced(call: Callable[[], object], calls: int, pace_s: float) -> np.ndar
 
 
 def run_model_bench(config: ModelBenchConfig, progress: Progress | None = None) -> dict[str, Any]:
-    """Time every (runtime, threads, batch) configuration.
+    """Time every (runtime, threads, batch) configuration, interleaved.
+
+    A shared machine's speed drifts by tens of percent over seconds, so the timed calls
+    are spread over ``rounds`` rounds, each round timing every configuration in turn
+    (and the paced calls of each runtime): a slow spell slows them all alike, and the
+    torch / onnxruntime ratios compare like with like.
 
     Returns:
         ``{"checkpoint", "horizon", "runs": [row, ...], "skipped": {runtime: reason},
         "onnx_speedup_p50": {"t1_b1": torch p50 / onnx p50, ...}, "paced": [row, ...]}``
-        plus ``timings``,
-        the raw :class:`Timing` list (not JSON; for the histogram).
+        plus ``timings``, the raw :class:`Timing` list (not JSON; for the histogram).
     """
     say = progress or (lambda line: print(f"bench: {line}", file=sys.stderr, flush=True))
-    timings: list[Timing] = []
-    paced: list[dict[str, Any]] = []
     unavailable: dict[str, str] = {}
+    predictors: dict[tuple[str, int], Any] = {}
     for runtime in config.runtimes:
         for threads in config.threads:
             try:
-                predictor = load_runtime(config.checkpoint, runtime, threads)
+                predictors[(runtime, threads)] = load_runtime(config.checkpoint, runtime, threads)
             except ForecasterError as error:
                 unavailable[runtime] = str(error)
                 say(f"model {runtime}: skipped: {error}")
                 break
-            if threads == 1 and config.paced_calls:
+    samples: dict[tuple[str, int, int], list[np.ndarray]] = {}
+    paced_samples: dict[str, list[np.ndarray]] = {}
+    for round_index in range(config.rounds):
+        per_round = _share(config.iterations, config.rounds, round_index)
+        paced_per_round = _share(config.paced_calls, config.rounds, round_index)
+        say(f"model: round {round_index + 1} of {config.rounds}")
+        for (runtime, threads), predictor in predictors.items():
+            _set_torch_threads(runtime, threads)
+            if threads == 1 and paced_per_round:
                 observed = sample_windows(predictor, 1, predictor.config.observed)
-                ns = time_paced(
-                    lambda p=predictor, x=observed: p.predict(x, config.horizon),
-                    config.paced_calls,
-                    config.pace_s,
-                )
-                row = Timing(runtime, 1, 1, ns).summary()
-                paced.append(row)
-                say(
-                    f"model {runtime:5} 1 thread(s) batch   1, a call every "
-                    f"{config.pace_s * 1e3:.0f} ms: p50 {row['p50_ms']:8.3f} ms  "
-                    f"p99 {row['p99_ms']:8.3f} ms"
+                paced_samples.setdefault(runtime, []).append(
+                    time_paced(
+                        lambda p=predictor, x=observed: p.predict(x, config.horizon),
+                        paced_per_round,
+                        config.pace_s,
+                    )
                 )
             for batch in config.batches:
                 observed = sample_windows(predictor, batch, predictor.config.observed)
-                ns = time_calls(
-                    lambda p=predictor, x=observed: p.predict(x, config.horizon),
-                    config.iterations,
-                    config.warmup,
+                samples.setdefault((runtime, threads, batch), []).append(
+                    time_calls(
+                        lambda p=predictor, x=observed: p.predict(x, config.horizon),
+                        per_round,
+                        config.warmup if round_index == 0 else min(config.warmup, 2),
+                    )
                 )
-                timing = Timing(runtime, threads, batch, ns)
-                timings.append(timing)
-                row = timing.summary()
-                say(
-                    f"model {runtime:5} {threads} thread(s) batch {batch:3}: "
-                    f"p50 {row['p50_ms']:8.3f} ms  p99 {row['p99_ms']:8.3f} ms"
-                )
+    timings = [Timing(rt, th, b, np.concatenate(ns)) for (rt, th, b), ns in samples.items()]
+    for timing in timings:
+        row = timing.summary()
+        say(
+            f"model {timing.runtime:5} {timing.threads} thread(s) batch {timing.batch:3}: "
+            f"p50 {row['p50_ms']:8.3f} ms  p99 {row['p99_ms']:8.3f} ms"
+        )
+    paced = [Timing(rt, 1, 1, np.concatenate(ns)).summary() for rt, ns in paced_samples.items()]
+    for row in paced:
+        say(
+            f"model {row['runtime']:5} 1 thread(s) batch   1, a call every "
+            f"{config.pace_s * 1e3:.0f} ms: p50 {row['p50_ms']:8.3f} ms  "
+            f"p99 {row['p99_ms']:8.3f} ms"
+        )
     return {
         "checkpoint": config.checkpoint,
         "horizon": config.horizon,
@@ -220,6 +241,19 @@ def run_model_bench(config: ModelBenchConfig, progress: Progress | None = None) 
         "paced": paced,
         "timings": timings,
     }
+
+
+def _share(total: int, parts: int, index: int) -> int:
+    """Part ``index`` of ``total`` split as evenly as can be over ``parts``."""
+    return total // parts + (index < total % parts)
+
+
+def _set_torch_threads(runtime: str, threads: int) -> None:
+    """torch's intra-op threads are per process: set them before each torch block."""
+    if runtime == "torch":
+        import torch
+
+        torch.set_num_threads(threads)
 
 
 def _speedups(timings: Sequence[Timing]) -> dict[str, float]:
