@@ -56,6 +56,48 @@ def lineage(run: Path) -> list[tuple[Path, dict, list[dict]]]:
     return chain
 
 
+def train_commands(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
+    """The ``forecaster train`` commands that rebuild a lineage, oldest first: each run as
+    the overrides of its parent's config (the oldest: of the ``realtime`` preset)."""
+    from forecaster.config import RunConfig, preset
+
+    commands = []
+    parent = preset("realtime").to_dict()
+    base = "--preset realtime"
+    for run, stored, _ in reversed(chain):
+        config = RunConfig.from_dict(stored).to_dict()  # fields added since: their defaults
+        sets = [
+            f"--set {section}.{key}={json.dumps(value)}"
+            for section in config
+            for key, value in config[section].items()
+            if key != "steps" and parent[section].get(key) != value
+        ]
+        steps = config["train"]["steps"]
+        commands.append(f"forecaster train --out {run} {base} --steps {steps} " + " ".join(sets))
+        parent, base = config, f"--config {run}/config.json"
+    return commands
+
+
+def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
+    """How the steering classifier of a steered lineage was made (from its stored config)."""
+    from forecaster.classifier import ClassifierBank
+
+    paths = {c["train"].get("steer_classifier", "") for _, c, _ in chain} - {""}
+    lines = []
+    for path in sorted(paths):
+        try:
+            cfg = ClassifierBank.load(path).cfg
+        except ForecasterError:
+            lines.append(f"- steering classifier `{path}` (not on this machine)")
+            continue
+        lines.append(
+            f"- steering classifier: `python -m forecaster.classifier --out {path} --steps "
+            f"{cfg.steps} --seed {cfg.seed} --hidden {cfg.hidden} --kernel {cfg.kernel}` "
+            "(training subjects only; not the classifier `evaluate-control` measures with)"
+        )
+    return lines
+
+
 def _control_lines(name: str) -> list[str]:
     """The ``evaluate-control`` summary of an xyz model, as card lines."""
     from forecaster.classifier import ClassifierBank
@@ -134,6 +176,8 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
     if len(chain) > 1:
         total = float(last["wall_s"]) + sum(float(r[-1]["wall_s"]) for _, _, r in chain[1:])
         lines.append(f"- training time in all: {total / 60:.1f} min")
+    lines += _steering_classifier_lines(chain)
+    lines += ["- rebuild, oldest run first:", "", "```bash", *train_commands(chain), "```"]
     lines += [
         "",
         "## Size and latency",

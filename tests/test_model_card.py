@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from forecaster.model_card import lineage
+from forecaster.model_card import lineage, train_commands
 
 
 def _run(folder, init_from: str, steps: int, wall_s: float) -> None:
@@ -25,3 +25,28 @@ def test_lineage_follows_init_from_and_stops_at_a_plain_file_or_a_loop(tmp_path)
     assert [run.name for run, _, _ in lineage(tmp_path / "outside")] == ["outside"]
     _run(tmp_path / "loop", str(tmp_path / "loop" / "last.pt"), 10, 1.0)
     assert len(lineage(tmp_path / "loop")) == 1
+
+
+def test_train_commands_rebuild_each_run_from_its_parent(tmp_path):
+    from forecaster.config import apply_overrides, preset
+
+    base = tmp_path / "base"
+    tune = tmp_path / "tune"
+    configs = {
+        base: apply_overrides(preset("realtime"), ["train.steps=100", "model.latent=8"]),
+        tune: apply_overrides(
+            preset("realtime"), ["train.steps=50", "model.latent=8", "train.lr=0.0003"]
+        ),
+    }
+    for folder, config in configs.items():
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps(config.to_dict()))
+    chain = [(tune, configs[tune].to_dict(), []), (base, configs[base].to_dict(), [])]
+    first, second = train_commands(chain)
+    assert (
+        first == f"forecaster train --out {base} --preset realtime --steps 100 --set model.latent=8"
+    )
+    assert second == (
+        f"forecaster train --out {tune} --config {base}/config.json --steps 50 "
+        "--set train.lr=0.0003"
+    )
