@@ -15,6 +15,7 @@ The frames are the service's layout in mm; the model must be an xyz model of tha
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -37,12 +38,11 @@ def stream_control_inputs(
         actions, target_actions (B, C) int64 and blend (B, C, horizon) float32, or blend
         None when no row is controlled.
     """
-    rows = []
-    for row in controls:
-        overrides = {chain: act for chain, act in row.overrides if chain in chain_names}
-        rows.append(
-            control_inputs(chain_names, 1, horizon, row.action, row.transition_frames, overrides)
-        )
+    names = tuple(chain_names)
+    rows = [
+        _row_inputs(names, horizon, row.action, row.transition_frames, row.overrides)
+        for row in controls
+    ]
     if all(row.blend is None for row in rows):
         blend = None
     else:
@@ -53,6 +53,24 @@ def stream_control_inputs(
         np.concatenate([row.target_actions for row in rows]),
         blend,
     )
+
+
+@functools.lru_cache(maxsize=1024)
+def _row_inputs(
+    chain_names: tuple[str, ...],
+    horizon: int,
+    action: str | None,
+    transition: int,
+    overrides: tuple[tuple[str, str], ...],
+) -> ControlInputs:
+    """One row's control inputs; cached, as a stream's controls change rarely and every
+    stream of a tick would otherwise rebuild the same arrays (read-only: callers copy)."""
+    chains = {chain: act for chain, act in overrides if chain in chain_names}
+    inputs = control_inputs(chain_names, 1, horizon, action, transition, chains)
+    for array in inputs:
+        if array is not None:
+            array.flags.writeable = False
+    return inputs
 
 
 class ModelStreamPredictor:
