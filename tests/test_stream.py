@@ -134,3 +134,27 @@ def test_single_frame_buffer() -> None:
     buffer = StreamBuffer(dataclasses.replace(CONFIG, buffer_frames=1))
     buffer.push(0, 0.0, linear(0.0))
     np.testing.assert_array_equal(buffer.window(), linear(0.0)[None])
+
+
+def test_history_arrays_match_a_deque_through_compaction_growth_and_reshape():
+    from collections import deque
+
+    from forecaster.stream import _History
+
+    rng = np.random.default_rng(5)
+    history, model = _History(4), deque()
+    for step in range(400):
+        if model and rng.random() < 0.3 + 0.4 * (step > 200):  # later: drop faster than add
+            history.popleft()
+            model.popleft()
+        else:
+            frame = rng.normal(size=(17, 3)).astype(np.float32)
+            history.append(float(step), frame)
+            model.append((float(step), frame))
+        assert len(history) == len(model)
+        if model:
+            assert history.time(0) == model[0][0] and history.time(-1) == model[-1][0]
+            np.testing.assert_array_equal(history.times, [t for t, _ in model])
+            np.testing.assert_array_equal(history.frames, np.stack([f for _, f in model]))
+    history.append(1e4, np.zeros((22, 3), np.float32))  # another joint count starts afresh
+    assert len(history) == 1 and history.frames.shape == (1, 22, 3)
