@@ -250,11 +250,11 @@ def _summarise(config: E2EConfig, window: _Window, rows: np.ndarray, exit_code: 
         "p90_ms": _ms(p90),
         "p99_ms": _ms(p99),
         "max_ms": _ms(latency.max() if len(latency) else np.nan),
-        "service_p50_ms": _ms(np.median(service) if len(service) else np.nan),
+        "service_p50_ms": _ms(_median(service)),
         # the two transport legs: replay (scheduled capture time) -> service receive, and
         # service publish -> subscriber (decoded)
-        "to_service_p50_ms": _ms(_median_ms(inside[:, 2] - inside[:, 1])),
-        "to_subscriber_p50_ms": _ms(_median_ms(inside[:, 0] - inside[:, 3])),
+        "to_service_p50_ms": _ms(_median((inside[:, 2] - inside[:, 1]) * 1e3)),
+        "to_subscriber_p50_ms": _ms(_median((inside[:, 0] - inside[:, 3]) * 1e3)),
         "inference_p50_ms": inference.get("p50"),
         "inference_p99_ms": inference.get("p99"),
         "batch_p50": stats["batch_size"].get("p50"),
@@ -271,8 +271,8 @@ def _summarise(config: E2EConfig, window: _Window, rows: np.ndarray, exit_code: 
     return E2EResult(summary, latency)
 
 
-def _median_ms(seconds: np.ndarray) -> float:
-    return float(np.median(seconds)) * 1e3 if len(seconds) else np.nan
+def _median(values: np.ndarray) -> float:
+    return float(np.median(values)) if len(values) else np.nan
 
 
 def _ms(value: float) -> float | None:

@@ -87,8 +87,7 @@ class Steering:
                 f"steering needs the chains {', '.join(CHAIN_NAMES)}; this model has "
                 f"{', '.join(model.chain_names)} (model.sub_gans=false?)"
             )
-        for classifier in self.bank.models.values():
-            classifier.eval()
+        for classifier in self.bank.models.values():  # loaded in eval mode; frozen here
             classifier.requires_grad_(False)
         self.views = {view: torch.tensor(view_joints(view, layout)) for view in self.bank.models}
         normalizer = data.normalizer
@@ -98,10 +97,9 @@ class Steering:
         self.std = torch.from_numpy(normalizer.std).float()[used]
         self.edges = torch.tensor(layout_edges(layout))  # (E, 2)
         self.horizon = config.model.predicted
-        features = model.generator.order.new_zeros(model.n_features, dtype=torch.bool)
         self.chain_masks = []  # per chain: (D,) True where the feature belongs to the chain
         for name in CHAIN_NAMES:
-            mask = features.clone()
+            mask = torch.zeros(model.n_features, dtype=torch.bool)
             mask[model.chain_dims[name]] = True
             self.chain_masks.append(mask)
         count = min(ACCEL_WINDOWS, len(data.train))

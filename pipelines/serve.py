@@ -61,22 +61,29 @@ def _bind(socket: zmq.Socket, endpoint: str, role: str, keys: ServerKeys | None)
 
 class _BoundSocket:
     """A socket the serve loop binds (a CURVE server when ``keys`` are given) and closes
-    without lingering. Not thread-safe: the serve loop alone uses it."""
+    without lingering; subclasses name its ZeroMQ type, role and options. Not thread-safe:
+    the serve loop alone uses it."""
+
+    KIND: int
+    ROLE: str
 
     def __init__(
         self,
         context: zmq.Context,
-        kind: int,
         endpoint: str,
-        role: str,
-        keys: ServerKeys | None,
-        options: dict[int, int | bytes],
+        config: StreamConfig,
+        keys: ServerKeys | None = None,
     ) -> None:
-        self.socket = context.socket(kind)
+        self.socket = context.socket(self.KIND)
         self.socket.setsockopt(zmq.LINGER, 0)
-        for option, value in options.items():
+        for option, value in self.options(config).items():
             self.socket.setsockopt(option, value)
-        self.endpoint = _bind(self.socket, endpoint, role, keys)
+        self.endpoint = _bind(self.socket, endpoint, self.ROLE, keys)
+
+    @staticmethod
+    def options(config: StreamConfig) -> dict[int, int | bytes]:
+        """Socket options beyond ``LINGER``, set before binding."""
+        return {}
 
     def close(self) -> None:
         """Close the socket."""
@@ -87,19 +94,15 @@ class FrameInput(_BoundSocket):
     """The frame input: a bound SUB socket receiving every topic (bad ones get an error
     report too)."""
 
-    def __init__(
-        self,
-        context: zmq.Context,
-        endpoint: str,
-        config: StreamConfig,
-        keys: ServerKeys | None = None,
-    ) -> None:
-        options = {
+    KIND, ROLE = zmq.SUB, "frames"
+
+    @staticmethod
+    def options(config: StreamConfig) -> dict[int, int | bytes]:
+        return {
             zmq.RCVHWM: config.socket_hwm,
             zmq.MAXMSGSIZE: config.max_transport_bytes,
             zmq.SUBSCRIBE: b"",
         }
-        super().__init__(context, zmq.SUB, endpoint, "frames", keys, options)
 
     def drain(self, limit: int) -> list[tuple[list[bytes], float]]:
         """Up to ``limit`` waiting messages, each with its wall-clock receive time."""
@@ -117,15 +120,11 @@ class PredictionOutput(_BoundSocket):
     """The output: a bound PUB socket for ``pred.``, ``frame.`` and ``error.`` messages.
     Slow subscribers lose messages beyond the high-water mark, never slow the service."""
 
-    def __init__(
-        self,
-        context: zmq.Context,
-        endpoint: str,
-        config: StreamConfig,
-        keys: ServerKeys | None = None,
-    ) -> None:
-        options = {zmq.SNDHWM: config.socket_hwm}
-        super().__init__(context, zmq.PUB, endpoint, "predictions", keys, options)
+    KIND, ROLE = zmq.PUB, "predictions"
+
+    @staticmethod
+    def options(config: StreamConfig) -> dict[int, int | bytes]:
+        return {zmq.SNDHWM: config.socket_hwm}
 
     def send(self, parts: list[bytes]) -> None:
         """Publish one multipart message (already fully encoded)."""
@@ -137,15 +136,11 @@ class ControlServer(_BoundSocket):
     """The control endpoint: a bound ROUTER socket; REQ clients (or DEALER clients that
     send the empty delimiter frame) connect. Every request is answered."""
 
-    def __init__(
-        self,
-        context: zmq.Context,
-        endpoint: str,
-        config: StreamConfig,
-        keys: ServerKeys | None = None,
-    ) -> None:
-        options = {zmq.MAXMSGSIZE: config.max_transport_bytes}
-        super().__init__(context, zmq.ROUTER, endpoint, "control", keys, options)
+    KIND, ROLE = zmq.ROUTER, "control"
+
+    @staticmethod
+    def options(config: StreamConfig) -> dict[int, int | bytes]:
+        return {zmq.MAXMSGSIZE: config.max_transport_bytes}
 
     def serve_waiting(self, service: ForecastService) -> None:
         """Answer every waiting request."""
