@@ -8,7 +8,10 @@ One classifier per *view*: ``body`` sees every joint; one per chain (``torso``,
 ``left_arm``, ...) sees only that chain's joints, so chain-control success is judged on
 the controlled chain alone and cannot be earned by the other chains. Input: root-relative
 xyz windows (T, J, 3) in mm of the ``h36m17`` layout; positions and velocities go through
-a small temporal CNN with mean and max pooling over time, so any length >= 8 frames works.
+a small temporal network with mean and max pooling over time, so any length >= 8 frames
+works. Two families (``arch``): a temporal CNN (``cnn``, the measuring and steering
+classifiers) and a GRU (``gru``), so a success judged by one family can be re-judged by a
+model that shares none of its architecture (``evaluate-control --classifier``).
 
 ``python -m forecaster.classifier --out checkpoints/classifier.pt`` trains and saves all
 views and prints their per-action accuracy on S11.
@@ -34,6 +37,7 @@ from forecaster.h36m import ACTIONS, TRAIN_SUBJECTS, VALIDATION_SUBJECTS, load_s
 from forecaster.skeleton import CHAIN_NAMES, chains
 
 VIEWS: tuple[str, ...] = ("body", *CHAIN_NAMES)
+ARCHS: tuple[str, ...] = ("cnn", "gru")
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,7 @@ class ClassifierConfig:
     """Classifier architecture and training schedule."""
 
     layout: str = "h36m17"
+    arch: str = "cnn"
     window: int = 20
     hidden: int = 96
     kernel: int = 5
@@ -64,29 +69,46 @@ def view_joints(view: str, layout: str) -> list[int]:
 
 
 class ActionClassifier(nn.Module):
-    """Temporal CNN over one view's joints: (B, T, J_view, 3) mm -> (B, 15) logits."""
+    """One view's joints (B, T, J_view, 3) mm -> (B, 15) logits.
+
+    Per frame, normalised positions and scaled velocities; then ``layers`` temporal
+    convolutions (``cnn``) or a ``layers``-deep GRU (``gru``); mean and max over time.
+    """
 
     def __init__(self, cfg: ClassifierConfig, n_joints: int) -> None:
         super().__init__()
+        if cfg.arch not in ARCHS:
+            raise ForecasterError(f"unknown classifier arch {cfg.arch!r}; choose one of: "
+                                  f"{', '.join(ARCHS)}")  # fmt: skip
+        self.arch = cfg.arch
         self.velocity_scale = cfg.velocity_scale
         self.register_buffer("mean", torch.zeros(n_joints * 3))
         self.register_buffer("std", torch.ones(n_joints * 3))
-        channels, blocks = n_joints * 6, []
-        for i in range(cfg.layers):
-            blocks += [
-                nn.Conv1d(channels if i == 0 else cfg.hidden, cfg.hidden, cfg.kernel,
-                          padding=cfg.kernel // 2),
-                nn.ReLU(),
-                nn.Dropout(cfg.dropout),
-            ]  # fmt: skip
-        self.body = nn.Sequential(*blocks)
+        channels = n_joints * 6
+        if cfg.arch == "gru":
+            self.body = nn.GRU(channels, cfg.hidden, cfg.layers, batch_first=True,
+                               dropout=cfg.dropout if cfg.layers > 1 else 0.0)  # fmt: skip
+        else:
+            blocks: list[nn.Module] = []
+            for i in range(cfg.layers):
+                blocks += [
+                    nn.Conv1d(channels if i == 0 else cfg.hidden, cfg.hidden, cfg.kernel,
+                              padding=cfg.kernel // 2),
+                    nn.ReLU(),
+                    nn.Dropout(cfg.dropout),
+                ]  # fmt: skip
+            self.body = nn.Sequential(*blocks)
         self.head = nn.Linear(2 * cfg.hidden, len(ACTIONS))
 
     def forward(self, joints: torch.Tensor) -> torch.Tensor:
         x = joints.flatten(2)  # (B, T, J*3)
         pos = (x - self.mean) / self.std
         vel = torch.diff(x, dim=1, prepend=x[:, :1]) / self.std * self.velocity_scale
-        h = self.body(torch.cat([pos, vel], -1).transpose(1, 2))  # (B, H, T)
+        feats = torch.cat([pos, vel], -1)  # (B, T, J*6)
+        if self.arch == "gru":
+            h = self.body(feats)[0].transpose(1, 2)  # (B, H, T)
+        else:
+            h = self.body(feats.transpose(1, 2))  # (B, H, T)
         return self.head(torch.cat([h.mean(-1), h.amax(-1)], -1))
 
 
@@ -207,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=ClassifierConfig.seed)
     parser.add_argument("--hidden", type=int, default=ClassifierConfig.hidden)
     parser.add_argument("--kernel", type=int, default=ClassifierConfig.kernel)
+    parser.add_argument("--arch", default=ClassifierConfig.arch, choices=ARCHS)
+    parser.add_argument("--layers", type=int, default=ClassifierConfig.layers)
     parser.add_argument("--views", nargs="+", default=list(VIEWS), choices=VIEWS)
     args = parser.parse_args(argv)
 
@@ -215,7 +239,12 @@ def main(argv: list[str] | None = None) -> int:
 
         root = Path(args.data_dir) if args.data_dir else default_data_dir()
         cfg = ClassifierConfig(
-            steps=args.steps, seed=args.seed, hidden=args.hidden, kernel=args.kernel
+            steps=args.steps,
+            seed=args.seed,
+            hidden=args.hidden,
+            kernel=args.kernel,
+            arch=args.arch,
+            layers=args.layers,
         )
         feats, labels = _windows(load_subjects(root, TRAIN_SUBJECTS), cfg.layout)
         train = WindowDataset(feats, labels, observed=cfg.window, future=0,

@@ -26,8 +26,8 @@ from tests.tiny_model import save_tiny_checkpoint
 RNG = np.random.default_rng(3)
 
 
-def tiny_bank(seed: int = 0) -> ClassifierBank:
-    cfg = ClassifierConfig(hidden=8, layers=2, seed=seed)
+def tiny_bank(seed: int = 0, arch: str = "cnn") -> ClassifierBank:
+    cfg = ClassifierConfig(hidden=8, layers=2, seed=seed, arch=arch)
     torch.manual_seed(seed)
     models = {v: ActionClassifier(cfg, len(view_joints(v, cfg.layout))).eval() for v in VIEWS}
     return ClassifierBank(cfg, models)
@@ -75,8 +75,9 @@ def test_chain_views_partition_the_body_view():
         view_joints("tail", "h36m17")
 
 
-def test_classifier_bank_round_trip_and_any_window_length(tmp_path):
-    bank = tiny_bank()
+@pytest.mark.parametrize("arch", ["cnn", "gru"])
+def test_classifier_bank_round_trip_and_any_window_length(tmp_path, arch):
+    bank = tiny_bank(arch=arch)
     windows = RNG.normal(0, 300, (3, 19, 17, 3))
     before = {v: bank.predict(windows, v) for v in VIEWS}
     bank.save(tmp_path / "c.pt")
@@ -88,6 +89,15 @@ def test_classifier_bank_round_trip_and_any_window_length(tmp_path):
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ForecasterError, match="cannot load classifier"):
         ClassifierBank.load(tmp_path / "bad.pt")
+    assert loaded.cfg.arch == arch
+
+
+def test_classifier_families_differ_and_unknown_one_is_refused():
+    cnn, gru = tiny_bank(arch="cnn"), tiny_bank(arch="gru")
+    assert isinstance(gru.models["body"].body, torch.nn.GRU)
+    assert not any(isinstance(m, torch.nn.GRU) for m in cnn.models["body"].modules())
+    with pytest.raises(ForecasterError, match="cnn, gru"):
+        ActionClassifier(ClassifierConfig(arch="transformer"), 17)
 
 
 # -- end to end ------------------------------------------------------------------------
