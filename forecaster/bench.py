@@ -73,6 +73,17 @@ def build_parser() -> argparse.ArgumentParser:
     e2e.add_argument("--runtime", choices=RUNTIMES, default="onnx", help="service runtime")
     e2e.add_argument("--motion", nargs="+", default=[], metavar="FILE", help="replayed files")
     e2e.add_argument("--profile", action="store_true", help="profile the service once")
+    e2e.add_argument(
+        "--serve-config",
+        metavar="FILE",
+        help="JSON StreamConfig fields for the service (forecaster serve --config), e.g. "
+        '{"spin_lead_s": 0} to bench it without busy-polling',
+    )
+    e2e.add_argument(
+        "--subscriber-spin",
+        action="store_true",
+        help="the subscriber busy-polls for each next prediction instead of blocking",
+    )
     parser.add_argument("--out", metavar="DIR", help="write bench.json and bench.png here")
     parser.add_argument("--json", action="store_true", help="print JSON (the table to stderr)")
     return parser
@@ -162,6 +173,8 @@ def _e2e_config(args: argparse.Namespace, streams: int, checkpoint: str | None) 
         checkpoint=checkpoint if args.predictor == "model" else None,
         runtime=args.runtime,
         motion=tuple(args.motion),
+        serve_config=args.serve_config,
+        subscriber_spin=args.subscriber_spin,
     )
 
 

@@ -57,6 +57,9 @@ class E2EConfig:
         motion: recordings the streams cycle through; synthetic motion when empty.
         profile: where the service writes a cProfile of its loop; None for none.
         sample_every_s: period of RSS samples.
+        serve_config: a JSON file of StreamConfig fields for the service; None for none.
+        subscriber_spin: the subscriber busy-polls for each next prediction
+            (``PredictionSubscriber(spin=SpinConfig())``) instead of blocking.
     """
 
     streams: int
@@ -68,6 +71,8 @@ class E2EConfig:
     motion: tuple[str, ...] = ()
     profile: str | None = None
     sample_every_s: float = 0.25
+    serve_config: str | None = None
+    subscriber_spin: bool = False
 
     def __post_init__(self) -> None:
         if self.streams < 1 or not self.duration_s > 0 or self.warmup_s < 0:
@@ -163,6 +168,8 @@ def _serve_command(config: E2EConfig, ends: dict[str, str]) -> list[str]:
         command += ["--checkpoint", config.checkpoint]
     if config.profile:
         command += ["--profile", config.profile]
+    if config.serve_config:
+        command += ["--config", str(Path(config.serve_config).resolve())]
     return command + [arg for role, end in ends.items() for arg in (f"--{role}", end)]
 
 
@@ -193,7 +200,8 @@ def run_e2e(config: E2EConfig, progress: Callable[[str], None] | None = None) ->
             serve.wait_for("ready")
             arrivals = folder / "arrivals.npy"
             listen = [sys.executable, "-m", "forecaster.bench_e2e", ends["predictions"], "--out"]
-            subscriber = _Process("subscriber", [*listen, str(arrivals)], folder / "sub.log")
+            listen += [str(arrivals), *(["--spin"] if config.subscriber_spin else [])]
+            subscriber = _Process("subscriber", listen, folder / "sub.log")
             processes.append(subscriber)
             subscriber.wait_for("ready")
             replay = [sys.executable, "-m", "pipelines.replay", *files, "--loop"]
@@ -294,7 +302,10 @@ def _subscribe(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, stop)
     values = array("d")
-    with PredictionSubscriber(args.predictions) as subscriber:
+    from forecaster.spin import SpinConfig
+
+    spin = SpinConfig() if args.spin else None
+    with PredictionSubscriber(args.predictions, spin=spin) as subscriber:
         print("bench subscriber: ready", flush=True)
         while not stopping:
             message = subscriber.receive(0.1)
@@ -314,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="forecaster.bench_e2e", description=main.__doc__)
     parser.add_argument("predictions", help="the service's prediction endpoint")
     parser.add_argument("--out", required=True, help=".npy file of (arrival, t_capture, ...)")
+    parser.add_argument("--spin", action="store_true", help="busy-poll for each prediction")
     args = parser.parse_args(argv)
     return run_guarded("bench subscriber", lambda: _subscribe(args))
 

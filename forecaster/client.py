@@ -28,6 +28,7 @@ import zmq
 from forecaster.errors import ForecasterError
 from forecaster.keys import ClientKeys
 from forecaster.security import secure_client
+from forecaster.spin import ArrivalClock, SpinConfig, SpinPlanner
 from forecaster.streamconfig import StreamConfig
 from forecaster.wire import (
     ERROR,
@@ -49,6 +50,7 @@ from forecaster.wire import (
 
 _DEFAULTS = StreamConfig()
 SEND_HWM = 100  # frames queued per connection before a publisher drops the newest
+SPIN_HOUSEKEEPING_S = 0.05  # longest block of a spinning subscriber between re-plans
 
 
 class _Socket:
@@ -169,6 +171,11 @@ class PredictionSubscriber(_Socket):
         limits: decoder limits.
         hwm: receive high-water mark (messages queued here before ZeroMQ drops).
         curve: CurveZMQ client keys, for a service run with ``--curve-dir``.
+        spin: busy-poll for each stream's next message (``forecaster.spin``): block
+            until ``spin.lead_s`` before it is due, then poll without sleeping until it
+            comes. Saves the kernel wake-up (~0.2-0.5 ms on a small VM) for subscribers
+            that need every fraction of a millisecond, at a few % of a core; None (the
+            default) always blocks.
     """
 
     def __init__(
@@ -181,9 +188,12 @@ class PredictionSubscriber(_Socket):
         limits: WireLimits = _DEFAULTS.limits,
         hwm: int = _DEFAULTS.socket_hwm,
         curve: ClientKeys | None = None,
+        spin: SpinConfig | None = None,
     ) -> None:
         super().__init__(zmq.SUB, context, curve)
         self._socket.setsockopt(zmq.RCVHWM, hwm)
+        self._spin = SpinPlanner(spin) if spin is not None and spin.enabled else None
+        self._arrivals = ArrivalClock()
         for kind in kinds:
             if kind not in (PRED, FRAME, ERROR):
                 self.close()
@@ -204,8 +214,7 @@ class PredictionSubscriber(_Socket):
         """The next message, or None after ``timeout_s`` (None waits forever)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
-            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
-            if not self._socket.poll(None if wait is None else int(wait * 1000)):
+            if not self._wait(deadline):
                 return None
             parts = self._socket.recv_multipart()
             # topics are matched by prefix: "pred.cam1" also matches "pred.cam10"
@@ -216,9 +225,37 @@ class PredictionSubscriber(_Socket):
             except WireError:
                 self.rejected += 1
                 continue
+            if self._spin is not None and isinstance(message, Prediction | Frame):
+                self._arrivals.observe(parts[0].decode(), message.t_capture, time.time(),
+                                       time.monotonic())  # fmt: skip
             if isinstance(message, Prediction):
                 self._count_missed(message)
             return message
+
+    def _wait(self, deadline: float | None) -> bool:
+        """Whether a message is ready before ``deadline`` (monotonic; None: forever)."""
+        if self._spin is None:
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            return bool(self._socket.poll(None if wait is None else int(wait * 1000)))
+        late = self._spin.config.late_s
+        while True:
+            now = time.monotonic()
+            left = SPIN_HOUSEKEEPING_S if deadline is None else deadline - now
+            if left <= 0:
+                return bool(self._socket.poll(0))
+            due = self._arrivals.next_due(now - late)
+            block_s, until = self._spin.plan(due, now, min(left, SPIN_HOUSEKEEPING_S))
+            if block_s > 0:
+                if self._socket.poll(int(block_s * 1000)):
+                    return True
+                continue
+            until = until if deadline is None else min(until, deadline)
+            ready = False
+            while not (ready := bool(self._socket.poll(0))) and time.monotonic() < until:
+                pass
+            self._spin.spent(time.monotonic() - now)
+            if ready:
+                return True
 
     def _count_missed(self, prediction: Prediction) -> None:
         expected = self._next_seq.get(prediction.stream)

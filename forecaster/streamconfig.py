@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from forecaster.errors import ForecasterError
+from forecaster.spin import SpinConfig
 from forecaster.wire import WireLimits
 
 
@@ -49,6 +50,15 @@ class StreamConfig:
             (a burst of streams on one clock) share one batched inference instead of
             queueing behind each other's.
         batch_max_wait_s: the longest it gathers a burst after its first frame.
+        spin_lead_s: the serve loop stops blocking this long before a stream's next frame
+            is due and polls without sleeping until it comes (``forecaster.spin``: saves
+            the kernel wake-up, ~0.1-0.2 ms measured here); 0 (the default) never spins.
+            Worth it only with a core to spare: on a 2-core machine that also runs the
+            sender and the subscriber, the spinning core is one they lack, and the
+            1-stream p99 rose from ~10 to 12-14 ms in two of four A/B runs.
+        spin_late_s: how long after a frame was due the loop keeps spinning for it.
+        spin_budget: most spinning as a share of wall-clock time (per second); beyond it
+            the loop blocks as if ``spin_lead_s`` were 0.
         stats_window: latencies kept for the percentiles of ``stats``.
         default_transition_frames: ``set_action``'s transition when a request gives none.
         limits: decoder limits for frames and control requests.
@@ -72,6 +82,9 @@ class StreamConfig:
     poll_interval_s: float = 0.05
     batch_gap_s: float = 0.0005
     batch_max_wait_s: float = 0.003
+    spin_lead_s: float = 0.0
+    spin_late_s: float = 0.002
+    spin_budget: float = 0.1
     stats_window: int = 2000
     default_transition_frames: int = 10
     limits: WireLimits = field(default_factory=WireLimits)
@@ -87,12 +100,14 @@ class StreamConfig:
         ):
             if getattr(self, name) < 1:
                 raise ForecasterError(f"StreamConfig.{name} must be >= 1")
-        for name in ("batch_gap_s", "batch_max_wait_s"):
+        for name in ("batch_gap_s", "batch_max_wait_s", "spin_lead_s", "spin_late_s"):
             if getattr(self, name) < 0:
                 raise ForecasterError(f"StreamConfig.{name} must be >= 0")
         for name in ("rate_hz", "interpolate_gap_s", "silence_timeout_s", "poll_interval_s"):
             if not getattr(self, name) > 0:
                 raise ForecasterError(f"StreamConfig.{name} must be > 0")
+        if not 0 <= self.spin_budget <= 1:
+            raise ForecasterError("StreamConfig.spin_budget must be in [0, 1]")
         if self.interpolate_gap_s < self.frame_period_s:
             raise ForecasterError("StreamConfig.interpolate_gap_s must be >= one frame period")
         if self.reset_gap_s < self.interpolate_gap_s:
@@ -109,6 +124,11 @@ class StreamConfig:
     def frame_period_s(self) -> float:
         """Seconds between model frames."""
         return 1.0 / self.rate_hz
+
+    @property
+    def spin(self) -> SpinConfig:
+        """The serve loop's busy-polling settings."""
+        return SpinConfig(self.spin_lead_s, self.spin_late_s, self.spin_budget)
 
 
 def _replace(cls: type, base: Any, values: Any, where: str) -> Any:

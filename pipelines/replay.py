@@ -3,7 +3,9 @@
 Each file becomes one stream (``--stream`` names them in order; by default the file name).
 Frames keep their recorded spacing, divided by ``--speed``; capture timestamps are the
 scheduled send times (``time.time()`` clock), so the service sees exactly the recorded
-timing. ``--loop`` restarts each stream at its end with timestamps still increasing.
+timing; each frame goes out within a few microseconds of its time (the last millisecond of
+each wait is spun, ``forecaster.spin.sleep_until``). ``--loop`` restarts each stream at
+its end with timestamps still increasing.
 File formats: see ``forecaster/recording.py``.
 """
 
@@ -21,6 +23,7 @@ import numpy as np
 from forecaster.client import FramePublisher
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.recording import Recording, load_frames
+from forecaster.spin import sleep_until
 from forecaster.streamconfig import StreamConfig
 from forecaster.wire import check_stream_id
 from pipelines.endpoints import (
@@ -116,9 +119,7 @@ def _replay(args: argparse.Namespace) -> int:
         time.sleep(args.settle)  # let the connection and subscription settle
         start_wall, start = time.time(), time.monotonic()
         for due, index, frame in schedule(recordings, args.speed, args.loop):
-            delay = start + due - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            sleep_until(start + due)
             joints = recordings[index].joints[frame]
             publisher.publish(names[index], joints, t_capture=start_wall + due)
             sent += 1

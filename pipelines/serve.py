@@ -36,6 +36,7 @@ from forecaster.keys import ServerKeys
 from forecaster.security import Authenticator, check_bind, secure_server
 from forecaster.service import ForecastService
 from forecaster.sharding import Shard
+from forecaster.spin import SpinPlanner
 from forecaster.streamconfig import StreamConfig, load_stream_config
 from pipelines.endpoints import (
     Endpoints,
@@ -254,8 +255,9 @@ def _serve(args: argparse.Namespace) -> int:
         ends = Endpoints(frames.endpoint, output.endpoint, control.endpoint)
         _announce(config, predictor.name, predictor.runtime, ends, keys)
         with _profiled(args.profile):
-            _loop(service, frames, output, control, stopping)
-        print(f"{PROG}: final stats {json.dumps(_final_stats(service))}", flush=True)
+            planner = _loop(service, frames, output, control, stopping)
+        final = {**_final_stats(service), "spun_s": round(planner.spun_s, 3)}
+        print(f"{PROG}: final stats {json.dumps(final)}", flush=True)
     print(f"{PROG}: stopped", flush=True)
     return 0
 
@@ -309,17 +311,19 @@ def _announce(
 GATHER_NAP_S = 0.0001  # the burst gatherer's polling period
 
 
-def _gather(service: ForecastService, frames: FrameInput, output: PredictionOutput) -> None:
+def _gather(service: ForecastService, frames: FrameInput) -> list[list[bytes]]:
     """Ingest every waiting frame; while ready streams still lack this tick's frame, keep
     ingesting what arrives within ``batch_gap_s`` (up to ``batch_max_wait_s``), so one
-    batched inference answers the whole burst."""
+    batched inference answers the whole burst. Returns the echoes and error reports to
+    publish (after the predictions: they are not on the latency path)."""
     config = service.config
     start = time.monotonic()
     quiet_since = start
+    replies = []
     while True:
         messages = frames.drain(config.max_drain_messages)
         for parts, t_receive in messages:
-            output.send(service.ingest(parts, t_receive, time.monotonic()))
+            replies.append(service.ingest(parts, t_receive, time.monotonic()))
         now = time.monotonic()
         if messages:
             quiet_since = now
@@ -328,7 +332,7 @@ def _gather(service: ForecastService, frames: FrameInput, output: PredictionOutp
             or now - quiet_since >= config.batch_gap_s
             or not service.waiting_for_frames()
         ):
-            return
+            return replies
         time.sleep(GATHER_NAP_S)  # zmq_poll counts whole milliseconds: too coarse here
 
 
@@ -338,19 +342,30 @@ def _loop(
     output: PredictionOutput,
     control: ControlServer,
     stopping: list[int],
-) -> None:
+) -> SpinPlanner:
     config = service.config
     poller = zmq.Poller()
     poller.register(frames.socket, zmq.POLLIN)
     poller.register(control.socket, zmq.POLLIN)
+    planner = SpinPlanner(config.spin)
     next_expiry = time.monotonic()
     while not stopping:
-        poller.poll(int(config.poll_interval_s * 1000))
+        now = time.monotonic()
+        due = service.next_frame_due(now - config.spin_late_s)
+        block_s, spin_until = planner.plan(due, now, config.poll_interval_s)
+        if block_s > 0:
+            poller.poll(int(block_s * 1000))  # whole ms, rounded down: wake early, then spin
+        else:
+            while not poller.poll(0) and time.monotonic() < spin_until:
+                pass
+            planner.spent(time.monotonic() - now)
         try:
-            _gather(service, frames, output)
-            control.serve_waiting(service)
+            replies = _gather(service, frames)
             for parts in service.predict(time.monotonic()):
                 output.send(parts)
+            for parts in replies:
+                output.send(parts)
+            control.serve_waiting(service)
             now = time.monotonic()
             if now >= next_expiry:
                 service.expire(now)
@@ -359,6 +374,7 @@ def _loop(
             raise
         except Exception:  # a bug must not stop a live service; it is logged, loudly
             traceback.print_exc(file=sys.stderr)
+    return planner
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -62,20 +62,25 @@ def test_control_client_gives_up_with_a_clear_error() -> None:
     assert time.monotonic() - start < 2.0
 
 
-def test_subscriber_matches_whole_stream_ids_and_publisher_validates() -> None:
+CONTROLS = {"action": None, "transition_frames": 0, "overrides": {}, "revision": 0}
+
+
+def prediction(stream: str, seq: int = 0, t: float = 0.0) -> list[bytes]:
+    joints = np.zeros((25, 17, 3), np.float32)
+    return encode_prediction(Prediction(stream, seq, seq, t, t, t, 25.0, "m", CONTROLS, 0, joints))
+
+
+def bound_publisher() -> tuple[str, zmq.Context, zmq.Socket]:
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     context = zmq.Context()
     pub = context.socket(zmq.PUB)
     pub.setsockopt(zmq.LINGER, 0)
     pub.bind(endpoint)
-    controls = {"action": None, "transition_frames": 0, "overrides": {}, "revision": 0}
+    return endpoint, context, pub
 
-    def prediction(stream: str) -> list[bytes]:
-        joints = np.zeros((25, 17, 3), np.float32)
-        return encode_prediction(
-            Prediction(stream, 0, 0, 0.0, 0.0, 0.0, 25.0, "m", controls, 0, joints)
-        )
 
+def test_subscriber_matches_whole_stream_ids_and_publisher_validates() -> None:
+    endpoint, context, pub = bound_publisher()
     try:
         with PredictionSubscriber(endpoint, streams=["cam1"]) as subscriber:
             got = None
@@ -119,4 +124,34 @@ def test_publisher_numbers_frames_per_stream() -> None:
             assert received == [("a", 0), ("a", 1), ("b", 0)]
     finally:
         sub.close()
+        context.term()
+
+
+def test_a_spinning_subscriber_receives_every_prediction_of_a_steady_stream() -> None:
+    from forecaster.spin import SpinConfig
+
+    endpoint, context, pub = bound_publisher()
+    try:
+        spin = SpinConfig(lead_s=0.003, late_s=0.005, budget=0.5)
+        with PredictionSubscriber(endpoint, spin=spin) as subscriber:
+            while subscriber.receive(0.05) is None:  # until the subscription is through
+                pub.send_multipart(prediction("cam", 0, time.time()))
+            while subscriber.receive(0.1) is not None:  # the probes still on their way
+                pass
+            got = []
+            start = time.monotonic()
+            for seq in range(1, 16):  # a steady 25 Hz stream, sent from another thread
+                sender = threading.Timer(
+                    max(0.0, start + seq * 0.04 - time.monotonic()),
+                    lambda s=seq: pub.send_multipart(prediction("cam", 1000 + s, time.time())),
+                )
+                sender.start()
+                message = subscriber.receive(1.0)
+                sender.join()
+                got.append(message.seq if isinstance(message, Prediction) else None)
+            assert got == list(range(1001, 1016))
+            assert subscriber._arrivals.next_due(0.0) is not None  # it learnt the cadence
+            assert subscriber.receive(0.01) is None  # and still times out when nothing comes
+    finally:
+        pub.close()
         context.term()

@@ -16,15 +16,6 @@ from pipelines.serve import FrameInput, _gather
 from tests.test_service import SIZES, Recorder
 
 
-class Sink:
-    def __init__(self) -> None:
-        self.sent: list[list[bytes]] = []
-
-    def send(self, parts: list[bytes]) -> None:
-        if parts:
-            self.sent.append(parts)
-
-
 def test_a_late_frame_of_the_same_tick_joins_the_batch() -> None:
     config = dataclasses.replace(
         StreamConfig(), batch_gap_s=5.0, batch_max_wait_s=5.0, frames_endpoint="tcp://127.0.0.1:0"
@@ -44,10 +35,12 @@ def test_a_late_frame_of_the_same_tick_joins_the_batch() -> None:
         for seq in range(25):  # fill both buffers, then predict them once
             for stream in ("a", "b"):
                 publisher.send_multipart(encode_frame(Frame(stream, seq, seq * 0.04, joints)))
-        deadline = time.monotonic() + 10
+        deadline, echoes = time.monotonic() + 10, []
         while sum(s.frames for s in service.streams.values()) < 50:
             assert time.monotonic() < deadline, "frames did not arrive"
-            _gather(service, frames, Sink())
+            echoes += _gather(service, frames)
+        # every frame comes back as its echo, for the loop to publish after the predictions
+        assert len(echoes) == 50 and all(e[0].startswith(b"frame.") for e in echoes)
         service.predict(0.0)
 
         def late() -> None:
@@ -58,7 +51,7 @@ def test_a_late_frame_of_the_same_tick_joins_the_batch() -> None:
         sender = threading.Thread(target=late)
         sender.start()
         while not service.streams["a"].pending:
-            _gather(service, frames, Sink())  # returns at once while a's frame is in flight
+            _gather(service, frames)  # returns at once while a's frame is in flight
         sender.join()
         assert service.streams["b"].pending == 1  # _gather waited for b's frame
         service.predict(0.0)
