@@ -11,7 +11,7 @@ xyz windows (T, J, 3) in mm of the ``h36m17`` layout; positions and velocities g
 a small temporal network with mean and max pooling over time, so any length >= 8 frames
 works. Two families (``arch``): a temporal CNN (``cnn``, the measuring and steering
 classifiers) and a GRU (``gru``), so a success judged by one family can be re-judged by a
-model that shares none of its architecture (``evaluate-control --classifier``).
+model that shares none of its architecture (``evaluate-control --cross-check``).
 
 ``python -m forecaster.classifier --out checkpoints/classifier.pt`` trains and saves all
 views and prints their per-action accuracy on S11.

@@ -18,6 +18,11 @@ S11 windows (the srnn8 draws of every action), as action-conditioned generation 
 - ``bone_error_mm``: bone-length drift of transferred forecasts from the observed pose;
 - ``apd`` and ``best_of_10``: diversity of K=10 samples and the per-horizon MPJPE of the
   best of them, beside the deterministic forecast's ``single_sample`` error.
+
+The success rates are judged twice: by the measuring classifiers (``classifier.pt``, a
+temporal CNN) and, as ``cross_check``, by a GRU family (``classifier_gru.pt``) with the
+same accuracy on real S11 windows. The default model was steered by a third CNN bank, so
+the CNN judges share its family's taste; the GRU figures are the stricter ones.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +46,7 @@ from forecaster.protocols import HORIZONS_MS, draw_windows, horizon_frames
 from forecaster.skeleton import CHAIN_NAMES
 
 CLASSIFIER = MODELS_DIR / "classifier.pt"
+CROSS_CHECK = MODELS_DIR / "classifier_gru.pt"
 
 
 def _windows(seqs: dict, subject: str, layout: str, observed: int) -> dict[str, tuple]:
@@ -60,41 +67,81 @@ def _joints(x: np.ndarray) -> np.ndarray:
     return x.reshape(x.shape[:-1] + (-1, 3))
 
 
+@dataclass
+class _Success:
+    """One classifier bank's judgement of the controlled forecasts."""
+
+    bank: ClassifierBank
+    transfer: dict = field(default_factory=dict)  # (source, target) -> success
+    chain: dict = field(default_factory=dict)  # chain -> (source, target) -> success
+    kept: list = field(default_factory=list)
+    plain: dict = field(default_factory=dict)  # chain -> votes on the uncontrolled forecast
+
+    def summary(self) -> dict:
+        return {
+            "arch": self.bank.cfg.arch,
+            "transfer_success": float(np.mean(list(self.transfer.values()))),
+            "chain_success": float(np.mean([v for c in self.chain.values() for v in c.values()])),
+            "chain_success_by_chain": {
+                c: float(np.mean(list(v.values()))) for c, v in self.chain.items()
+            },  # fmt: skip
+            "uncontrolled_kept": float(np.mean(self.kept)),
+        }
+
+
 def evaluate_control(
-    predictor, bank: ClassifierBank, seqs: dict, subject: str, transition: int, progress: bool
+    predictor,
+    bank: ClassifierBank,
+    seqs: dict,
+    subject: str,
+    transition: int,
+    progress: bool,
+    cross_check: ClassifierBank | None = None,
 ) -> tuple[dict, dict]:
-    """Every metric of the module docstring; returns (summary, per-pair tables)."""
+    """Every metric of the module docstring; returns (summary, per-pair tables).
+
+    ``cross_check``, a bank of another classifier family, judges the same forecasts too
+    (``summary["cross_check"]``): success that only one family sees is that family's
+    taste, not the action.
+    """
     layout = predictor.layout
     wins = _windows(seqs, subject, layout, predictor.config.observed)
     actions = list(wins)
     real = [_joints(to_features(s, "xyz", layout)) for s in seqs.values()]
     speed_p99, accel_p99 = cm.real_motion_p99(real)
-    transfer, chain_hits, kept, speed, accel, bones = {}, {}, [], [], [], []
+    judges = [_Success(bank)] + ([_Success(cross_check)] if cross_check is not None else [])
+    speed, accel, bones = [], [], []
     for n, source in enumerate(actions):
         if progress:
             print(f"[{n + 1}/{len(actions)}] control from {source}", file=sys.stderr, flush=True)
         obs = wins[source][0]
         plain = _joints(forecast(predictor, obs)[:, 0])
-        plain_votes = {c: bank.predict(plain, c) for c in CHAIN_NAMES}
+        for judge in judges:
+            judge.plain = {c: judge.bank.predict(plain, c) for c in CHAIN_NAMES}
         last = _joints(obs[:, -1:])
         for target in actions:
             if target == source:
                 continue
+            label = ACTIONS.index(target)
             moved = _joints(forecast(predictor, obs, action=target, transition=transition)[:, 0])
             after = moved[:, transition:]
-            transfer[(source, target)] = float(np.mean(bank.predict(after, "body") ==
-                                                       ACTIONS.index(target)))  # fmt: skip
+            for judge in judges:
+                judge.transfer[(source, target)] = float(
+                    np.mean(judge.bank.predict(after, "body") == label)
+                )
             window = np.concatenate([last, moved[:, : transition + 1]], 1)
             speed.append(cm.joint_speed(window).max(axis=(1, 2)))
             accel.append(cm.joint_accel(window).max(axis=(1, 2)))
             bones.append(cm.bone_length_error(moved, last[:, 0], layout))
             for chain in CHAIN_NAMES:
                 ctrl = _joints(forecast(predictor, obs, chain_actions={chain: target})[:, 0])
-                hit = bank.predict(ctrl, chain) == ACTIONS.index(target)
-                chain_hits.setdefault(chain, {})[(source, target)] = float(np.mean(hit))
-                for other in CHAIN_NAMES:
-                    if other != chain:
-                        kept.append(np.mean(bank.predict(ctrl, other) == plain_votes[other]))
+                for judge in judges:
+                    hit = judge.bank.predict(ctrl, chain) == label
+                    judge.chain.setdefault(chain, {})[(source, target)] = float(np.mean(hit))
+                    for other in CHAIN_NAMES:
+                        if other != chain:
+                            same = judge.bank.predict(ctrl, other) == judge.plain[other]
+                            judge.kept.append(np.mean(same))
     frames = horizon_frames(HORIZONS_MS)
     apd, best, single = [], [], []
     for obs, fut in wins.values():
@@ -104,14 +151,11 @@ def evaluate_control(
         best.append(cm.best_of_k_error(samples, truth, frames))
         mean = _joints(forecast(predictor, obs)[:, 0])
         single.append(np.linalg.norm(mean - truth, axis=-1).mean(-1)[:, frames].mean(0))
+    primary = judges[0].summary()
+    del primary["arch"]
     summary = {
         "classifier_accuracy": None,
-        "transfer_success": float(np.mean(list(transfer.values()))),
-        "chain_success": float(np.mean([v for c in chain_hits.values() for v in c.values()])),
-        "chain_success_by_chain": {
-            c: float(np.mean(list(v.values()))) for c, v in chain_hits.items()
-        },  # fmt: skip
-        "uncontrolled_kept": float(np.mean(kept)),
+        **primary,
         "max_speed_ratio": float(np.mean(np.concatenate(speed)) / speed_p99),
         "max_accel_ratio": float(np.mean(np.concatenate(accel)) / accel_p99),
         "bone_error_mm": float(np.mean(bones)),
@@ -123,7 +167,13 @@ def evaluate_control(
         "transition_frames": transition,
         "subject": subject,
     }
-    return summary, {"transfer": transfer, **{f"chain:{c}": v for c, v in chain_hits.items()}}
+    if cross_check is not None:
+        summary["cross_check"] = judges[1].summary()
+    first = judges[0]
+    return summary, {
+        "transfer": first.transfer,
+        **{f"chain:{c}": v for c, v in first.chain.items()},
+    }
 
 
 def _pair_table(name: str, table: dict, actions: list[str]) -> str:
@@ -180,6 +230,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", default="default", help="an xyz model (name or path)")
     parser.add_argument("--runtime", default="torch", choices=("torch", "onnx"))
     parser.add_argument("--classifier", default=str(CLASSIFIER))
+    parser.add_argument(
+        "--cross-check",
+        default=str(CROSS_CHECK),
+        metavar="CLASSIFIER",
+        help="a classifier bank of another family judging the same forecasts ('none': skip)",
+    )
     parser.add_argument("--data-dir", help="Human3.6M expmap release")
     parser.add_argument("--subject", default=VALIDATION_SUBJECTS[0])
     parser.add_argument("--transition", type=int, default=PAPER_TRANSITION)
@@ -203,16 +259,22 @@ def main(argv: list[str] | None = None) -> int:
         if predictor.representation != "xyz":
             raise ForecasterError("evaluate-control needs an xyz model (e.g. 'default')")
         bank = ClassifierBank.load(args.classifier)
+        cross = None if args.cross_check == "none" else ClassifierBank.load(args.cross_check)
         root = Path(args.data_dir) if args.data_dir else default_data_dir()
         seqs = load_subjects(root, [args.subject])
         summary, tables = evaluate_control(
-            predictor, bank, seqs, args.subject, args.transition, not args.json
+            predictor, bank, seqs, args.subject, args.transition, not args.json, cross
         )
         if args.examples is not None:
             write_examples(predictor, seqs, args.subject, args.transition, args.examples)
         accuracy = accuracy_by_action(bank, seqs, "body")
         summary["classifier_accuracy"] = float(np.mean(list(accuracy.values())))
         summary["classifier_accuracy_by_action"] = accuracy
+        if cross is not None:
+            cross_accuracy = accuracy_by_action(cross, seqs, "body")
+            summary["cross_check"]["classifier_accuracy"] = float(
+                np.mean(list(cross_accuracy.values()))
+            )
         if args.json:
             print(json.dumps(summary))
             return 0
