@@ -9,9 +9,10 @@ One classifier per *view*: ``body`` sees every joint; one per chain (``torso``,
 the controlled chain alone and cannot be earned by the other chains. Input: root-relative
 xyz windows (T, J, 3) in mm of the ``h36m17`` layout; positions and velocities go through
 a small temporal network with mean and max pooling over time, so any length >= 8 frames
-works. Two families (``arch``): a temporal CNN (``cnn``, the measuring and steering
-classifiers) and a GRU (``gru``), so a success judged by one family can be re-judged by a
-model that shares none of its architecture (``evaluate-control --cross-check``).
+works. Three families (``arch``): a temporal CNN (``cnn``), a GRU (``gru``) and an MLP on
+per-window statistics that ignores frame order (``mlp``: mean, std, min and max over time
+of every feature), so a success judged by one family can be re-judged by models that
+share none of its architecture (``evaluate-control --cross-check``).
 
 ``python -m forecaster.classifier --out checkpoints/classifier.pt`` trains and saves all
 views and prints their per-action accuracy on S11.
@@ -37,7 +38,7 @@ from forecaster.h36m import ACTIONS, TRAIN_SUBJECTS, VALIDATION_SUBJECTS, load_s
 from forecaster.skeleton import CHAIN_NAMES, chains
 
 VIEWS: tuple[str, ...] = ("body", *CHAIN_NAMES)
-ARCHS: tuple[str, ...] = ("cnn", "gru")
+ARCHS: tuple[str, ...] = ("cnn", "gru", "mlp")
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,8 @@ class ActionClassifier(nn.Module):
     """One view's joints (B, T, J_view, 3) mm -> (B, 15) logits.
 
     Per frame, normalised positions and scaled velocities; then ``layers`` temporal
-    convolutions (``cnn``) or a ``layers``-deep GRU (``gru``); mean and max over time.
+    convolutions (``cnn``) or a ``layers``-deep GRU (``gru``), mean and max over time; or
+    (``mlp``) mean, std, min and max over time, then ``layers`` fully connected layers.
     """
 
     def __init__(self, cfg: ClassifierConfig, n_joints: int) -> None:
@@ -88,6 +90,13 @@ class ActionClassifier(nn.Module):
         if cfg.arch == "gru":
             self.body = nn.GRU(channels, cfg.hidden, cfg.layers, batch_first=True,
                                dropout=cfg.dropout if cfg.layers > 1 else 0.0)  # fmt: skip
+        elif cfg.arch == "mlp":
+            blocks = []
+            for i in range(cfg.layers):
+                blocks += [nn.Linear(4 * channels if i == 0 else cfg.hidden, cfg.hidden),
+                           nn.ReLU(), nn.Dropout(cfg.dropout)]  # fmt: skip
+            blocks.append(nn.Linear(cfg.hidden, 2 * cfg.hidden))  # the head's input width
+            self.body = nn.Sequential(*blocks)
         else:
             blocks: list[nn.Module] = []
             for i in range(cfg.layers):
@@ -105,6 +114,9 @@ class ActionClassifier(nn.Module):
         pos = (x - self.mean) / self.std
         vel = torch.diff(x, dim=1, prepend=x[:, :1]) / self.std * self.velocity_scale
         feats = torch.cat([pos, vel], -1)  # (B, T, J*6)
+        if self.arch == "mlp":
+            stats = [feats.mean(1), feats.std(1, unbiased=False), feats.amin(1), feats.amax(1)]
+            return self.head(torch.relu(self.body(torch.cat(stats, -1))))
         if self.arch == "gru":
             h = self.body(feats)[0].transpose(1, 2)  # (B, H, T)
         else:

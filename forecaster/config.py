@@ -148,8 +148,9 @@ class TrainConfig:
             the optimisers and the step counter start anew.
         steer_weight: weight of the steering classifier's cross-entropy on controlled
             forecasts (``forecaster.steering``; 0 = off).
-        steer_classifier: the frozen steering classifier (``python -m
-            forecaster.classifier``), never the one ``evaluate-control`` measures with.
+        steer_classifier: the frozen steering classifier bank (``python -m
+            forecaster.classifier``), or several, comma-separated (their losses are
+            averaged); never one that ``evaluate-control`` measures with.
         steer_fraction: fraction of each batch re-generated under a random control.
         steer_keep: weight of the L1 of uncontrolled chains to the real future.
         steer_bone: weight of the bone-length drift (per mm) of controlled forecasts.

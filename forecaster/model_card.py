@@ -82,7 +82,8 @@ def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> li
     """How the steering classifier of a steered lineage was made (from its stored config)."""
     from forecaster.classifier import ClassifierBank
 
-    paths = {c["train"].get("steer_classifier", "") for _, c, _ in chain} - {""}
+    paths = {p for _, c, _ in chain for p in c["train"].get("steer_classifier", "").split(",")}
+    paths = {p.strip() for p in paths} - {""}
     lines = []
     for path in sorted(paths):
         try:
@@ -92,8 +93,9 @@ def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> li
             continue
         lines.append(
             f"- steering classifier: `python -m forecaster.classifier --out {path} --steps "
-            f"{cfg.steps} --seed {cfg.seed} --hidden {cfg.hidden} --kernel {cfg.kernel}` "
-            "(training subjects only; not the classifier `evaluate-control` measures with)"
+            f"{cfg.steps} --seed {cfg.seed} --hidden {cfg.hidden} --kernel {cfg.kernel}"
+            f"{'' if cfg.arch == 'cnn' else f' --arch {cfg.arch} --layers {cfg.layers}'}` "
+            "(training subjects only; not a classifier `evaluate-control` measures with)"
         )
     return lines
 

@@ -18,9 +18,11 @@ controlled forecast is scored, in mm, by:
 * ``steer_action``: cross-entropy of a frozen *steering* classifier
   (``forecaster.classifier``, trained on the training subjects) on the frames after the
   transition (whole-body view) or on the controlled chain's joints (that chain's view).
-  It is trained with another seed and width than the classifier ``evaluate-control``
-  measures with, which never enters training, so success cannot be earned by fooling
-  the measuring classifier in particular;
+  It is trained with another seed and width than the classifiers ``evaluate-control``
+  measures with, which never enter training, so success cannot be earned by fooling
+  a measuring classifier in particular. Several banks (``train.steer_classifier`` as a
+  comma-separated list, e.g. a CNN and a GRU) each score it and their cross-entropies are
+  averaged: a forecast must show the action to every family, not one family's taste;
 * ``steer_keep``: L1 of the uncontrolled chains to the real future (they keep following
   the observed motion), in normalised units like the ground-truth loss;
 * ``steer_bone``: bone-length drift from the last observed frame (mm);
@@ -38,8 +40,8 @@ import torch
 import torch.nn.functional as F
 
 from forecaster import losses
-from forecaster.classifier import ClassifierBank, view_joints
-from forecaster.config import RunConfig
+from forecaster.classifier import VIEWS, ClassifierBank, view_joints
+from forecaster.config import RunConfig, TrainConfig
 from forecaster.control import PAPER_TRANSITION, transition_ramp
 from forecaster.errors import ForecasterError
 from forecaster.model import AMGAN
@@ -59,6 +61,11 @@ ACCEL_WINDOWS = 2048  # training windows whose accelerations set the hinge's thr
 ACCEL_PERCENTILE = 99.0
 
 
+def steer_classifiers(train: TrainConfig) -> list[str]:
+    """The steering classifier banks of a run (``train.steer_classifier``, comma-separated)."""
+    return [p.strip() for p in train.steer_classifier.split(",") if p.strip()]
+
+
 class Steering:
     """The steering losses of one run (see the module docstring).
 
@@ -74,22 +81,27 @@ class Steering:
 
     def __init__(self, config: RunConfig, data: TrainingData, model: AMGAN) -> None:
         self.train = config.train
-        self.bank = ClassifierBank.load(config.train.steer_classifier)
+        self.banks = [ClassifierBank.load(p) for p in steer_classifiers(config.train)]
         layout = config.model.layout
-        if config.model.representation != "xyz" or layout != self.bank.cfg.layout:
-            raise ForecasterError(
-                f"steering needs an xyz model on the classifier's layout "
-                f"{self.bank.cfg.layout!r}; this run is {config.model.representation} "
-                f"{layout!r}"
-            )
+        for bank in self.banks:
+            if config.model.representation != "xyz" or layout != bank.cfg.layout:
+                raise ForecasterError(
+                    f"steering needs an xyz model on the classifier's layout "
+                    f"{bank.cfg.layout!r}; this run is {config.model.representation} "
+                    f"{layout!r}"
+                )
         if tuple(model.chain_names) != CHAIN_NAMES:
             raise ForecasterError(
                 f"steering needs the chains {', '.join(CHAIN_NAMES)}; this model has "
                 f"{', '.join(model.chain_names)} (model.sub_gans=false?)"
             )
-        for classifier in self.bank.models.values():  # loaded in eval mode; frozen here
-            classifier.requires_grad_(False)
-        self.views = {view: torch.tensor(view_joints(view, layout)) for view in self.bank.models}
+        for bank in self.banks:
+            missing = set(VIEWS) - set(bank.models)
+            if missing:
+                raise ForecasterError(f"steering classifier lacks views {sorted(missing)}")
+            for classifier in bank.models.values():  # loaded in eval mode; frozen here
+                classifier.requires_grad_(False)
+        self.views = {view: torch.tensor(view_joints(view, layout)) for view in VIEWS}
         normalizer = data.normalizer
         used = torch.from_numpy(normalizer.used)
         self.used = torch.nonzero(used).squeeze(1)
@@ -181,7 +193,8 @@ class Steering:
             if rows_j.any():
                 logits.append(self._logits(name, mm[rows_j]))
                 wanted.append(target[rows_j])
-        logit, want = torch.cat(logits), torch.cat(wanted)
+        logit = [torch.cat([rows_[b] for rows_ in logits]) for b in range(len(self.banks))]
+        want = torch.cat(wanted)
         keep = torch.zeros(rows, out.future.shape[-1], dtype=torch.bool)  # (n, D) uncontrolled
         for j, mask in enumerate(self.chain_masks):
             keep[chain == j] = ~mask
@@ -189,7 +202,7 @@ class Steering:
         last = self.to_mm(observed[:rows, -2:])  # (n, 2, J, 3)
         accel = _accel(torch.cat([last, mm], dim=1))  # (n, T_fut, J)
         terms = {
-            "steer_action": F.cross_entropy(logit, want),
+            "steer_action": torch.stack([F.cross_entropy(x, want) for x in logit]).mean(),
             "steer_keep": error.sum() / (keep.sum() * out.future.shape[1]).clamp_min(1),
             "steer_bone": (self._bones(mm) - self._bones(last[:, -1:])).abs().mean(),
             "steer_consistency": losses.consistency(observed[:rows, -1], out.future),
@@ -202,11 +215,14 @@ class Steering:
             + train.mu * terms["steer_consistency"]
             + train.steer_accel * terms["steer_accel"]
         )
-        terms["steer_hit"] = (logit.argmax(-1) == want).float().mean().detach()
+        hits = [(x.argmax(-1) == want).float().mean() for x in logit]
+        terms["steer_hit"] = torch.stack(hits).mean().detach()
         return total, terms
 
-    def _logits(self, view: str, mm: torch.Tensor) -> torch.Tensor:
-        return self.bank.models[view](mm.index_select(2, self.views[view]))
+    def _logits(self, view: str, mm: torch.Tensor) -> list[torch.Tensor]:
+        """Each bank's logits for one view."""
+        joints = mm.index_select(2, self.views[view])
+        return [bank.models[view](joints) for bank in self.banks]
 
     def _bones(self, mm: torch.Tensor) -> torch.Tensor:
         """(n, T, J, 3) -> (n, T, E) bone lengths."""

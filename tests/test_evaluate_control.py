@@ -75,7 +75,7 @@ def test_chain_views_partition_the_body_view():
         view_joints("tail", "h36m17")
 
 
-@pytest.mark.parametrize("arch", ["cnn", "gru"])
+@pytest.mark.parametrize("arch", ["cnn", "gru", "mlp"])
 def test_classifier_bank_round_trip_and_any_window_length(tmp_path, arch):
     bank = tiny_bank(arch=arch)
     windows = RNG.normal(0, 300, (3, 19, 17, 3))
@@ -96,7 +96,7 @@ def test_classifier_families_differ_and_unknown_one_is_refused():
     cnn, gru = tiny_bank(arch="cnn"), tiny_bank(arch="gru")
     assert isinstance(gru.models["body"].body, torch.nn.GRU)
     assert not any(isinstance(m, torch.nn.GRU) for m in cnn.models["body"].modules())
-    with pytest.raises(ForecasterError, match="cnn, gru"):
+    with pytest.raises(ForecasterError, match="cnn, gru, mlp"):
         ActionClassifier(ClassifierConfig(arch="transformer"), 17)
 
 

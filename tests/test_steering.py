@@ -22,14 +22,17 @@ from forecaster.train import Trainer, fit
 from tests.test_train import TINY, state, synthetic_data
 
 
-@pytest.fixture
-def classifier_path(tmp_path):
-    cfg = ClassifierConfig(hidden=8, layers=2)
+def save_bank(path, arch: str = "cnn"):
+    cfg = ClassifierConfig(hidden=8, layers=2, arch=arch)
     torch.manual_seed(0)
     models = {v: ActionClassifier(cfg, len(view_joints(v, cfg.layout))).eval() for v in VIEWS}
-    path = tmp_path / "steer.pt"
     ClassifierBank(cfg, models).save(path)
     return path
+
+
+@pytest.fixture
+def classifier_path(tmp_path):
+    return save_bank(tmp_path / "steer.pt")
 
 
 def steered(classifier_path, *extra):
@@ -88,6 +91,30 @@ def test_steering_trains_the_action_pathway(classifier_path):
     for chain in trainer.model.generator.chains:
         grad = chain.action_embedding.weight.grad
         assert grad is not None and grad.abs().sum() > 0
+
+
+def test_several_steering_banks_each_score_the_forecast(classifier_path, tmp_path):
+    """An ensemble's loss is the mean of its members' cross-entropies."""
+    gru = save_bank(tmp_path / "gru.pt", "gru")
+    losses = {}
+    for name, paths in (("cnn", f"{classifier_path}"), ("gru", f"{gru}"),
+                        ("both", f"{classifier_path}, {gru}")):  # fmt: skip
+        config = steered(paths, "action_dropout=0.0")
+        trainer = Trainer(config, synthetic_data(config))
+        assert len(trainer.steering.banks) == (2 if name == "both" else 1)
+        observed, future, actions, labels = trainer._batches(torch.Generator().manual_seed(0))[-1]
+        out = trainer.model.generator.generate(observed, actions)
+        _, terms = trainer.steering.loss(
+            trainer.model,
+            observed,
+            future,
+            actions,
+            labels,
+            out.mu,
+            torch.Generator().manual_seed(1),
+        )
+        losses[name] = terms["steer_action"].item()
+    assert losses["both"] == pytest.approx((losses["cnn"] + losses["gru"]) / 2, rel=1e-5)
 
 
 def test_steered_run_logs_its_terms_and_stays_deterministic(classifier_path, tmp_path):
