@@ -1,6 +1,6 @@
 """``forecaster bench``: how fast the model and the whole streaming pipeline are.
 
-Two parts, each optional (``--skip model`` / ``--skip e2e``):
+Three parts, each optional (``--skip model`` / ``--skip transport`` / ``--skip e2e``):
 
 * model only (``forecaster/bench_model.py``): the bare predictor call of the checkpoint
   (``--checkpoint``, default the shipped ``default``; further names or paths are tried in
@@ -10,7 +10,9 @@ Two parts, each optional (``--skip model`` / ``--skip e2e``):
   each, over TCP loopback, for each ``--streams`` count of 25 Hz streams during
   ``--duration`` seconds: capture-to-arrival latency percentiles, predictions per second,
   skipped frames, the service's CPU and peak RSS, its per-batch inference time and the
-  pipeline overhead over it (e2e p50 minus inference p50).
+  pipeline overhead over it (e2e p50 minus inference p50);
+* transport floor (``forecaster/bench_transport.py``): the same two ZeroMQ hops with
+  nothing else in three processes, the part of the overhead no Python change removes.
 
 It prints a table (or ``--json``), and with ``--out DIR`` writes ``bench.json`` and
 ``bench.png`` (latency histograms). ``--profile`` adds one profiled run of the service at
@@ -34,11 +36,12 @@ from typing import Any
 
 from forecaster.bench_e2e import E2EConfig, E2EResult, run_e2e
 from forecaster.bench_model import ModelBenchConfig, run_model_bench
+from forecaster.bench_transport import TransportConfig
 from forecaster.controls import PREDICTORS, RUNTIMES
 from forecaster.errors import ForecasterError, run_guarded
 
 PROG = "forecaster bench"
-PARTS = ("model", "e2e")
+PARTS = ("model", "transport", "e2e")
 PROFILE_MAX_S = 10.0  # the profiled run is capped: cProfile slows the loop anyway
 
 
@@ -65,6 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=50,
         metavar="N",
         help="calls one frame period (40 ms) apart, per runtime (0 = none)",
+    )
+    parser.add_argument(
+        "--transport-messages",
+        type=int,
+        default=TransportConfig.messages,
+        metavar="N",
+        help="messages through the bare two-hop transport floor (25 Hz)",
     )
     e2e = parser.add_argument_group("end to end")
     e2e.add_argument("--streams", nargs="+", type=int, default=[1, 8, 32], metavar="N")
@@ -154,6 +164,10 @@ def _bench(args: argparse.Namespace) -> int:
         model = run_model_bench(config, _say)
         timings = model.pop("timings")
         report["model"] = model
+    if "transport" not in args.skip:
+        from forecaster.bench_transport import TransportConfig, run_transport
+
+        report["transport"] = run_transport(TransportConfig(args.transport_messages), _say)
     results: dict[str, E2EResult] = {}
     if "e2e" not in args.skip:
         for streams in args.streams:

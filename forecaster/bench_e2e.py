@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from forecaster.errors import ForecasterError, run_guarded
+from forecaster.processes import free_endpoint
 from forecaster.soak import rss_kb
 
 REPO = Path(__file__).resolve().parents[1]  # the child processes run ``-m`` from here
@@ -100,12 +100,6 @@ class E2EResult:
     latencies_ms: np.ndarray
 
 
-def _free_endpoint() -> str:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return f"tcp://127.0.0.1:{probe.getsockname()[1]}"
-
-
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process so far, from ``/proc/<pid>/stat``."""
     try:
@@ -121,7 +115,7 @@ def rss_mb(pid: int) -> float:
     return rss_kb(pid) / 1024
 
 
-class _Process:
+class ChildProcess:
     """A child process with its log file; stopped by signal, then killed."""
 
     def __init__(self, name: str, command: list[str], log: Path) -> None:
@@ -173,7 +167,7 @@ def _serve_command(config: E2EConfig, ends: dict[str, str]) -> list[str]:
     return command + [arg for role, end in ends.items() for arg in (f"--{role}", end)]
 
 
-def _wait_for_predictions(control: Any, serve: _Process) -> None:
+def _wait_for_predictions(control: Any, serve: ChildProcess) -> None:
     deadline = time.monotonic() + FIRST_PREDICTION_TIMEOUT_S
     while control.request("status")["state"]["totals"]["predictions"] < 1:
         if serve.popen.poll() is not None or time.monotonic() > deadline:
@@ -192,22 +186,22 @@ def run_e2e(config: E2EConfig, progress: Callable[[str], None] | None = None) ->
     say = progress or (lambda line: print(f"bench: {line}", file=sys.stderr, flush=True))
     with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
         folder = Path(tmp)
-        ends = {role: _free_endpoint() for role in ("frames", "predictions", "control")}
+        ends = {role: free_endpoint() for role in ("frames", "predictions", "control")}
         files = _motion_files(config, folder)
-        serve = _Process("forecaster serve", _serve_command(config, ends), folder / "serve.log")
+        serve = ChildProcess("forecaster serve", _serve_command(config, ends), folder / "serve.log")
         processes = [serve]
         try:
             serve.wait_for("ready")
             arrivals = folder / "arrivals.npy"
             listen = [sys.executable, "-m", "forecaster.bench_e2e", ends["predictions"], "--out"]
             listen += [str(arrivals), *(["--spin"] if config.subscriber_spin else [])]
-            subscriber = _Process("subscriber", listen, folder / "sub.log")
+            subscriber = ChildProcess("subscriber", listen, folder / "sub.log")
             processes.append(subscriber)
             subscriber.wait_for("ready")
             replay = [sys.executable, "-m", "pipelines.replay", *files, "--loop"]
             replay += [arg for i in range(config.streams) for arg in ("--stream", f"s{i:03d}")]
             replay += ["--frames", ends["frames"]]
-            processes.append(_Process("replay", replay, folder / "replay.log"))
+            processes.append(ChildProcess("replay", replay, folder / "replay.log"))
             with ControlClient(ends["control"], timeout_s=5.0) as control:
                 _wait_for_predictions(control, serve)
                 time.sleep(config.warmup_s)

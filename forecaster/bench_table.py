@@ -117,6 +117,17 @@ def _below(key: str, limit: float) -> Any:
     return lambda row: row.get(key) is not None and row[key] <= limit
 
 
+def transport_lines(transport: Mapping[str, Any]) -> list[str]:
+    """The floor under the end-to-end overhead (``forecaster/bench_transport.py``)."""
+    return [
+        "transport floor: the same two ZeroMQ hops, bare (blocking receivers, no msgpack)",
+        f"  send -> arrival p50 {_fmt(transport.get('p50_ms'), 1, 3)} ms "
+        f"(hop 1 {_fmt(transport.get('hop1_p50_ms'), 1, 3)}, "
+        f"hop 2 {_fmt(transport.get('hop2_p50_ms'), 1, 3)}), "
+        f"p99 {_fmt(transport.get('p99_ms'), 1, 3)} ms over {transport.get('messages')} messages",
+    ]
+
+
 def _runs(report: Mapping[str, Any]) -> list[dict[str, Any]]:
     return report["model"]["runs"] if report.get("model") else []
 
@@ -127,6 +138,8 @@ def table_lines(report: Mapping[str, Any]) -> list[str]:
     lines = [f"machine: {m['cores']} cores, {m['cpu']}, load average {m['load_avg_1m']}"]
     if report.get("model"):
         lines += ["", *model_lines(report["model"])]
+    if report.get("transport"):
+        lines += ["", *transport_lines(report["transport"])]
     if report["e2e"]:
         lines += ["", *e2e_lines(report["e2e"])]
     lines += ["", "targets (reported, not asserted):"]

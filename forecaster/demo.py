@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import sys
 import time
 from contextlib import ExitStack
@@ -37,7 +36,7 @@ from forecaster.client import ControlClient, PredictionSubscriber
 from forecaster.controls import PREDICTORS, RUNTIMES
 from forecaster.demo_report import clip_segments, format_summary, render_outputs
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.processes import Children, signals_interrupt
+from forecaster.processes import Children, free_endpoint, signals_interrupt
 from forecaster.recording import Recording, load_frames, save_frames, save_predictions
 from forecaster.stream_score import percentiles, score_against_clip
 from forecaster.wire import FRAME, PRED, Frame, Message, Prediction
@@ -98,12 +97,6 @@ class Session:
 
     def predictions(self) -> list[Prediction]:
         return [m for _, m in self.messages if isinstance(m, Prediction)]
-
-
-def _free_endpoint() -> str:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return f"tcp://127.0.0.1:{probe.getsockname()[1]}"
 
 
 def _send_step(client: ControlClient, label: str, at: float, requests: list[tuple[str, dict]]):
@@ -172,7 +165,7 @@ def _run(args: argparse.Namespace) -> int:
     clip = load_frames(args.clip, LAYOUT)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    ends = {role: _free_endpoint() for role in ("frames", "predictions", "control")}
+    ends = {role: free_endpoint() for role in ("frames", "predictions", "control")}
     scenario = Scenario()
     status: dict[str, Any] = {}
     with signals_interrupt(), Children(out / "logs") as children, ExitStack() as clients:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import ctypes
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -28,6 +29,13 @@ from forecaster.errors import ForecasterError
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # holds forecaster/ and pipelines/
 LOG_TAIL_CHARS = 1500
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def free_endpoint() -> str:
+    """A ``tcp://127.0.0.1`` endpoint on a port free right now, for a child to bind."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return f"tcp://127.0.0.1:{probe.getsockname()[1]}"
 
 
 @dataclass

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -33,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from forecaster.errors import ForecasterError, run_guarded
+from forecaster.processes import free_endpoint
 from forecaster.soak_report import Samples, build_report, summary_lines, write_plot
 
 PROG = "forecaster bench --soak"
@@ -177,15 +177,9 @@ class StreamDriver:
                     self.late += 1
 
 
-def _free_endpoint() -> str:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return f"tcp://127.0.0.1:{probe.getsockname()[1]}"
-
-
 def start_serve(config: SoakConfig, log: Path) -> tuple[subprocess.Popen, dict[str, str]]:
     """Start ``forecaster serve`` on free loopback ports; wait until it is ready."""
-    ends = {role: _free_endpoint() for role in ("frames", "predictions", "control")}
+    ends = {role: free_endpoint() for role in ("frames", "predictions", "control")}
     command = [sys.executable, "-m", "pipelines.serve", "--predictor", config.predictor]
     command += ["--runtime", config.runtime]
     if config.checkpoint:

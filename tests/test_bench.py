@@ -48,7 +48,8 @@ def checkpoint(tmp_path):
 def test_model_bench_writes_json_and_png(tmp_path, checkpoint, capsys):
     out = tmp_path / "out"
     missing = str(tmp_path / "missing.pt")
-    args = ["--checkpoint", missing, checkpoint, "--skip", "e2e", "--iterations", "3"]
+    args = ["--checkpoint", missing, checkpoint, "--skip", "e2e", "--skip", "transport"]
+    args += ["--iterations", "3"]
     args += ["--warmup", "1", "--batches", "1", "2", "--threads", "1", "--out", str(out)]
     args += ["--paced-calls", "3"]
     assert bench.main([*args, "--json"]) == 0
@@ -82,9 +83,13 @@ def test_missing_models_are_named(tmp_path, capsys):
 def test_e2e_bench_one_stream(tmp_path, capsys):
     out = tmp_path / "out"
     args = ["--skip", "model", "--predictor", "zero-velocity", "--streams", "1"]
+    args += ["--transport-messages", "10"]
     assert bench.main([*args, "--duration", "3", "--out", str(out)]) == 0
     report = json.loads((out / "bench.json").read_text())
     assert report["model"] is None and set(report["e2e"]) == {"1"}
+    floor = report["transport"]  # the two bare hops, every message through
+    assert floor["messages"] == 10 and 0 < floor["p50_ms"] <= floor["p99_ms"]
+    assert 0 < floor["hop1_p50_ms"] and 0 < floor["hop2_p50_ms"]
     row = report["e2e"]["1"]
     assert E2E_KEYS <= set(row)
     assert row["predictions"] > 0 and row["pred_per_s"] > 0 and row["rss_mb"] > 0
@@ -94,7 +99,8 @@ def test_e2e_bench_one_stream(tmp_path, capsys):
     assert 0 < row["to_service_p50_ms"] and 0 < row["to_subscriber_p50_ms"]
     assert legs == pytest.approx(row["p50_ms"], rel=0.5)  # medians of parts ~ the whole's
     assert (out / "bench.png").stat().st_size > 0
-    assert "end to end" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "end to end" in printed and "transport floor" in printed
 
 
 def test_soak_is_delegated(monkeypatch):
