@@ -55,7 +55,7 @@ class StreamConfig:
             the kernel wake-up, ~0.1-0.2 ms measured here); 0 (the default) never spins.
             Worth it only with a core to spare: on a 2-core machine that also runs the
             sender and the subscriber, the spinning core is one they lack, and the
-            1-stream p99 rose from ~10 to 12-14 ms in two of four A/B runs.
+            1-stream p99 rose from ~10 to 12-14 ms in two of four spinning A/B runs.
         spin_late_s: how long after a frame was due the loop keeps spinning for it.
         spin_budget: most spinning as a share of wall-clock time (per second); beyond it
             the loop blocks as if ``spin_lead_s`` were 0.
