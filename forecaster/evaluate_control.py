@@ -19,10 +19,11 @@ S11 windows (the srnn8 draws of every action), as action-conditioned generation 
 - ``apd`` and ``best_of_10``: diversity of K=10 samples and the per-horizon MPJPE of the
   best of them, beside the deterministic forecast's ``single_sample`` error.
 
-The success rates are judged twice: by the measuring classifiers (``classifier.pt``, a
-temporal CNN) and, as ``cross_check``, by a GRU family (``classifier_gru.pt``) with the
-same accuracy on real S11 windows. The default model was steered by a third CNN bank, so
-the CNN judges share its family's taste; the GRU figures are the stricter ones.
+The success rates are judged by the measuring classifiers (``classifier.pt``, a temporal
+CNN) and, as ``cross_check``, by banks of other families (shipped: ``classifier_gru.pt``,
+a GRU, and ``classifier_mlp.pt``, an order-free MLP on window statistics), none of which
+ever enters training. A family the model was steered with (``train.steer_classifier``)
+shares that steering's taste; a family it never met judges the action, not the taste.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ from forecaster.protocols import HORIZONS_MS, draw_windows, horizon_frames
 from forecaster.skeleton import CHAIN_NAMES
 
 CLASSIFIER = MODELS_DIR / "classifier.pt"
-CROSS_CHECK = MODELS_DIR / "classifier_gru.pt"
+CROSS_CHECKS = (MODELS_DIR / "classifier_gru.pt", MODELS_DIR / "classifier_mlp.pt")
 
 
 def _windows(seqs: dict, subject: str, layout: str, observed: int) -> dict[str, tuple]:
@@ -96,20 +97,21 @@ def evaluate_control(
     subject: str,
     transition: int,
     progress: bool,
-    cross_check: ClassifierBank | None = None,
+    cross_check: dict[str, ClassifierBank] | None = None,
 ) -> tuple[dict, dict]:
     """Every metric of the module docstring; returns (summary, per-pair tables).
 
-    ``cross_check``, a bank of another classifier family, judges the same forecasts too
-    (``summary["cross_check"]``): success that only one family sees is that family's
-    taste, not the action.
+    ``cross_check`` (name -> bank, of other classifier families) judge the same forecasts
+    too (``summary["cross_check"][name]``): success that only one family sees is that
+    family's taste, not the action.
     """
     layout = predictor.layout
     wins = _windows(seqs, subject, layout, predictor.config.observed)
     actions = list(wins)
     real = [_joints(to_features(s, "xyz", layout)) for s in seqs.values()]
     speed_p99, accel_p99 = cm.real_motion_p99(real)
-    judges = [_Success(bank)] + ([_Success(cross_check)] if cross_check is not None else [])
+    cross_check = cross_check or {}
+    judges = [_Success(bank)] + [_Success(other) for other in cross_check.values()]
     speed, accel, bones = [], [], []
     for n, source in enumerate(actions):
         if progress:
@@ -167,8 +169,10 @@ def evaluate_control(
         "transition_frames": transition,
         "subject": subject,
     }
-    if cross_check is not None:
-        summary["cross_check"] = judges[1].summary()
+    if cross_check:
+        summary["cross_check"] = {
+            name: judge.summary() for name, judge in zip(cross_check, judges[1:], strict=True)
+        }
     first = judges[0]
     return summary, {
         "transfer": first.transfer,
@@ -232,9 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--classifier", default=str(CLASSIFIER))
     parser.add_argument(
         "--cross-check",
-        default=str(CROSS_CHECK),
+        nargs="+",
+        default=[str(p) for p in CROSS_CHECKS],
         metavar="CLASSIFIER",
-        help="a classifier bank of another family judging the same forecasts ('none': skip)",
+        help="classifier banks of other families judging the same forecasts ('none': skip)",
     )
     parser.add_argument("--data-dir", help="Human3.6M expmap release")
     parser.add_argument("--subject", default=VALIDATION_SUBJECTS[0])
@@ -259,7 +264,8 @@ def main(argv: list[str] | None = None) -> int:
         if predictor.representation != "xyz":
             raise ForecasterError("evaluate-control needs an xyz model (e.g. 'default')")
         bank = ClassifierBank.load(args.classifier)
-        cross = None if args.cross_check == "none" else ClassifierBank.load(args.cross_check)
+        paths = [] if args.cross_check == ["none"] else args.cross_check
+        cross = {Path(p).stem: ClassifierBank.load(p) for p in paths}
         root = Path(args.data_dir) if args.data_dir else default_data_dir()
         seqs = load_subjects(root, [args.subject])
         summary, tables = evaluate_control(
@@ -270,10 +276,10 @@ def main(argv: list[str] | None = None) -> int:
         accuracy = accuracy_by_action(bank, seqs, "body")
         summary["classifier_accuracy"] = float(np.mean(list(accuracy.values())))
         summary["classifier_accuracy_by_action"] = accuracy
-        if cross is not None:
-            cross_accuracy = accuracy_by_action(cross, seqs, "body")
-            summary["cross_check"]["classifier_accuracy"] = float(
-                np.mean(list(cross_accuracy.values()))
+        for name, other in cross.items():
+            other_accuracy = accuracy_by_action(other, seqs, "body")
+            summary["cross_check"][name]["classifier_accuracy"] = float(
+                np.mean(list(other_accuracy.values()))
             )
         if args.json:
             print(json.dumps(summary))

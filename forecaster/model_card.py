@@ -103,13 +103,13 @@ def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> li
 def _control_lines(name: str) -> list[str]:
     """The ``evaluate-control`` summary of an xyz model, as card lines."""
     from forecaster.classifier import ClassifierBank
-    from forecaster.evaluate_control import CLASSIFIER, CROSS_CHECK, evaluate_control
+    from forecaster.evaluate_control import CLASSIFIER, CROSS_CHECKS, evaluate_control
     from forecaster.h36m import VALIDATION_SUBJECTS, default_data_dir, load_subjects
 
     subject = VALIDATION_SUBJECTS[0]
     seqs = load_subjects(default_data_dir(), [subject])
     predictor = load_predictor("model", name, "torch")
-    cross = ClassifierBank.load(CROSS_CHECK) if CROSS_CHECK.is_file() else None
+    cross = {p.stem: ClassifierBank.load(p) for p in CROSS_CHECKS if p.is_file()}
     summary, _ = evaluate_control(predictor, ClassifierBank.load(CLASSIFIER), seqs, subject,
                                   6, progress=False, cross_check=cross)  # fmt: skip
     keys = ("transfer_success", "chain_success", "uncontrolled_kept", "max_speed_ratio",
@@ -120,10 +120,10 @@ def _control_lines(name: str) -> list[str]:
     best, single = summary["best_of_10"], summary["single_sample"]
     lines.append(f"| best-of-10 / single MPJPE at 400 ms (mm) | {best['400']:.1f} / "
                  f"{single['400']:.1f} |")  # fmt: skip
-    if "cross_check" in summary:
-        crossed = summary["cross_check"]
+    for judge, crossed in summary.get("cross_check", {}).items():
         for key in ("transfer_success", "chain_success", "uncontrolled_kept"):
-            lines.append(f"| {key}, judged by the GRU cross-check | {crossed[key]:.3f} |")
+            lines.append(f"| {key}, judged by `{judge}` ({crossed['arch']}) | "
+                         f"{crossed[key]:.3f} |")  # fmt: skip
     return lines
 
 

@@ -114,12 +114,12 @@ def test_evaluate_control_runs_end_to_end_on_a_tiny_model(tmp_path, s11):
     predictor = TorchPredictor.from_checkpoint(save_tiny_checkpoint(tmp_path / "tiny.pt"))
     bank = tiny_bank()
     summary, tables = evaluate_control.evaluate_control(
-        predictor, bank, s11, "S11", 6, progress=False, cross_check=bank
+        predictor, bank, s11, "S11", 6, progress=False, cross_check={"same": bank}
     )
     for key in ("transfer_success", "chain_success", "uncontrolled_kept"):
         assert 0.0 <= summary[key] <= 1.0, key
-        assert summary["cross_check"][key] == summary[key]  # the same judge, the same verdict
-    assert summary["cross_check"]["arch"] == "cnn"
+        assert summary["cross_check"]["same"][key] == summary[key]  # same judge, same verdict
+    assert summary["cross_check"]["same"]["arch"] == "cnn"
     assert summary["max_speed_ratio"] > 0 and summary["max_accel_ratio"] >= 0
     assert summary["apd"] > 0  # the tiny model's posterior has spread: samples differ
     assert set(summary["best_of_10"]) == set(summary["single_sample"])
@@ -127,9 +127,10 @@ def test_evaluate_control_runs_end_to_end_on_a_tiny_model(tmp_path, s11):
     assert len(pairs) == 4 * 3 and all(s != t for s, t in pairs)  # every ordered pair, s != t
     json.dumps(summary)  # the --json output is plain JSON
     crossed, _ = evaluate_control.evaluate_control(
-        predictor, bank, s11, "S11", 6, progress=False, cross_check=tiny_bank(arch="gru")
-    )
-    assert crossed["cross_check"]["arch"] == "gru"
+        predictor, bank, s11, "S11", 6, progress=False,
+        cross_check={"g": tiny_bank(arch="gru"), "m": tiny_bank(arch="mlp")},
+    )  # fmt: skip
+    assert [crossed["cross_check"][k]["arch"] for k in ("g", "m")] == ["gru", "mlp"]
     assert crossed["transfer_success"] == summary["transfer_success"]  # primary unchanged
 
 
