@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--serve-config",
         metavar="FILE",
         help="JSON StreamConfig fields for the service (forecaster serve --config), e.g. "
-        '{"spin_lead_s": 0} to bench it without busy-polling',
+        '{"spin_lead_s": 0.0015} to bench it busy-polling',
     )
     e2e.add_argument(
         "--subscriber-spin",

@@ -124,7 +124,8 @@ def transport_lines(transport: Mapping[str, Any]) -> list[str]:
         f"  send -> arrival p50 {_fmt(transport.get('p50_ms'), 1, 3)} ms "
         f"(hop 1 {_fmt(transport.get('hop1_p50_ms'), 1, 3)}, "
         f"hop 2 {_fmt(transport.get('hop2_p50_ms'), 1, 3)}), "
-        f"p99 {_fmt(transport.get('p99_ms'), 1, 3)} ms over {transport.get('messages')} messages",
+        f"p99 {_fmt(transport.get('p99_ms'), 1, 3)} ms over {transport.get('messages')} messages"
+        f"{f', {lost} lost' if (lost := transport.get('lost')) else ''}",
     ]
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import struct
+import subprocess
 import sys
 import tempfile
 import time
@@ -25,11 +26,12 @@ import numpy as np
 import zmq
 
 from forecaster.bench_e2e import ChildProcess
-from forecaster.errors import run_guarded
+from forecaster.errors import ForecasterError, run_guarded
 from forecaster.processes import free_endpoint
 from forecaster.spin import sleep_until
 
 PERIOD_S = 0.04
+IDLE_S = 2.0  # the receiver gives up this long after the last message (some were lost)
 PAYLOAD = b"\0" * 5100  # a prediction's array part (25 x 17 x 3 float32)
 _STAMP = struct.Struct("<dd")  # send time, forwarder receive time (time.time())
 
@@ -40,6 +42,10 @@ class TransportConfig:
 
     messages: int = 250
     warmup: int = 25
+
+    def __post_init__(self) -> None:
+        if self.messages < 1 or self.warmup < 0:
+            raise ForecasterError("bench: transport messages must be >= 1 and warmup >= 0")
 
 
 def run_transport(
@@ -70,16 +76,24 @@ def run_transport(
             for index in range(total):
                 sleep_until(start + index * PERIOD_S)
                 sender.send_multipart([b"m", _STAMP.pack(time.time(), 0.0), PAYLOAD])
-            receive.popen.wait(timeout=10)
+            try:  # the receiver stops at the last message, or after IDLE_S without one
+                receive.popen.wait(timeout=IDLE_S + 10)
+            except subprocess.TimeoutExpired:
+                raise ForecasterError("transport bench: the receiver did not finish") from None
         finally:
             sender.close()
             context.term()
             forward.stop()
             receive.stop()
-        rows = np.load(out)[config.warmup :] if out.is_file() else np.empty((0, 3))
+        rows = np.load(out) if out.is_file() else np.empty((0, 3))
+    lost = total - len(rows)
+    rows = rows[rows[:, 0] >= rows[0, 0] + config.warmup * PERIOD_S - 1e-3] if len(rows) else rows
+    if not len(rows):
+        raise ForecasterError("transport bench: no message came through the two bare hops")
     sent, forwarded, arrived = rows.T * 1e3
     return {
         "messages": int(len(rows)),
+        "lost": int(lost),
         "hop1_p50_ms": _ms(np.median(forwarded - sent)),
         "hop2_p50_ms": _ms(np.median(arrived - forwarded)),
         **{f"p{q}_ms": _ms(np.percentile(arrived - sent, q)) for q in (50, 90, 99)},  # fmt: skip
@@ -91,7 +105,9 @@ def _until_through(sender: zmq.Socket, probe: Path, receive: ChildProcess) -> No
     deadline = time.monotonic() + 10
     while not probe.exists():
         if receive.popen.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"transport bench: no probe came through\n{receive.log.read_text()}")
+            raise ForecasterError(
+                f"transport bench: no probe came through\n{receive.log.read_text()[-2000:]}"
+            )
         sender.send_multipart([b"p", _STAMP.pack(0.0, 0.0), b""])
         time.sleep(0.05)
     time.sleep(0.1)  # let the last probes drain
@@ -124,7 +140,7 @@ def _receive(source: str, out: str, count: int) -> int:
     inbox.connect(source)
     print("receiver: ready", flush=True)
     rows = []
-    while len(rows) < count:
+    while len(rows) < count and inbox.poll(int(IDLE_S * 1000)):
         topic, stamp, _ = inbox.recv_multipart()
         arrival = time.time()
         if topic == b"p":

@@ -245,8 +245,8 @@ class PredictionSubscriber(_Socket):
                 return bool(self._socket.poll(0))
             due = self._arrivals.next_due(now - late)
             block_s, until = self._spin.plan(due, now, min(left, SPIN_HOUSEKEEPING_S))
-            if block_s > 0:
-                if self._socket.poll(int(block_s * 1000)):
+            if block_s > 0:  # whole ms, at least one (a deadline may pass by < 1 ms)
+                if self._socket.poll(max(1, int(block_s * 1000))):
                     return True
                 continue
             until = until if deadline is None else min(until, deadline)

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from forecaster import control_metrics as cm
-from forecaster.classifier import ClassifierBank
+from forecaster.classifier import VIEWS, ClassifierBank
 from forecaster.control import PAPER_TRANSITION, forecast
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.features import to_features
@@ -265,7 +265,14 @@ def main(argv: list[str] | None = None) -> int:
             raise ForecasterError("evaluate-control needs an xyz model (e.g. 'default')")
         bank = ClassifierBank.load(args.classifier)
         paths = [] if args.cross_check == ["none"] else args.cross_check
-        cross = {Path(p).stem: ClassifierBank.load(p) for p in paths}
+        names = [Path(p).stem for p in paths]
+        if len(set(names)) < len(names):
+            raise ForecasterError(f"--cross-check banks need distinct file names: {names}")
+        cross = {name: ClassifierBank.load(p) for name, p in zip(names, paths, strict=True)}
+        for name, judge in [("--classifier", bank), *cross.items()]:
+            missing = [v for v in VIEWS if v not in judge.models]
+            if missing:
+                raise ForecasterError(f"{name} bank lacks the views {', '.join(missing)}")
         root = Path(args.data_dir) if args.data_dir else default_data_dir()
         seqs = load_subjects(root, [args.subject])
         summary, tables = evaluate_control(

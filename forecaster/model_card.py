@@ -93,8 +93,8 @@ def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> li
             continue
         lines.append(
             f"- steering classifier: `python -m forecaster.classifier --out {path} --steps "
-            f"{cfg.steps} --seed {cfg.seed} --hidden {cfg.hidden} --kernel {cfg.kernel}"
-            f"{'' if cfg.arch == 'cnn' else f' --arch {cfg.arch} --layers {cfg.layers}'}` "
+            f"{cfg.steps} --seed {cfg.seed} --hidden {cfg.hidden} --kernel {cfg.kernel} "
+            f"--arch {cfg.arch} --layers {cfg.layers}` "
             "(training subjects only; not a classifier `evaluate-control` measures with)"
         )
     return lines
@@ -110,6 +110,7 @@ def _control_lines(name: str) -> list[str]:
     seqs = load_subjects(default_data_dir(), [subject])
     predictor = load_predictor("model", name, "torch")
     cross = {p.stem: ClassifierBank.load(p) for p in CROSS_CHECKS if p.is_file()}
+    absent = [p.name for p in CROSS_CHECKS if not p.is_file()]
     summary, _ = evaluate_control(predictor, ClassifierBank.load(CLASSIFIER), seqs, subject,
                                   6, progress=False, cross_check=cross)  # fmt: skip
     keys = ("transfer_success", "chain_success", "uncontrolled_kept", "max_speed_ratio",
@@ -120,6 +121,7 @@ def _control_lines(name: str) -> list[str]:
     best, single = summary["best_of_10"], summary["single_sample"]
     lines.append(f"| best-of-10 / single MPJPE at 400 ms (mm) | {best['400']:.1f} / "
                  f"{single['400']:.1f} |")  # fmt: skip
+    lines += [f"| (cross-check bank {name} not on this machine) | |" for name in absent]
     for judge, crossed in summary.get("cross_check", {}).items():
         for key in ("transfer_success", "chain_success", "uncontrolled_kept"):
             lines.append(f"| {key}, judged by `{judge}` ({crossed['arch']}) | "

@@ -2,15 +2,16 @@
 without sleeping until it comes.
 
 A process blocked in ``poll`` is woken by the kernel when a message arrives; on a small
-VM that wake-up (an idle vCPU halted and re-entered) costs about 0.2-0.5 ms per hop, a
-large part of a 1 ms pipeline budget (measured with two bare PUB/SUB hops at 25 Hz: ~0.9
-ms with blocking receivers against ~0.2 ms with polling ones). Frames of a stream come at
-a steady rate, so a receiver knows when the next one is due. :class:`SpinPlanner` turns
-that into a schedule: block until ``lead_s`` before the earliest due frame, then spin
-(non-blocking polls) until a message comes or ``late_s`` after it was due, then block
-again. A budget caps the share of wall-clock time spent spinning, so many streams with
-scattered phases (whose spin windows would cover the whole period) cannot turn the
-receiver into a busy loop: past the budget it only blocks, as without spinning.
+VM that wake-up costs about 0.3 ms per hop, a large part of a 1 ms pipeline budget
+(measured with two bare PUB/SUB hops at 25 Hz: ~0.9 ms with blocking receivers against
+~0.2 ms with polling ones; in the whole pipeline it saved 0.1-0.2 ms, README). Frames of
+a stream come at a steady rate, so a receiver knows when the next one is due.
+:class:`SpinPlanner` turns that into a schedule: block until ``lead_s`` before the
+earliest due frame, then spin (non-blocking polls) until a message comes or ``late_s``
+after it was due, then block again. A budget caps the share of wall-clock time spent
+spinning, so many streams with scattered phases (whose spin windows would cover the whole
+period) cannot turn the receiver into a busy loop: past the budget it only blocks, as
+without spinning.
 
 This is the polling pattern of low-latency network stacks (Linux ``SO_BUSY_POLL``,
 DPDK's poll-mode drivers), bounded in time.
@@ -18,15 +19,17 @@ DPDK's poll-mode drivers), bounded in time.
 
 from __future__ import annotations
 
+import statistics
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 
 from forecaster.errors import ForecasterError
 
 POLL_RESOLUTION_S = 0.001  # zmq_poll waits whole milliseconds
-PERIOD_SMOOTHING = 0.2  # weight of the newest capture interval in a stream's period
+PERIOD_WINDOW = 7  # a stream's period is the median of its last capture intervals
 TRANSIT_RELAX_S = 1e-5  # a stream's smallest transit time may grow this much per message
-TRANSIT_JUMP_S = 1.0  # a transit this much above the smallest: the sender's clock jumped
+TRANSIT_JUMP_S = 0.05  # a transit this much (or 3 periods) above the smallest: a clock step
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,8 @@ class SpinConfig:
 @dataclass
 class _Cadence:
     t_capture: float  # newest capture time (sender's wall clock)
-    period_s: float = 0.0  # running mean of the capture interval (0: unknown yet)
+    period_s: float = 0.0  # median of the recent capture intervals (0: unknown yet)
+    intervals: deque = field(default_factory=lambda: deque(maxlen=PERIOD_WINDOW))
     transit_s: float = 0.0  # smallest capture-to-receive time seen (relaxed slowly)
     due: float | None = None  # monotonic time the next message is due (None: unknown)
 
@@ -67,8 +71,8 @@ class _Cadence:
 class ArrivalClock:
     """When the next message of each stream should arrive.
 
-    A stream's next message is due at its capture clock's next tick (the running mean of
-    its capture intervals after its newest capture time) plus the smallest transit seen
+    A stream's next message is due at its capture clock's next tick (the median of its
+    recent capture intervals after its newest capture time) plus the smallest transit seen
     (capture to receive), converted to monotonic time. The smallest transit, not the
     newest: one late wake-up must not shift every later window. It relaxes upward slowly,
     so drift between the sender's clock and this one is followed.
@@ -82,18 +86,25 @@ class ArrivalClock:
         was received at ``t_receive`` (``time.time()``); ``now`` is ``time.monotonic()``."""
         transit = t_receive - t_capture
         cadence = self._streams.get(stream)
-        if cadence is None or transit - cadence.transit_s >= TRANSIT_JUMP_S:
+        if cadence is None or transit - cadence.transit_s >= max(
+            TRANSIT_JUMP_S, 3 * cadence.period_s
+        ):  # the first message, or a clock stepped: anchor afresh
             cadence = self._streams[stream] = _Cadence(t_capture, transit_s=transit)
         else:
-            interval = t_capture - cadence.t_capture
-            if 0 < interval <= 1.0:
-                cadence.period_s = interval if not cadence.period_s else (
-                    (1 - PERIOD_SMOOTHING) * cadence.period_s + PERIOD_SMOOTHING * interval
-                )  # fmt: skip
+            self._learn_period(cadence, t_capture - cadence.t_capture)
             cadence.t_capture = t_capture
             cadence.transit_s = min(cadence.transit_s + TRANSIT_RELAX_S, transit)
         if cadence.period_s:
             cadence.due = now + (t_capture + cadence.period_s + cadence.transit_s - t_receive)
+
+    @staticmethod
+    def _learn_period(cadence: _Cadence, interval: float) -> None:
+        """Fold one capture interval into the period: the median of the recent ones, so
+        a dropped frame or a pause (one long interval) does not move it, while a stream
+        that changes its rate is followed within a few messages."""
+        if 0 < interval <= 1.0:
+            cadence.intervals.append(interval)
+            cadence.period_s = statistics.median(cadence.intervals)
 
     def next_due(self, after: float) -> float | None:
         """The earliest due time not before ``after`` (earlier ones are overdue: that
@@ -116,6 +127,10 @@ class SpinPlanner:
         self.spun_s = 0.0  # total spinning, for statistics
         self._window_start = 0.0
         self._window_spun = 0.0
+
+    @property
+    def enabled(self) -> bool:
+        return self.config.enabled
 
     def plan(self, due: float | None, now: float, longest: float) -> tuple[float, float]:
         """``(block_s, spin_until)``: block for ``block_s`` (at most ``longest``; at least

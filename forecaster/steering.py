@@ -81,7 +81,12 @@ class Steering:
 
     def __init__(self, config: RunConfig, data: TrainingData, model: AMGAN) -> None:
         self.train = config.train
-        self.banks = [ClassifierBank.load(p) for p in steer_classifiers(config.train)]
+        paths = steer_classifiers(config.train)
+        if not paths:
+            raise ForecasterError(
+                f"train.steer_classifier {config.train.steer_classifier!r} names no classifier"
+            )
+        self.banks = [ClassifierBank.load(p) for p in paths]
         layout = config.model.layout
         for bank in self.banks:
             if config.model.representation != "xyz" or layout != bank.cfg.layout:

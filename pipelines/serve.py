@@ -1,9 +1,12 @@
 """``forecaster serve``: the streaming forecaster process.
 
 Binds three sockets (see ``pipelines/endpoints.py``) and runs one loop in one thread:
-wait for input; read every waiting frame (``ForecastService.ingest``); answer every
-waiting control request; run one batched inference for all streams with a new frame;
-drop silent streams. The logic lives in ``forecaster/service.py``; this file owns sockets.
+wait for input (blocking, or busy-polling around each stream's next frame when
+``StreamConfig.spin_lead_s`` > 0: ``forecaster/spin.py``); read every waiting frame
+(``ForecastService.ingest``); run one batched inference for all streams with a new frame
+and publish it; publish the frames' echoes and error reports; answer every waiting
+control request; drop silent streams. The logic lives in ``forecaster/service.py``; this
+file owns sockets.
 
 Only loopback addresses are bound unless CurveZMQ (``--curve-dir``) or ``--insecure`` is
 given (``forecaster/security.py``). SIGINT and SIGTERM stop the loop: the sockets close,
@@ -351,20 +354,22 @@ def _loop(
     next_expiry = time.monotonic()
     while not stopping:
         now = time.monotonic()
-        due = service.next_frame_due(now - config.spin_late_s)
+        due = service.next_frame_due(now - config.spin_late_s) if planner.enabled else None
         block_s, spin_until = planner.plan(due, now, config.poll_interval_s)
-        if block_s > 0:
-            poller.poll(int(block_s * 1000))  # whole ms, rounded down: wake early, then spin
+        if block_s > 0:  # whole ms, rounded down (wake early, then spin), at least one
+            poller.poll(max(1, int(block_s * 1000)))
         else:
             while not poller.poll(0) and time.monotonic() < spin_until:
                 pass
             planner.spent(time.monotonic() - now)
         try:
             replies = _gather(service, frames)
-            for parts in service.predict(time.monotonic()):
-                output.send(parts)
-            for parts in replies:
-                output.send(parts)
+            try:
+                for parts in service.predict(time.monotonic()):
+                    output.send(parts)
+            finally:  # echoes and error reports go out even if a prediction failed
+                for parts in replies:
+                    output.send(parts)
             control.serve_waiting(service)
             now = time.monotonic()
             if now >= next_expiry:

@@ -71,6 +71,13 @@ def test_model_bench_writes_json_and_png(tmp_path, checkpoint, capsys):
     assert (out / "bench.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_transport_settings_are_checked():
+    from forecaster.bench_transport import TransportConfig
+
+    with pytest.raises(ForecasterError, match="transport messages"):
+        TransportConfig(messages=0)
+
+
 def test_missing_models_are_named(tmp_path, capsys):
     missing = str(tmp_path / "nope.pt")
     assert bench.main(["--checkpoint", missing, "--skip", "e2e"]) == 1

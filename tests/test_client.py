@@ -151,6 +151,7 @@ def test_a_spinning_subscriber_receives_every_prediction_of_a_steady_stream() ->
                 got.append(message.seq if isinstance(message, Prediction) else None)
             assert got == list(range(1001, 1016))
             assert subscriber._arrivals.next_due(0.0) is not None  # it learnt the cadence
+            assert subscriber._spin is not None and subscriber._spin.spun_s > 0  # and spun
             assert subscriber.receive(0.01) is None  # and still times out when nothing comes
     finally:
         pub.close()

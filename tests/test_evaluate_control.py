@@ -152,3 +152,20 @@ def test_evaluate_control_refuses_the_test_subject(capsys):
     assert evaluate_control.main(["--subject", "S5"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "held-out" in err[0]
+
+
+def test_cross_check_banks_need_distinct_names_and_every_view(tmp_path, capsys):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    for folder in ("a", "b"):
+        tiny_bank().save(tmp_path / folder / "judge.pt")
+    args = ["--cross-check", str(tmp_path / "a" / "judge.pt"), str(tmp_path / "b" / "judge.pt")]
+    assert evaluate_control.main(args) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "distinct file names" in err[0]
+    partial = tiny_bank()
+    partial.models = {"body": partial.models["body"]}
+    partial.save(tmp_path / "body_only.pt")
+    assert evaluate_control.main(["--cross-check", str(tmp_path / "body_only.pt")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lacks the views torso" in err[0]

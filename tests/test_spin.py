@@ -38,16 +38,29 @@ def test_overdue_and_forgotten_streams_are_not_expected():
     assert clock.next_due(due_a + 1e-3) is None
 
 
-def test_a_jump_of_the_sender_clock_anchors_afresh():
+def test_a_step_of_the_receiver_clock_anchors_afresh():
     clock = ArrivalClock()
     clock.observe("a", 0.0, 0.001, 0.001)
     clock.observe("a", PERIOD, PERIOD + 0.001, PERIOD + 0.001)
-    # the sender's clock falls 10 s behind: transits jump by 10 s; the old period survives
-    # only if the stream keeps its cadence, and a lone frame gives no period yet
-    clock.observe("a", PERIOD * 2 - 10.0, PERIOD * 2 + 0.001, PERIOD * 2 + 0.001)
+    # the receiver's wall clock steps 0.2 s forward (say NTP): every transit grows by 0.2 s;
+    # a lone message after the step gives no period yet, the next one does
+    clock.observe("a", PERIOD * 2, PERIOD * 2 + 0.201, PERIOD * 2 + 0.001)
     assert clock.next_due(0.0) is None
-    clock.observe("a", PERIOD * 3 - 10.0, PERIOD * 3 + 0.001, PERIOD * 3 + 0.001)
+    clock.observe("a", PERIOD * 3, PERIOD * 3 + 0.201, PERIOD * 3 + 0.001)
     assert clock.next_due(0.0) == pytest.approx(PERIOD * 4 + 0.001, abs=1e-4)
+
+
+def test_a_dropped_frame_is_not_a_new_rate_but_a_slower_stream_is():
+    clock = ArrivalClock()
+    t = 0.0
+    for interval in [PERIOD] * 4 + [2 * PERIOD]:  # steady, then one frame lost
+        t += interval
+        clock.observe("a", t, t + 0.001, t + 0.001)
+    assert clock.next_due(0.0) == pytest.approx(t + PERIOD + 0.001, abs=1e-4)
+    for _ in range(3):  # three long intervals in a row: the stream now runs at 12.5 Hz
+        t += 2 * PERIOD
+        clock.observe("a", t, t + 0.001, t + 0.001)
+    assert clock.next_due(0.0) == pytest.approx(t + 2 * PERIOD + 0.001, abs=1e-4)
 
 
 def test_the_planner_blocks_until_the_lead_then_spins_until_late():

@@ -146,6 +146,8 @@ def test_steering_needs_a_classifier_and_an_xyz_model(classifier_path):
         Trainer(config, synthetic_data(config))
     with pytest.raises(ForecasterError, match="cannot load classifier"):
         Steering(steered("/nonexistent/steer.pt"), None, None)  # type: ignore[arg-type]
+    with pytest.raises(ForecasterError, match="names no classifier"):
+        Steering(steered(" , "), None, None)  # type: ignore[arg-type]
 
 
 def test_acceleration_hinge_threshold_is_real_motion_and_penalises_jumps(classifier_path):
