@@ -50,3 +50,31 @@ def test_train_commands_rebuild_each_run_from_its_parent(tmp_path):
         f"forecaster train --out {tune} --config {base}/config.json --steps 50 "
         "--set train.lr=0.0003"
     )
+
+
+def test_every_steering_bank_gets_its_rebuild_command(tmp_path):
+    import torch
+
+    from forecaster.classifier import (
+        VIEWS,
+        ActionClassifier,
+        ClassifierBank,
+        ClassifierConfig,
+        view_joints,
+    )
+    from forecaster.model_card import _steering_classifier_lines
+
+    paths = []
+    for arch, seed in (("cnn", 1), ("gru", 3)):
+        cfg = ClassifierConfig(hidden=8, layers=2, seed=seed, arch=arch)
+        torch.manual_seed(seed)
+        models = {v: ActionClassifier(cfg, len(view_joints(v, cfg.layout))) for v in VIEWS}
+        paths.append(tmp_path / f"{arch}.pt")
+        ClassifierBank(cfg, models).save(paths[-1])
+    missing = tmp_path / "gone.pt"
+    config = {"train": {"steer_classifier": f"{paths[0]}, {paths[1]},{missing}"}}
+    lines = _steering_classifier_lines([(tmp_path, config, [])])
+    assert len(lines) == 3
+    assert "--seed 1 --hidden 8 --kernel 5 --arch cnn --layers 2" in "".join(lines)
+    assert "--seed 3 --hidden 8 --kernel 5 --arch gru --layers 2" in "".join(lines)
+    assert any("gone.pt` (not on this machine)" in line for line in lines)
