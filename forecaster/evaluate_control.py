@@ -17,7 +17,10 @@ S11 windows (the srnn8 draws of every action), as action-conditioned generation 
   forecasts, over the 99th percentile of real S11 motion;
 - ``bone_error_mm``: bone-length drift of transferred forecasts from the observed pose;
 - ``apd`` and ``best_of_10``: diversity of K=10 samples and the per-horizon MPJPE of the
-  best of them, beside the deterministic forecast's ``single_sample`` error.
+  best of them, beside the deterministic forecast's ``single_sample`` error;
+- ``classifier_accuracy`` / ``chain_classifier_accuracy``: the judge on *real* S11 windows
+  (whole body; mean over chains), and ``transfer_vs_real`` / ``chain_vs_real``, the success
+  rates over them: 1.0 means forecasts are as recognisable as real people's motion.
 
 The success rates are judged by the measuring classifiers (``classifier.pt``, a temporal
 CNN) and, as ``cross_check``, by banks of other families (shipped: ``classifier_gru.pt``,
@@ -180,6 +183,23 @@ def evaluate_control(
     }
 
 
+def real_reference(judge: ClassifierBank, seqs: dict, scores: dict) -> dict[str, float]:
+    """A judge's accuracy on real windows of ``seqs`` (whole body; the mean over chains)
+    and ``scores``' success rates over it: how recognisable the forecasts are next to
+    real motion, by the same judge (1.0: as recognisable as real people)."""
+    from forecaster.classifier import accuracy_by_action
+
+    body = float(np.mean(list(accuracy_by_action(judge, seqs, "body").values())))
+    chain = float(np.mean([np.mean(list(accuracy_by_action(judge, seqs, c).values()))
+                           for c in CHAIN_NAMES]))  # fmt: skip
+    return {
+        "classifier_accuracy": body,
+        "chain_classifier_accuracy": chain,
+        "transfer_vs_real": scores["transfer_success"] / body if body else None,
+        "chain_vs_real": scores["chain_success"] / chain if chain else None,
+    }
+
+
 def _pair_table(name: str, table: dict, actions: list[str]) -> str:
     short = [a[:5] for a in actions]
     lines = [f"{name}: rows = source, columns = target", f"{'':<16}" + "".join(
@@ -280,13 +300,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         if args.examples is not None:
             write_examples(predictor, seqs, args.subject, args.transition, args.examples)
-        accuracy = accuracy_by_action(bank, seqs, "body")
-        summary["classifier_accuracy"] = float(np.mean(list(accuracy.values())))
-        summary["classifier_accuracy_by_action"] = accuracy
+        summary |= real_reference(bank, seqs, summary)
+        summary["classifier_accuracy_by_action"] = accuracy_by_action(bank, seqs, "body")
         for name, other in cross.items():
-            other_accuracy = accuracy_by_action(other, seqs, "body")
-            summary["cross_check"][name]["classifier_accuracy"] = float(
-                np.mean(list(other_accuracy.values()))
+            summary["cross_check"][name] |= real_reference(
+                other, seqs, summary["cross_check"][name]
             )
         if args.json:
             print(json.dumps(summary))

@@ -134,6 +134,17 @@ def test_evaluate_control_runs_end_to_end_on_a_tiny_model(tmp_path, s11):
     assert crossed["transfer_success"] == summary["transfer_success"]  # primary unchanged
 
 
+def test_success_is_set_against_the_judges_accuracy_on_real_motion(s11):
+    bank = tiny_bank()
+    scores = {"transfer_success": 0.25, "chain_success": 0.1}
+    ref = evaluate_control.real_reference(bank, s11, scores)
+    assert 0 <= ref["classifier_accuracy"] <= 1 and 0 <= ref["chain_classifier_accuracy"] <= 1
+    for key, acc, success in (("transfer_vs_real", "classifier_accuracy", 0.25),
+                              ("chain_vs_real", "chain_classifier_accuracy", 0.1)):  # fmt: skip
+        expected = success / ref[acc] if ref[acc] else None
+        assert ref[key] == (pytest.approx(expected) if expected is not None else None)
+
+
 def test_examples_render_as_control_strips(tmp_path, s11):
     from forecaster.runtime import TorchPredictor
 
