@@ -173,9 +173,9 @@ class PredictionSubscriber(_Socket):
         curve: CurveZMQ client keys, for a service run with ``--curve-dir``.
         spin: busy-poll for each stream's next message (``forecaster.spin``): block
             until ``spin.lead_s`` before it is due, then poll without sleeping until it
-            comes. Saves the kernel wake-up (~0.2-0.5 ms on a small VM) for subscribers
-            that need every fraction of a millisecond, at a few % of a core; None (the
-            default) always blocks.
+            comes. Saves the kernel wake-up, for subscribers on a machine with a core
+            to spare that need every fraction of a millisecond, at a few % of a core;
+            None (the default) always blocks.
     """
 
     def __init__(

@@ -3,9 +3,10 @@ without sleeping until it comes.
 
 A process blocked in ``poll`` is woken by the kernel when a message arrives; on a small
 VM that wake-up costs about 0.3 ms per hop, a large part of a 1 ms pipeline budget
-(measured with two bare PUB/SUB hops at 25 Hz: ~0.9 ms with blocking receivers against
-~0.2 ms with polling ones; in the whole pipeline it saved 0.1-0.2 ms, README). Frames of
-a stream come at a steady rate, so a receiver knows when the next one is due.
+(two bare PUB/SUB hops at 25 Hz in a throwaway test: ~0.9 ms with blocking receivers
+against ~0.2 ms with polling ones; in the whole pipeline on 2 cores the gain was within
+the noise, README). Frames of a stream come at a steady rate, so a receiver knows when the
+next one is due.
 :class:`SpinPlanner` turns that into a schedule: block until ``lead_s`` before the
 earliest due frame, then spin (non-blocking polls) until a message comes or ``late_s``
 after it was due, then block again. A budget caps the share of wall-clock time spent

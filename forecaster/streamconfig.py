@@ -52,7 +52,8 @@ class StreamConfig:
         batch_max_wait_s: the longest it gathers a burst after its first frame.
         spin_lead_s: the serve loop stops blocking this long before a stream's next frame
             is due and polls without sleeping until it comes (``forecaster.spin``: saves
-            the kernel wake-up, ~0.1-0.2 ms measured here); 0 (the default) never spins.
+            the kernel wake-up; on 2 cores the gain was within the noise, README); 0
+            (the default) never spins.
             Worth it only with a core to spare: on a 2-core machine that also runs the
             sender and the subscriber, the spinning core is one they lack, and the
             1-stream p99 rose from ~10 to 12-14 ms in two of four spinning A/B runs.
