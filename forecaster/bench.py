@@ -36,7 +36,7 @@ from typing import Any
 
 from forecaster.bench_e2e import E2EConfig, E2EResult, run_e2e
 from forecaster.bench_model import ModelBenchConfig, run_model_bench
-from forecaster.bench_transport import TransportConfig
+from forecaster.bench_transport import TransportConfig, run_transport
 from forecaster.controls import PREDICTORS, RUNTIMES
 from forecaster.errors import ForecasterError, run_guarded
 
@@ -165,8 +165,6 @@ def _bench(args: argparse.Namespace) -> int:
         timings = model.pop("timings")
         report["model"] = model
     if "transport" not in args.skip:
-        from forecaster.bench_transport import TransportConfig, run_transport
-
         report["transport"] = run_transport(TransportConfig(args.transport_messages), _say)
     results: dict[str, E2EResult] = {}
     if "e2e" not in args.skip:

@@ -248,19 +248,19 @@ def _summarise(config: E2EConfig, window: _Window, rows: np.ndarray, exit_code: 
         "predictions": int(len(inside)),
         "pred_per_s": round(len(inside) / (t1 - t0), 2),
         "expected_per_s": config.streams * RATE_HZ,
-        "p50_ms": _ms(p50),
-        "p90_ms": _ms(p90),
-        "p99_ms": _ms(p99),
-        "max_ms": _ms(latency.max() if len(latency) else np.nan),
-        "service_p50_ms": _ms(_median(service)),
+        "p50_ms": round_ms(p50),
+        "p90_ms": round_ms(p90),
+        "p99_ms": round_ms(p99),
+        "max_ms": round_ms(latency.max() if len(latency) else np.nan),
+        "service_p50_ms": round_ms(_median(service)),
         # the two transport legs: replay (scheduled capture time) -> service receive, and
         # service publish -> subscriber (decoded)
-        "to_service_p50_ms": _ms(_median((inside[:, 2] - inside[:, 1]) * 1e3)),
-        "to_subscriber_p50_ms": _ms(_median((inside[:, 0] - inside[:, 3]) * 1e3)),
+        "to_service_p50_ms": round_ms(_median((inside[:, 2] - inside[:, 1]) * 1e3)),
+        "to_subscriber_p50_ms": round_ms(_median((inside[:, 0] - inside[:, 3]) * 1e3)),
         "inference_p50_ms": inference.get("p50"),
         "inference_p99_ms": inference.get("p99"),
         "batch_p50": stats["batch_size"].get("p50"),
-        "overhead_p50_ms": _ms(p50 - inference["p50"]) if "p50" in inference else None,
+        "overhead_p50_ms": round_ms(p50 - inference["p50"]) if "p50" in inference else None,
         "skipped": totals1["skipped"] - totals0["skipped"],
         "frames": totals1["frames"] - totals0["frames"],
         "errors": status1["errors"],
@@ -277,7 +277,8 @@ def _median(values: np.ndarray) -> float:
     return float(np.median(values)) if len(values) else np.nan
 
 
-def _ms(value: float) -> float | None:
+def round_ms(value: float) -> float | None:
+    """Milliseconds to 3 decimals for the JSON report; None for NaN (nothing measured)."""
     return None if not np.isfinite(value) else round(float(value), 3)
 
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import zmq
 
-from forecaster.bench_e2e import ChildProcess
+from forecaster.bench_e2e import ChildProcess, round_ms
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.processes import free_endpoint
 from forecaster.spin import sleep_until
@@ -94,9 +94,11 @@ def run_transport(
     return {
         "messages": int(len(rows)),
         "lost": int(lost),
-        "hop1_p50_ms": _ms(np.median(forwarded - sent)),
-        "hop2_p50_ms": _ms(np.median(arrived - forwarded)),
-        **{f"p{q}_ms": _ms(np.percentile(arrived - sent, q)) for q in (50, 90, 99)},  # fmt: skip
+        "hop1_p50_ms": round_ms(np.median(forwarded - sent)),
+        "hop2_p50_ms": round_ms(np.median(arrived - forwarded)),
+        **{
+            f"p{q}_ms": round_ms(np.percentile(arrived - sent, q)) for q in (50, 90, 99)
+        },  # fmt: skip
     }
 
 
@@ -111,10 +113,6 @@ def _until_through(sender: zmq.Socket, probe: Path, receive: ChildProcess) -> No
         sender.send_multipart([b"p", _STAMP.pack(0.0, 0.0), b""])
         time.sleep(0.05)
     time.sleep(0.1)  # let the last probes drain
-
-
-def _ms(value: float) -> float:
-    return round(float(value), 3)
 
 
 # -- the child processes -------------------------------------------------------------------

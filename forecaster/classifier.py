@@ -143,6 +143,12 @@ class ClassifierBank:
             x = torch.as_tensor(joints[:, :, sel], dtype=torch.float32)
             return model(x).argmax(-1).numpy()
 
+    def require_views(self, views: tuple[str, ...], what: str) -> None:
+        """Refuse a bank that lacks some of ``views`` (``what`` names it in the message)."""
+        missing = [v for v in views if v not in self.models]
+        if missing:
+            raise ForecasterError(f"{what} lacks the views {', '.join(missing)}")
+
     def save(self, path: str | Path) -> None:
         torch.save(
             {

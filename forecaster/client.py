@@ -244,17 +244,7 @@ class PredictionSubscriber(_Socket):
             if left <= 0:
                 return bool(self._socket.poll(0))
             due = self._arrivals.next_due(now - late)
-            block_s, until = self._spin.plan(due, now, min(left, SPIN_HOUSEKEEPING_S))
-            if block_s > 0:  # whole ms, at least one (a deadline may pass by < 1 ms)
-                if self._socket.poll(max(1, int(block_s * 1000))):
-                    return True
-                continue
-            until = until if deadline is None else min(until, deadline)
-            ready = False
-            while not (ready := bool(self._socket.poll(0))) and time.monotonic() < until:
-                pass
-            self._spin.spent(time.monotonic() - now)
-            if ready:
+            if self._spin.wait(self._socket.poll, due, min(left, SPIN_HOUSEKEEPING_S), deadline):
                 return True
 
     def _count_missed(self, prediction: Prediction) -> None:

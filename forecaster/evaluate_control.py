@@ -189,11 +189,13 @@ def real_reference(judge: ClassifierBank, seqs: dict, scores: dict) -> dict[str,
     real motion, by the same judge (1.0: as recognisable as real people)."""
     from forecaster.classifier import accuracy_by_action
 
-    body = float(np.mean(list(accuracy_by_action(judge, seqs, "body").values())))
+    by_action = accuracy_by_action(judge, seqs, "body")
+    body = float(np.mean(list(by_action.values())))
     chain = float(np.mean([np.mean(list(accuracy_by_action(judge, seqs, c).values()))
                            for c in CHAIN_NAMES]))  # fmt: skip
     return {
         "classifier_accuracy": body,
+        "classifier_accuracy_by_action": by_action,
         "chain_classifier_accuracy": chain,
         "transfer_vs_real": scores["transfer_success"] / body if body else None,
         "chain_vs_real": scores["chain_success"] / chain if chain else None,
@@ -275,7 +277,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        from forecaster.classifier import accuracy_by_action
         from forecaster.runtime import load_predictor
 
         if args.subject == "S5":
@@ -290,9 +291,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ForecasterError(f"--cross-check banks need distinct file names: {names}")
         cross = {name: ClassifierBank.load(p) for name, p in zip(names, paths, strict=True)}
         for name, judge in [("--classifier", bank), *cross.items()]:
-            missing = [v for v in VIEWS if v not in judge.models]
-            if missing:
-                raise ForecasterError(f"{name} bank lacks the views {', '.join(missing)}")
+            judge.require_views(VIEWS, f"{name} bank")
         root = Path(args.data_dir) if args.data_dir else default_data_dir()
         seqs = load_subjects(root, [args.subject])
         summary, tables = evaluate_control(
@@ -301,7 +300,6 @@ def main(argv: list[str] | None = None) -> int:
         if args.examples is not None:
             write_examples(predictor, seqs, args.subject, args.transition, args.examples)
         summary |= real_reference(bank, seqs, summary)
-        summary["classifier_accuracy_by_action"] = accuracy_by_action(bank, seqs, "body")
         for name, other in cross.items():
             summary["cross_check"][name] |= real_reference(
                 other, seqs, summary["cross_check"][name]

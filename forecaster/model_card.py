@@ -81,9 +81,11 @@ def train_commands(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
 def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
     """How the steering classifier of a steered lineage was made (from its stored config)."""
     from forecaster.classifier import ClassifierBank
+    from forecaster.steering import steer_classifiers
 
-    paths = {p for _, c, _ in chain for p in c["train"].get("steer_classifier", "").split(",")}
-    paths = {p.strip() for p in paths} - {""}
+    paths = {
+        p for _, c, _ in chain for p in steer_classifiers(c["train"].get("steer_classifier", ""))
+    }
     lines = []
     for path in sorted(paths):
         try:

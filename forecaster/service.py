@@ -119,7 +119,8 @@ class ForecastService:
         self.control_errors: Counter = Counter()
         self.dropped_streams = 0
         self.batches = 0
-        self.arrivals = ArrivalClock()  # when each stream's next frame is due
+        # when each stream's next frame is due; kept only for a serve loop that spins
+        self.arrivals = ArrivalClock() if config.spin.enabled else None
         self.totals: Counter = Counter()  # frames, predictions, skipped over all streams ever
         self._started = time.monotonic()
         self._latency_ms = Percentiles(config.stats_window)
@@ -176,7 +177,8 @@ class ForecastService:
             state.gaps[gap.value] += 1
         if gap is Gap.RESET:
             state.pending = 0
-        self.arrivals.observe(frame.stream, frame.t_capture, t_receive, now)
+        if self.arrivals is not None:
+            self.arrivals.observe(frame.stream, frame.t_capture, t_receive, now)
         state.frames += 1
         self.totals["frames"] += 1
         state.last_seen = now
@@ -195,12 +197,6 @@ class ForecastService:
         return encode_error(report)
 
     # -- inference ----------------------------------------------------------------------
-
-    def next_frame_due(self, after: float) -> float | None:
-        """When the earliest next frame of any stream is due (monotonic seconds), from
-        each stream's last arrival and capture rate, ignoring those due before ``after``
-        (overdue: the stream may have stopped). None when no frame is expected."""
-        return self.arrivals.next_due(after)
 
     def waiting_for_frames(self) -> bool:
         """Whether some stream ready to predict has no new frame yet this tick.
@@ -294,7 +290,8 @@ class ForecastService:
         silent = [name for name, state in self.streams.items() if state.last_seen < limit]
         for name in silent:
             del self.streams[name]
-            self.arrivals.forget(name)
+            if self.arrivals is not None:
+                self.arrivals.forget(name)
         self.dropped_streams += len(silent)
         return silent
 

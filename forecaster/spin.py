@@ -23,6 +23,7 @@ from __future__ import annotations
 import statistics
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from forecaster.errors import ForecasterError
@@ -129,10 +130,6 @@ class SpinPlanner:
         self._window_start = 0.0
         self._window_spun = 0.0
 
-    @property
-    def enabled(self) -> bool:
-        return self.config.enabled
-
     def plan(self, due: float | None, now: float, longest: float) -> tuple[float, float]:
         """``(block_s, spin_until)``: block for ``block_s`` (at most ``longest``; at least
         1 ms, so a whole-millisecond poll rounding it down wakes up to 1 ms early, into the
@@ -160,6 +157,31 @@ class SpinPlanner:
         """Account ``seconds`` of spinning against the budget."""
         self._window_spun += seconds
         self.spun_s += seconds
+
+    def wait(
+        self,
+        poll: Callable[[int], object],
+        due: float | None,
+        longest: float,
+        deadline: float | None = None,
+    ) -> bool:
+        """Block or spin once, as :meth:`plan` says; whether a message is ready.
+
+        Args:
+            poll: the socket's or poller's ``poll(timeout_ms)`` (truthy: ready).
+            due: when the earliest expected message is due (None: none expected).
+            longest: the longest block.
+            deadline: spinning stops here too (monotonic; None: no deadline).
+        """
+        now = time.monotonic()
+        block_s, until = self.plan(due, now, longest)
+        if block_s > 0:  # whole ms, rounded down (wake early, then spin), at least one
+            return bool(poll(max(1, int(block_s * 1000))))
+        until = until if deadline is None else min(until, deadline)
+        while not (ready := bool(poll(0))) and time.monotonic() < until:
+            pass
+        self.spent(time.monotonic() - now)
+        return ready
 
 
 SLEEP_SPIN_S = 0.001  # the last stretch of a precise wait is spun, not slept

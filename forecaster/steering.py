@@ -41,7 +41,7 @@ import torch.nn.functional as F
 
 from forecaster import losses
 from forecaster.classifier import VIEWS, ClassifierBank, view_joints
-from forecaster.config import RunConfig, TrainConfig
+from forecaster.config import RunConfig
 from forecaster.control import PAPER_TRANSITION, transition_ramp
 from forecaster.errors import ForecasterError
 from forecaster.model import AMGAN
@@ -61,9 +61,9 @@ ACCEL_WINDOWS = 2048  # training windows whose accelerations set the hinge's thr
 ACCEL_PERCENTILE = 99.0
 
 
-def steer_classifiers(train: TrainConfig) -> list[str]:
+def steer_classifiers(spec: str) -> list[str]:
     """The steering classifier banks of a run (``train.steer_classifier``, comma-separated)."""
-    return [p.strip() for p in train.steer_classifier.split(",") if p.strip()]
+    return [p.strip() for p in spec.split(",") if p.strip()]
 
 
 class Steering:
@@ -81,31 +81,28 @@ class Steering:
 
     def __init__(self, config: RunConfig, data: TrainingData, model: AMGAN) -> None:
         self.train = config.train
-        paths = steer_classifiers(config.train)
+        paths = steer_classifiers(config.train.steer_classifier)
         if not paths:
             raise ForecasterError(
                 f"train.steer_classifier {config.train.steer_classifier!r} names no classifier"
             )
         self.banks = [ClassifierBank.load(p) for p in paths]
         layout = config.model.layout
-        for bank in self.banks:
+        for path, bank in zip(paths, self.banks, strict=True):
             if config.model.representation != "xyz" or layout != bank.cfg.layout:
                 raise ForecasterError(
                     f"steering needs an xyz model on the classifier's layout "
                     f"{bank.cfg.layout!r}; this run is {config.model.representation} "
                     f"{layout!r}"
                 )
+            bank.require_views(VIEWS, f"steering classifier {path}")
+            for classifier in bank.models.values():  # loaded in eval mode; frozen here
+                classifier.requires_grad_(False)
         if tuple(model.chain_names) != CHAIN_NAMES:
             raise ForecasterError(
                 f"steering needs the chains {', '.join(CHAIN_NAMES)}; this model has "
                 f"{', '.join(model.chain_names)} (model.sub_gans=false?)"
             )
-        for bank in self.banks:
-            missing = set(VIEWS) - set(bank.models)
-            if missing:
-                raise ForecasterError(f"steering classifier lacks views {sorted(missing)}")
-            for classifier in bank.models.values():  # loaded in eval mode; frozen here
-                classifier.requires_grad_(False)
         self.views = {view: torch.tensor(view_joints(view, layout)) for view in VIEWS}
         normalizer = data.normalizer
         used = torch.from_numpy(normalizer.used)

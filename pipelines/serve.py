@@ -352,16 +352,11 @@ def _loop(
     poller.register(control.socket, zmq.POLLIN)
     planner = SpinPlanner(config.spin)
     next_expiry = time.monotonic()
+    arrivals = service.arrivals  # None unless the loop spins
     while not stopping:
-        now = time.monotonic()
-        due = service.next_frame_due(now - config.spin_late_s) if planner.enabled else None
-        block_s, spin_until = planner.plan(due, now, config.poll_interval_s)
-        if block_s > 0:  # whole ms, rounded down (wake early, then spin), at least one
-            poller.poll(max(1, int(block_s * 1000)))
-        else:
-            while not poller.poll(0) and time.monotonic() < spin_until:
-                pass
-            planner.spent(time.monotonic() - now)
+        late = time.monotonic() - config.spin_late_s
+        due = arrivals.next_due(late) if arrivals is not None else None
+        planner.wait(poller.poll, due, config.poll_interval_s)
         try:
             replies = _gather(service, frames)
             try:
