@@ -12,20 +12,41 @@ import sys
 
 # subcommand -> (module, one-line summary)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "evaluate": ("forecaster.evaluate", "score a predictor on Human3.6M (srnn8 / dense256)"),
-    "train": ("forecaster.train", "train AM-GAN on Human3.6M (checkpoints, curves, resume)"),
-    "export-onnx": ("forecaster.export", "export a checkpoint's generator to ONNX"),
+    "evaluate": (
+        "forecaster.evaluation.evaluate",
+        "score a predictor on Human3.6M (srnn8 / dense256)",
+    ),
+    "train": ("forecaster.model.train", "train AM-GAN on Human3.6M (checkpoints, curves, resume)"),
+    "export-onnx": ("forecaster.model.export", "export a checkpoint's generator to ONNX"),
     "serve": ("pipelines.serve", "run the streaming forecaster: frames in, predictions out"),
     "replay": ("pipelines.replay", "publish recorded motion files as live frame streams"),
     "listen": ("pipelines.listen", "print predictions (JSON lines) or a live rate/latency summary"),
     "control": ("pipelines.control", "send one control command to a running service"),
     "record": ("pipelines.record", "record one frame or prediction stream to .npz/.csv"),
-    "bench": ("forecaster.bench", "latency benchmark: model-only and end to end (--soak too)"),
-    "demo": ("forecaster.demo", "the whole pipeline on a bundled clip, with controls and video"),
-    "render": ("forecaster.render_cli", "render recordings or predictions to MP4 / PNG strips"),
-    "evaluate-control": ("forecaster.evaluate_control", "measure action transfer / chain control"),
-    "keys": ("forecaster.keys", "create CurveZMQ key pairs for serve --curve-dir and its clients"),
-    "soak": ("forecaster.soak", "soak test: N streams against a real service, RSS and latency"),
+    "bench": (
+        "forecaster.bench.command",
+        "latency benchmark: model-only and end to end (--soak too)",
+    ),
+    "demo": (
+        "forecaster.demo.run",
+        "the whole pipeline on a bundled clip, with controls and video",
+    ),
+    "render": (
+        "forecaster.viz.render_command",
+        "render recordings or predictions to MP4 / PNG strips",
+    ),
+    "evaluate-control": (
+        "forecaster.evaluation.control_eval",
+        "measure action transfer / chain control",
+    ),
+    "keys": (
+        "forecaster.net.keys",
+        "create CurveZMQ key pairs for serve --curve-dir and its clients",
+    ),
+    "soak": (
+        "forecaster.bench.soak",
+        "soak test: N streams against a real service, RSS and latency",
+    ),
 }
 
 

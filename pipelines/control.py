@@ -17,9 +17,9 @@ import json
 import sys
 from typing import Any
 
-from forecaster.client import ControlClient
 from forecaster.errors import ForecasterError, run_guarded
-from pipelines.endpoints import (
+from forecaster.net.client import ControlClient
+from forecaster.net.endpoints import (
     add_client_security_arguments,
     add_endpoint_arguments,
     client_keys_from,

@@ -5,7 +5,7 @@
 every ``--interval`` seconds: prediction rate, service latency (receive to publish) and
 end-to-end latency (capture to arrival here; meaningful where both clocks agree).
 ``--render OUT.mp4`` also draws one stream (``--stream``, else the first heard) into a
-video as it arrives (``forecaster/live_render.py``): each echoed input frame with the
+video as it arrives (``forecaster/viz/live_render.py``): each echoed input frame with the
 newest forecast as ghosts, the controls and the latency.
 """
 
@@ -22,16 +22,16 @@ from typing import Any
 
 import numpy as np
 
-from forecaster.client import PredictionSubscriber
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Message, Prediction
-from pipelines.endpoints import (
+from forecaster.net.client import PredictionSubscriber
+from forecaster.net.endpoints import (
     add_client_security_arguments,
     add_endpoint_arguments,
     client_keys_from,
     endpoint_list,
     endpoints_from,
 )
+from forecaster.net.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Message, Prediction
 
 PROG = "forecaster listen"
 JSON_DECIMALS = 3
@@ -62,7 +62,7 @@ def _render_to(args: argparse.Namespace) -> Iterator[Any]:
     if not args.render:
         yield None
         return
-    from forecaster.live_render import StreamRenderer  # OpenCV only when rendering
+    from forecaster.viz.live_render import StreamRenderer  # OpenCV only when rendering
 
     stream = args.stream[0] if args.stream else None
     with StreamRenderer(args.render, stream=stream, keep_up=True) as renderer:

@@ -6,7 +6,7 @@ accepted, with their capture times, and ``forecaster replay OUT`` replays it exa
 ``--kind pred`` records ``pred.<stream>`` instead. Without ``--stream`` the first
 stream heard is recorded. Stops after ``--count`` messages, ``--duration`` seconds,
 Ctrl-C or SIGTERM, then writes ``OUT`` (``.npz`` or ``.csv``; see
-``forecaster/recording.py``).
+``forecaster/data/recordings.py``).
 """
 
 from __future__ import annotations
@@ -19,17 +19,17 @@ from types import FrameType
 
 import numpy as np
 
-from forecaster.client import PredictionSubscriber
+from forecaster.data.recordings import Recording, save_frames, save_predictions
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.recording import Recording, save_frames, save_predictions
-from forecaster.wire import FRAME, PRED, Frame, Prediction
-from pipelines.endpoints import (
+from forecaster.net.client import PredictionSubscriber
+from forecaster.net.endpoints import (
     add_client_security_arguments,
     add_endpoint_arguments,
     client_keys_from,
     endpoint_list,
     endpoints_from,
 )
+from forecaster.net.wire import FRAME, PRED, Frame, Prediction
 
 PROG = "forecaster record"
 POLL_S = 0.1  # how often a waiting recorder checks for SIGTERM and the duration

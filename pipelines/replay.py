@@ -4,9 +4,9 @@ Each file becomes one stream (``--stream`` names them in order; by default the f
 Frames keep their recorded spacing, divided by ``--speed``; capture timestamps are the
 scheduled send times (``time.time()`` clock), so the service sees exactly the recorded
 timing; each frame goes out within a few microseconds of its time (the last millisecond of
-each wait is spun, ``forecaster.spin.sleep_until``). ``--loop`` restarts each stream at
+each wait is spun, ``forecaster.net.spin.sleep_until``). ``--loop`` restarts each stream at
 its end with timestamps still increasing.
-File formats: see ``forecaster/recording.py``.
+File formats: see ``forecaster/data/recordings.py``.
 """
 
 from __future__ import annotations
@@ -20,19 +20,19 @@ from pathlib import Path
 
 import numpy as np
 
-from forecaster.client import FramePublisher
+from forecaster.data.recordings import Recording, load_frames
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.recording import Recording, load_frames
-from forecaster.spin import sleep_until
-from forecaster.streamconfig import StreamConfig
-from forecaster.wire import check_stream_id
-from pipelines.endpoints import (
+from forecaster.net.client import FramePublisher
+from forecaster.net.endpoints import (
     add_client_security_arguments,
     add_endpoint_arguments,
     client_keys_from,
     endpoint_list,
     endpoints_from,
 )
+from forecaster.net.spin import sleep_until
+from forecaster.net.wire import check_stream_id
+from forecaster.serving.settings import StreamConfig
 
 PROG = "forecaster replay"
 

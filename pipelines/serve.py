@@ -1,18 +1,18 @@
 """``forecaster serve``: the streaming forecaster process.
 
-Binds three sockets (see ``pipelines/endpoints.py``) and runs one loop in one thread:
+Binds three sockets (see ``forecaster/net/endpoints.py``) and runs one loop in one thread:
 wait for input (blocking, or busy-polling around each stream's next frame when
-``StreamConfig.spin_lead_s`` > 0: ``forecaster/spin.py``); read every waiting frame
+``StreamConfig.spin_lead_s`` > 0: ``forecaster/net/spin.py``); read every waiting frame
 (``ForecastService.ingest``); run one batched inference for all streams with a new frame
 and publish it; publish the frames' echoes and error reports; answer every waiting
-control request; drop silent streams. The logic lives in ``forecaster/service.py``; this
+control request; drop silent streams. The logic lives in ``forecaster/serving/service.py``; this
 file owns sockets.
 
 Only loopback addresses are bound unless CurveZMQ (``--curve-dir``) or ``--insecure`` is
-given (``forecaster/security.py``). SIGINT and SIGTERM stop the loop: the sockets close,
+given (``forecaster/net/security.py``). SIGINT and SIGTERM stop the loop: the sockets close,
 a final ``stats`` line is printed and the exit code is 0.
 
-``--shard K/N`` serves only the streams of shard K of N (``forecaster/sharding.py``);
+``--shard K/N`` serves only the streams of shard K of N (``forecaster/serving/sharding.py``);
 ``--profile FILE`` writes a cProfile of the loop (``pstats`` format) to FILE at exit,
 which ``forecaster bench --profile`` summarises.
 """
@@ -33,21 +33,21 @@ from types import FrameType
 
 import zmq
 
-from forecaster.controls import PREDICTORS, RUNTIMES, make_stream_predictor
+from forecaster.control.stream_controls import PREDICTORS, RUNTIMES, make_stream_predictor
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.keys import ServerKeys
-from forecaster.security import Authenticator, check_bind, secure_server
-from forecaster.service import ForecastService
-from forecaster.sharding import Shard
-from forecaster.spin import SpinPlanner
-from forecaster.streamconfig import StreamConfig, load_stream_config
-from pipelines.endpoints import (
+from forecaster.net.endpoints import (
     Endpoints,
     add_endpoint_arguments,
     add_server_security_arguments,
     endpoints_from,
     server_keys_from,
 )
+from forecaster.net.keys import ServerKeys
+from forecaster.net.security import Authenticator, check_bind, secure_server
+from forecaster.net.spin import SpinPlanner
+from forecaster.serving.service import ForecastService
+from forecaster.serving.settings import StreamConfig, load_stream_config
+from forecaster.serving.sharding import Shard
 
 PROG = "forecaster serve"
 
@@ -227,7 +227,7 @@ def _stop_on_signals(stopping: list[int]) -> Iterator[None]:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from forecaster.skeleton import LAYOUTS, check_layout, layout_size
+    from forecaster.data.skeleton import LAYOUTS, check_layout, layout_size
 
     config = _configure(args)
     keys = server_keys_from(args)

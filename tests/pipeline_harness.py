@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from forecaster.client import ControlClient, FramePublisher, PredictionSubscriber
-from forecaster.keys import ClientKeys
-from forecaster.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Message, Prediction
+from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.net.keys import ClientKeys
+from forecaster.net.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Message, Prediction
 
 REPO = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0

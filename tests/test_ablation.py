@@ -1,12 +1,12 @@
-"""The Table 3 ablation driver (forecaster.ablation): variants, resume rule, table."""
+"""The Table 3 ablation driver (forecaster.evaluation.ablation): variants, resume rule, table."""
 
 from __future__ import annotations
 
 import pytest
 
-from forecaster import ablation
-from forecaster.config import apply_overrides, load_config
-from forecaster.model import AMGAN
+from forecaster.evaluation import ablation
+from forecaster.model.config import apply_overrides, load_config
+from forecaster.model.network import AMGAN
 
 
 @pytest.fixture
@@ -31,8 +31,8 @@ def test_each_variant_switches_off_what_it_names(base, variant):
 
 def test_finished_runs_are_not_trained_again(tmp_path, monkeypatch):
     calls = []
-    monkeypatch.setattr("forecaster.train.main", lambda args: calls.append(args) or 0)
-    monkeypatch.setattr("forecaster.checkpoint.read_checkpoint", lambda path: {"step": 4000})
+    monkeypatch.setattr("forecaster.model.train.main", lambda args: calls.append(args) or 0)
+    monkeypatch.setattr("forecaster.model.checkpoint.read_checkpoint", lambda path: {"step": 4000})
     (tmp_path / "base_config.json").write_text("{}")
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "last.pt").write_bytes(b"")

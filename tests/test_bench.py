@@ -9,15 +9,15 @@ import os
 import numpy as np
 import pytest
 
-from forecaster import bench
-from forecaster.bench_e2e import cpu_seconds, rss_mb
-from forecaster.bench_profile import KINDS, classify, profile_report
-from forecaster.bench_table import table_lines, targets
-from forecaster.checkpoint import save_checkpoint
-from forecaster.config import ModelConfig, RunConfig
+from forecaster.bench import command as bench
+from forecaster.bench.end_to_end import cpu_seconds, rss_mb
+from forecaster.bench.profile import KINDS, classify, profile_report
+from forecaster.bench.tables import table_lines, targets
+from forecaster.data.features import Normalizer, feature_chains, used_chains
 from forecaster.errors import ForecasterError
-from forecaster.features import Normalizer, feature_chains, used_chains
-from forecaster.model import AMGAN
+from forecaster.model.checkpoint import save_checkpoint
+from forecaster.model.config import ModelConfig, RunConfig
+from forecaster.model.network import AMGAN
 
 TINY = ModelConfig(
     encoder_hidden=8,
@@ -72,7 +72,7 @@ def test_model_bench_writes_json_and_png(tmp_path, checkpoint, capsys):
 
 
 def test_transport_settings_are_checked():
-    from forecaster.bench_transport import TransportConfig
+    from forecaster.bench.transport import TransportConfig
 
     with pytest.raises(ForecasterError, match="transport messages"):
         TransportConfig(messages=0)
@@ -111,7 +111,7 @@ def test_e2e_bench_one_stream(tmp_path, capsys):
 
 
 def test_soak_is_delegated(monkeypatch):
-    from forecaster import soak
+    from forecaster.bench import soak
 
     calls = []
     monkeypatch.setattr(soak, "main", lambda argv: calls.append(argv) or 0)

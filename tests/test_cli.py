@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from forecaster import cli, evaluate
+from forecaster import cli
+from forecaster.evaluation import evaluate
 
 
 def test_help_lists_commands(capsys):

@@ -10,9 +10,9 @@ import pytest
 import zmq
 from pipeline_harness import free_port
 
-from forecaster.client import ControlClient, FramePublisher, PredictionSubscriber
 from forecaster.errors import ForecasterError
-from forecaster.wire import (
+from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.net.wire import (
     Prediction,
     WireLimits,
     decode_control,
@@ -128,7 +128,7 @@ def test_publisher_numbers_frames_per_stream() -> None:
 
 
 def test_a_spinning_subscriber_receives_every_prediction_of_a_steady_stream() -> None:
-    from forecaster.spin import SpinConfig
+    from forecaster.net.spin import SpinConfig
 
     endpoint, context, pub = bound_publisher()
     try:

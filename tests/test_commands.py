@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from forecaster.commands import COMMANDS, Command, parse_command
-from forecaster.controls import Controls
-from forecaster.h36m import ACTIONS
-from forecaster.skeleton import CHAIN_NAMES
-from forecaster.wire import WireError
+from forecaster.control.requests import COMMANDS, Command, parse_command
+from forecaster.control.stream_controls import Controls
+from forecaster.data.h36m import ACTIONS
+from forecaster.data.skeleton import CHAIN_NAMES
+from forecaster.net.wire import WireError
 
 
 def _error(request: dict) -> WireError:

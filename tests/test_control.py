@@ -8,13 +8,13 @@ import pytest
 import torch
 from tiny_model import CONFIG, synthetic_frames, tiny_model, tiny_predictor
 
-from forecaster.checkpoint import load_checkpoint, save_checkpoint
-from forecaster.config import RunConfig
-from forecaster.control import build_latent_bank, control_inputs, forecast, transition_ramp
+from forecaster.control.forecast import build_latent_bank, control_inputs, forecast, transition_ramp
+from forecaster.data.features import WindowDataset
+from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
-from forecaster.features import WindowDataset
-from forecaster.runtime import TorchPredictor
-from forecaster.skeleton import CHAIN_NAMES
+from forecaster.model.checkpoint import load_checkpoint, save_checkpoint
+from forecaster.model.config import RunConfig
+from forecaster.model.runtime import TorchPredictor
 
 MODES = {
     "none": {},
@@ -116,8 +116,8 @@ def test_untrained_model_starts_every_mode_at_the_last_observed_frame():
 
 
 def test_transfer_is_continuous_with_the_last_observed_frame(trained_checkpoint, data_dir):
-    from forecaster.features import to_features
-    from forecaster.h36m import load_subjects
+    from forecaster.data.features import to_features
+    from forecaster.data.h36m import load_subjects
 
     predictor = TorchPredictor.from_checkpoint(trained_checkpoint)
     sequences = load_subjects(data_dir, ["S11"], ["walking", "eating", "sitting"], (1,))

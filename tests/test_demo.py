@@ -29,7 +29,7 @@ def predictor_args() -> list[str]:
 
 
 def demo_command(out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "forecaster.demo", "--out", str(out), "--no-video", *extra]
+    return [sys.executable, "-m", "forecaster.demo.run", "--out", str(out), "--no-video", *extra]
 
 
 def run_demo(command: list[str], timeout_s: float) -> subprocess.CompletedProcess:
@@ -143,7 +143,7 @@ def test_demo_fails_clearly_when_the_service_cannot_start(tmp_path):
 
 
 def test_demo_rejects_a_bad_duration(tmp_path):
-    from forecaster import demo
+    from forecaster.demo import run as demo
 
     assert (
         demo.main(["--duration", "0", "--out", str(tmp_path), "--predictor", "zero-velocity"]) == 1

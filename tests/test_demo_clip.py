@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from forecaster import demo_clip
+from forecaster.data.recordings import load_frames
+from forecaster.data.skeleton import bone_lengths, forward_kinematics
+from forecaster.demo import clip as demo_clip
 from forecaster.errors import ForecasterError
-from forecaster.recording import load_frames
-from forecaster.skeleton import bone_lengths, forward_kinematics
 
 CLIP = demo_clip.DEFAULT_OUT
 

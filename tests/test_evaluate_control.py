@@ -8,19 +8,19 @@ import numpy as np
 import pytest
 import torch
 
-from forecaster import control_metrics as cm
-from forecaster import evaluate_control
-from forecaster.classifier import (
+from forecaster.data.h36m import ACTIONS, load_subjects
+from forecaster.data.skeleton import CHAIN_NAMES
+from forecaster.errors import ForecasterError
+from forecaster.evaluation import control_eval as evaluate_control
+from forecaster.evaluation import control_metrics as cm
+from forecaster.model.action_classifier import (
     VIEWS,
     ActionClassifier,
     ClassifierBank,
     ClassifierConfig,
     view_joints,
 )
-from forecaster.errors import ForecasterError
-from forecaster.h36m import ACTIONS, load_subjects
-from forecaster.render_cli import main as render_main
-from forecaster.skeleton import CHAIN_NAMES
+from forecaster.viz.render_command import main as render_main
 from tests.tiny_model import save_tiny_checkpoint
 
 RNG = np.random.default_rng(3)
@@ -109,7 +109,7 @@ def s11(data_dir):
 
 
 def test_evaluate_control_runs_end_to_end_on_a_tiny_model(tmp_path, s11):
-    from forecaster.runtime import TorchPredictor
+    from forecaster.model.runtime import TorchPredictor
 
     predictor = TorchPredictor.from_checkpoint(save_tiny_checkpoint(tmp_path / "tiny.pt"))
     bank = tiny_bank()
@@ -146,7 +146,7 @@ def test_success_is_set_against_the_judges_accuracy_on_real_motion(s11):
 
 
 def test_examples_render_as_control_strips(tmp_path, s11):
-    from forecaster.runtime import TorchPredictor
+    from forecaster.model.runtime import TorchPredictor
 
     predictor = TorchPredictor.from_checkpoint(save_tiny_checkpoint(tmp_path / "tiny.pt"))
     evaluate_control.write_examples(predictor, s11, "S11", 6, tmp_path / "ex")

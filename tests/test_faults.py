@@ -28,10 +28,10 @@ from pipeline_harness import (
     tcp_endpoints,
 )
 
-from forecaster.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.bench.soak import rss_kb, synthetic_motion
 from forecaster.errors import ForecasterError
-from forecaster.soak import rss_kb, synthetic_motion
-from forecaster.wire import FRAME, PRED, Frame, Prediction
+from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.net.wire import FRAME, PRED, Frame, Prediction
 
 pytestmark = pytest.mark.slow
 CONFIG = {"poll_interval_s": 0.02}

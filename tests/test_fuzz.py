@@ -18,11 +18,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from forecaster.commands import COMMANDS
-from forecaster.controls import make_stream_predictor
-from forecaster.service import ForecastService
-from forecaster.streamconfig import StreamConfig
-from forecaster.wire import (
+from forecaster.control.requests import COMMANDS
+from forecaster.control.stream_controls import make_stream_predictor
+from forecaster.net.wire import (
     REPLY_LIMITS,
     ErrorReport,
     Frame,
@@ -34,6 +32,8 @@ from forecaster.wire import (
     encode_control,
     encode_frame,
 )
+from forecaster.serving.service import ForecastService
+from forecaster.serving.settings import StreamConfig
 
 LIMITS = WireLimits()
 LAYOUTS = {"h36m17": 17, "h36m22": 22, "h36m32": 32}

@@ -5,9 +5,9 @@ import warnings
 import numpy as np
 import pytest
 
-from forecaster import h36m
+from forecaster.data import h36m
+from forecaster.data.features import Normalizer, WindowDataset, to_features
 from forecaster.errors import ForecasterError
-from forecaster.features import Normalizer, WindowDataset, to_features
 
 
 def _write(path, rows):

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from forecaster import losses
-from forecaster.config import ModelConfig, TrainConfig
-from forecaster.model import AMGAN
+from forecaster.model import losses
+from forecaster.model.config import ModelConfig, TrainConfig
+from forecaster.model.network import AMGAN
 
 
 def test_wasserstein_is_mean_real_minus_mean_fake_per_chain():

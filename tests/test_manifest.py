@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from forecaster import manifest
 from forecaster.errors import ForecasterError
+from forecaster.model import shipped as manifest
 
 
 @pytest.fixture

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from forecaster.config import ModelConfig, preset
+from forecaster.data.features import feature_chains, feature_size
+from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
-from forecaster.features import feature_chains, feature_size
-from forecaster.model import AMGAN, WHOLE_BODY, Generator
-from forecaster.skeleton import CHAIN_NAMES
+from forecaster.model.config import ModelConfig, preset
+from forecaster.model.network import AMGAN, WHOLE_BODY, Generator
 
 TINY = ModelConfig(
     encoder_hidden=16,

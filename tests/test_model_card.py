@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from forecaster.model_card import lineage, train_commands
+from forecaster.release.model_card import lineage, train_commands
 
 
 def _run(folder, init_from: str, steps: int, wall_s: float) -> None:
@@ -28,7 +28,7 @@ def test_lineage_follows_init_from_and_stops_at_a_plain_file_or_a_loop(tmp_path)
 
 
 def test_train_commands_rebuild_each_run_from_its_parent(tmp_path):
-    from forecaster.config import apply_overrides, preset
+    from forecaster.model.config import apply_overrides, preset
 
     base = tmp_path / "base"
     tune = tmp_path / "tune"
@@ -55,14 +55,14 @@ def test_train_commands_rebuild_each_run_from_its_parent(tmp_path):
 def test_every_steering_bank_gets_its_rebuild_command(tmp_path):
     import torch
 
-    from forecaster.classifier import (
+    from forecaster.model.action_classifier import (
         VIEWS,
         ActionClassifier,
         ClassifierBank,
         ClassifierConfig,
         view_joints,
     )
-    from forecaster.model_card import _steering_classifier_lines
+    from forecaster.release.model_card import _steering_classifier_lines
 
     paths = []
     for arch, seed in (("cnn", 1), ("gru", 3)):

@@ -23,8 +23,8 @@ from pipeline_harness import (
     tcp_endpoints,
 )
 
-from forecaster.predictors import ConstantVelocity
-from forecaster.wire import ErrorReport, Frame, Prediction, encode_control, encode_frame
+from forecaster.model.baselines import ConstantVelocity
+from forecaster.net.wire import ErrorReport, Frame, Prediction, encode_control, encode_frame
 
 CONFIG = {"silence_timeout_s": 0.6, "poll_interval_s": 0.02}
 VELOCITY = np.linspace(-300.0, 300.0, 51).reshape(17, 3)
@@ -158,7 +158,7 @@ def test_silent_streams_are_dropped(service: Service) -> None:
 
 
 def _healthy_publisher(endpoint: str, stop: threading.Event, sent: list[int]) -> None:
-    from forecaster.client import FramePublisher
+    from forecaster.net.client import FramePublisher
 
     with FramePublisher(endpoint) as publisher:
         start = time.monotonic()

@@ -25,10 +25,10 @@ from pipeline_harness import (
     tcp_endpoints,
 )
 
-from forecaster.client import ControlClient, FramePublisher, PredictionSubscriber
-from forecaster.predictors import ConstantVelocity
-from forecaster.recording import Recording, load_frames, save_frames
-from forecaster.wire import Prediction
+from forecaster.data.recordings import Recording, load_frames, save_frames
+from forecaster.model.baselines import ConstantVelocity
+from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.net.wire import Prediction
 
 CONFIG = {"silence_timeout_s": 2.0, "poll_interval_s": 0.02}
 PROCESS_TIMEOUT_S = 30

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from forecaster.errors import ForecasterError
-from forecaster.processes import Children
+from forecaster.net.processes import Children
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -72,7 +72,7 @@ def test_children_die_with_a_killed_parent(tmp_path):
     module(tmp_path, "parent", """
         import sys, time
         from pathlib import Path
-        from forecaster.processes import Children
+        from forecaster.net.processes import Children
         child = Children(Path(sys.argv[1])).start("sleeper", "sleeper", [])
         print(child.pid, flush=True)
         time.sleep(60)

@@ -9,7 +9,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from forecaster.wire import (
+from forecaster.net.wire import (
     REPLY_LIMITS,
     ErrorReport,
     Frame,

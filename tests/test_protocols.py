@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from forecaster import protocols
-from forecaster.evaluate import evaluate_predictor
-from forecaster.h36m import load_subjects
-from forecaster.predictors import ConstantVelocity, ZeroVelocity
+from forecaster.data.h36m import load_subjects
+from forecaster.evaluation import protocols
+from forecaster.evaluation.evaluate import evaluate_predictor
+from forecaster.model.baselines import ConstantVelocity, ZeroVelocity
 
 
 @pytest.fixture(scope="module")

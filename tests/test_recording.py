@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from forecaster.data.features import to_features
+from forecaster.data.recordings import Recording, load_frames, save_frames, save_predictions
 from forecaster.errors import ForecasterError
-from forecaster.features import to_features
-from forecaster.recording import Recording, load_frames, save_frames, save_predictions
-from forecaster.wire import Prediction
+from forecaster.net.wire import Prediction
 
 RNG = np.random.default_rng(3)
 

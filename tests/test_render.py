@@ -2,8 +2,9 @@ import cv2
 import numpy as np
 import pytest
 
-from forecaster import render, skeleton
+from forecaster.data import skeleton
 from forecaster.errors import ForecasterError
+from forecaster.viz import render
 
 
 def poses(layout: str, frames: int = 6, seed: int = 0) -> np.ndarray:
@@ -154,8 +155,8 @@ def test_contact_sheet_grid_size():
 
 
 def test_real_walking_is_upright_and_framed(data_dir):
-    from forecaster.features import to_features
-    from forecaster.h36m import read_sequence
+    from forecaster.data.features import to_features
+    from forecaster.data.h36m import read_sequence
 
     seq = read_sequence(data_dir / "S1" / "walking_1.txt.gz")[::2][:50]
     frames = to_features(seq, "xyz", "h36m17").reshape(len(seq), 17, 3)

@@ -10,16 +10,18 @@ import numpy as np
 import pytest
 from pipeline_harness import clients, running_service, tcp_endpoints
 
-from forecaster import evaluate, render, render_cli
-from forecaster.errors import ForecasterError
-from forecaster.recording import (
+from forecaster.data.recordings import (
     Recording,
     load_predictions,
     save_frames,
     save_predictions,
 )
-from forecaster.skeleton import forward_kinematics, layout_joints
-from forecaster.wire import Prediction
+from forecaster.data.skeleton import forward_kinematics, layout_joints
+from forecaster.errors import ForecasterError
+from forecaster.evaluation import evaluate
+from forecaster.net.wire import Prediction
+from forecaster.viz import render
+from forecaster.viz import render_command as render_cli
 from pipelines import listen
 
 HORIZON = 25

@@ -10,9 +10,9 @@ import pytest
 import zmq
 from pipeline_harness import free_port
 
+from forecaster.data.recordings import Recording, save_frames
 from forecaster.errors import ForecasterError
-from forecaster.recording import Recording, save_frames
-from forecaster.wire import WireLimits, decode_frame
+from forecaster.net.wire import WireLimits, decode_frame
 from pipelines import replay
 
 

@@ -4,7 +4,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from forecaster import rotations as rot
+from forecaster.data import rotations as rot
 
 finite = st.floats(-3.0, 3.0, allow_nan=False, width=64)
 expmaps = arrays(np.float64, (7, 3), elements=finite)

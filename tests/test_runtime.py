@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from forecaster.checkpoint import save_checkpoint
-from forecaster.config import ModelConfig, RunConfig
+from forecaster.data.features import Normalizer, feature_chains, used_chains
+from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
-from forecaster.features import Normalizer, feature_chains, used_chains
-from forecaster.model import AMGAN
-from forecaster.predictors import Predictor, ZeroVelocity
-from forecaster.runtime import TorchPredictor, chain_action_indices, load_predictor
-from forecaster.skeleton import CHAIN_NAMES
+from forecaster.model.baselines import Predictor, ZeroVelocity
+from forecaster.model.checkpoint import save_checkpoint
+from forecaster.model.config import ModelConfig, RunConfig
+from forecaster.model.network import AMGAN
+from forecaster.model.runtime import TorchPredictor, chain_action_indices, load_predictor
 
 CONFIG = ModelConfig(
     encoder_hidden=16,

@@ -8,14 +8,14 @@ from collections import Counter, defaultdict
 import numpy as np
 import pytest
 
-from forecaster.client import ControlClient, FramePublisher, PredictionSubscriber
-from forecaster.controls import make_stream_predictor
+from forecaster.control.stream_controls import make_stream_predictor
+from forecaster.data.skeleton import LAYOUTS, layout_size
 from forecaster.errors import ForecasterError
-from forecaster.service import ForecastService
-from forecaster.sharding import Shard, shard_of
-from forecaster.skeleton import LAYOUTS, layout_size
-from forecaster.streamconfig import StreamConfig
-from forecaster.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Prediction, encode_frame
+from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.net.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Prediction, encode_frame
+from forecaster.serving.service import ForecastService
+from forecaster.serving.settings import StreamConfig
+from forecaster.serving.sharding import Shard, shard_of
 from tests.pipeline_harness import running_service, tcp_endpoints
 
 SIZES = {name: layout_size(name) for name in LAYOUTS}
@@ -155,8 +155,8 @@ def test_two_instances_serve_each_stream_exactly_once(tmp_path):
 
 def test_clients_take_a_list_of_shards_and_serve_binds_one(capsys):
     from forecaster.errors import ForecasterError
+    from forecaster.net.endpoints import endpoint_list
     from pipelines import serve
-    from pipelines.endpoints import endpoint_list
 
     assert endpoint_list("tcp://a:1, tcp://b:2") == ["tcp://a:1", "tcp://b:2"]
     assert endpoint_list("tcp://a:1") == ["tcp://a:1"]

@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 from pipeline_harness import REPO, clients, endpoint_args, running_service, tcp_endpoints
 
-from forecaster import keys
-from forecaster.client import ControlClient, FramePublisher, PredictionSubscriber
 from forecaster.errors import ForecasterError
-from forecaster.keys import ClientKeys, create_keys, load_client_keys, load_server_keys
-from forecaster.security import check_bind, is_loopback
-from forecaster.wire import ERROR, FRAME, PRED, Prediction
+from forecaster.net import keys
+from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.net.keys import ClientKeys, create_keys, load_client_keys, load_server_keys
+from forecaster.net.security import check_bind, is_loopback
+from forecaster.net.wire import ERROR, FRAME, PRED, Prediction
 from pipelines import control, serve
 
 CONFIG = {"poll_interval_s": 0.02}

@@ -9,9 +9,9 @@ import time
 import numpy as np
 import zmq
 
-from forecaster.service import ForecastService
-from forecaster.streamconfig import StreamConfig
-from forecaster.wire import Frame, encode_frame
+from forecaster.net.wire import Frame, encode_frame
+from forecaster.serving.service import ForecastService
+from forecaster.serving.settings import StreamConfig
 from pipelines.serve import FrameInput, _gather
 from tests.test_service import SIZES, Recorder
 

@@ -9,12 +9,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from forecaster.controls import Controls, IgnoresControls, make_stream_predictor
+from forecaster.control.stream_controls import Controls, IgnoresControls, make_stream_predictor
 from forecaster.errors import ForecasterError
-from forecaster.predictors import ConstantVelocity
-from forecaster.service import ForecastService
-from forecaster.streamconfig import StreamConfig
-from forecaster.wire import (
+from forecaster.model.baselines import ConstantVelocity
+from forecaster.net.wire import (
     REPLY_LIMITS,
     ErrorReport,
     Frame,
@@ -25,6 +23,8 @@ from forecaster.wire import (
     encode_control,
     encode_frame,
 )
+from forecaster.serving.service import ForecastService
+from forecaster.serving.settings import StreamConfig
 
 SIZES = {"h36m17": 17, "h36m22": 22, "h36m32": 32}
 RNG = np.random.default_rng(7)

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from forecaster import skeleton
+from forecaster.data import skeleton
+from forecaster.data.features import feature_chains, feature_size
 from forecaster.errors import ForecasterError
-from forecaster.features import feature_chains, feature_size
 
 
 @pytest.mark.parametrize("layout", skeleton.LAYOUTS)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from forecaster import soak
+from forecaster.bench import soak
 
 
 def test_synthetic_motion_is_smooth_h36m17() -> None:

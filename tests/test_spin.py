@@ -7,7 +7,7 @@ import time
 import pytest
 
 from forecaster.errors import ForecasterError
-from forecaster.spin import ArrivalClock, SpinConfig, SpinPlanner, sleep_until
+from forecaster.net.spin import ArrivalClock, SpinConfig, SpinPlanner, sleep_until
 
 PERIOD = 0.04
 
@@ -122,8 +122,8 @@ def test_a_spinning_service_answers_every_frame_and_reports_its_spinning(tmp_pat
         tcp_endpoints,
     )
 
-    from forecaster.spin import sleep_until
-    from forecaster.wire import Prediction
+    from forecaster.net.spin import sleep_until
+    from forecaster.net.wire import Prediction
 
     endpoints = tcp_endpoints()
     config = {"spin_lead_s": 0.003, "spin_late_s": 0.005, "spin_budget": 0.5}

@@ -1,4 +1,4 @@
-"""The steering loss that makes control matter in training (forecaster.steering)."""
+"""The steering loss that makes control matter in training (forecaster.model.steering)."""
 
 from __future__ import annotations
 
@@ -6,19 +6,19 @@ import numpy as np
 import pytest
 import torch
 
-from forecaster.classifier import (
+from forecaster.control.forecast import PAPER_TRANSITION, transition_ramp
+from forecaster.errors import ForecasterError
+from forecaster.model.action_classifier import (
     VIEWS,
     ActionClassifier,
     ClassifierBank,
     ClassifierConfig,
     view_joints,
 )
-from forecaster.config import apply_overrides
-from forecaster.control import PAPER_TRANSITION, transition_ramp
-from forecaster.errors import ForecasterError
-from forecaster.steering import STEER_TERMS, Steering
-from forecaster.steering import _accel as steering_accel
-from forecaster.train import Trainer, fit
+from forecaster.model.config import apply_overrides
+from forecaster.model.steering import STEER_TERMS, Steering
+from forecaster.model.steering import _accel as steering_accel
+from forecaster.model.train import Trainer, fit
 from tests.test_train import TINY, state, synthetic_data
 
 

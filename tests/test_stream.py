@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from forecaster.stream import Gap, StreamBuffer
-from forecaster.streamconfig import StreamConfig
-from forecaster.wire import WireError
+from forecaster.net.wire import WireError
+from forecaster.serving.settings import StreamConfig
+from forecaster.serving.stream_buffer import Gap, StreamBuffer
 
 CONFIG = StreamConfig()
 VELOCITY = np.linspace(-300.0, 300.0, 51).reshape(17, 3)  # mm/s, a different one per value
@@ -139,7 +139,7 @@ def test_single_frame_buffer() -> None:
 def test_history_arrays_match_a_deque_through_compaction_growth_and_reshape():
     from collections import deque
 
-    from forecaster.stream import _History
+    from forecaster.serving.stream_buffer import _History
 
     rng = np.random.default_rng(5)
     history, model = _History(4), deque()

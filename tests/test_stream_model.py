@@ -11,14 +11,14 @@ import pytest
 from pipeline_harness import clients, running_service, send_and_wait, tcp_endpoints
 from tiny_model import save_tiny_checkpoint, synthetic_frames, tiny_predictor
 
-from forecaster.canonical import CanonicalFrame, Template, fit_rotation
-from forecaster.control import transition_ramp
-from forecaster.controls import Controls, make_stream_predictor
+from forecaster.control.forecast import transition_ramp
+from forecaster.control.stream_controls import Controls, make_stream_predictor
+from forecaster.data.canonical_frame import CanonicalFrame, Template, fit_rotation
+from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
-from forecaster.runtime import TorchPredictor
-from forecaster.skeleton import CHAIN_NAMES
-from forecaster.stream_model import ModelStreamPredictor, stream_control_inputs
-from forecaster.wire import Prediction
+from forecaster.model.runtime import TorchPredictor
+from forecaster.net.wire import Prediction
+from forecaster.serving.stream_predictor import ModelStreamPredictor, stream_control_inputs
 
 ROWS = [
     Controls(),
@@ -101,8 +101,8 @@ def test_the_model_must_fit_the_service_layout():
 
 
 def test_canonicalisation_barely_changes_the_error_on_canonical_h36m(trained_checkpoint, data_dir):
-    from forecaster.features import to_features
-    from forecaster.h36m import ACTIONS, load_subjects
+    from forecaster.data.features import to_features
+    from forecaster.data.h36m import ACTIONS, load_subjects
 
     predictor = TorchPredictor.from_checkpoint(trained_checkpoint)
     sequences = load_subjects(data_dir, ["S11"], ACTIONS, (1,))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from forecaster.stream_score import no_control, percentiles, score_against_clip
-from forecaster.wire import Prediction
+from forecaster.demo.scoring import no_control, percentiles, score_against_clip
+from forecaster.net.wire import Prediction
 
 NONE = {"action": None, "transition_frames": 0, "overrides": {}, "revision": 0}
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from forecaster.errors import ForecasterError
-from forecaster.streamconfig import StreamConfig, load_stream_config, stream_config_from_dict
+from forecaster.serving.settings import StreamConfig, load_stream_config, stream_config_from_dict
 
 
 def test_defaults() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import csv
 import dataclasses
 import json
@@ -14,9 +15,12 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-from forecaster import train as train_module
-from forecaster.checkpoint import load_checkpoint
-from forecaster.config import (
+import forecaster
+from forecaster.data.training_windows import TrainingData, prepare_data
+from forecaster.errors import ForecasterError
+from forecaster.model import train as train_module
+from forecaster.model.checkpoint import load_checkpoint
+from forecaster.model.config import (
     ModelConfig,
     RunConfig,
     TrainConfig,
@@ -24,11 +28,9 @@ from forecaster.config import (
     load_config,
     preset,
 )
-from forecaster.errors import ForecasterError
-from forecaster.train import Trainer, fit, main
-from forecaster.training_data import TrainingData, prepare_data
+from forecaster.model.train import Trainer, fit, main
 
-SOURCE = Path(__file__).resolve().parents[1] / "forecaster"
+SOURCE = Path(forecaster.__file__).resolve().parent
 
 TINY = RunConfig(
     model=ModelConfig(
@@ -135,15 +137,32 @@ def test_overrides():
             apply_overrides(RunConfig(), [bad])
 
 
+def _attribute_reads(path: Path) -> set[str]:
+    """Names read as ``something.name`` anywhere in a module (its syntax tree, not its text)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    return {
+        node.attr
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Load)
+    }
+
+
 def test_every_config_field_is_read_somewhere():
-    code = "\n".join(p.read_text() for p in SOURCE.glob("*.py") if p.name not in ("config.py",))
-    config_code = (SOURCE / "config.py").read_text()
+    config_module = SOURCE / "model" / "config.py"
+    reads = set().union(*(_attribute_reads(p) for p in SOURCE.rglob("*.py") if p != config_module))
+    # the config module may read a field itself (validation in __post_init__, derived values)
+    tree = ast.parse(config_module.read_text(encoding="utf-8"))
+    self_reads = {
+        node.attr
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Attribute)
+        and isinstance(node.value, ast.Name)
+        and node.value.id == "self"
+        and isinstance(node.ctx, ast.Load)
+    }
     for cls in (ModelConfig, TrainConfig):
         for field in dataclasses.fields(cls):
-            read = re.search(rf"\.{field.name}\b", code) or re.search(
-                rf"self\.{field.name}\b", config_code
-            )
-            assert read, f"{cls.__name__}.{field.name} is never read"
+            assert field.name in reads | self_reads, f"{cls.__name__}.{field.name} is never read"
 
 
 # -- training ------------------------------------------------------------------------
@@ -308,8 +327,8 @@ def test_distributed_processes_keep_identical_parameters(tmp_path):
 
 
 def test_tiny_model_beats_zero_velocity_on_one_real_sequence(data_dir, tmp_path):
-    from forecaster.features import to_features
-    from forecaster.h36m import downsample, read_sequence
+    from forecaster.data.features import to_features
+    from forecaster.data.h36m import downsample, read_sequence
 
     path = data_dir / "S1" / "walking_1.txt.gz"
     if not path.is_file():
@@ -341,9 +360,9 @@ def test_tiny_model_beats_zero_velocity_on_one_real_sequence(data_dir, tmp_path)
 
 
 def test_protocol_validation_of_an_untrained_model_is_the_golden_zero_velocity(data_dir, golden):
-    from forecaster.features import to_features
-    from forecaster.h36m import load_subjects
-    from forecaster.protocols import average
+    from forecaster.data.features import to_features
+    from forecaster.data.h36m import load_subjects
+    from forecaster.evaluation.protocols import average
 
     config = apply_overrides(TINY, ["representation=expmap", "layout=h36m32"])
     s11 = load_subjects(data_dir, ["S11"])

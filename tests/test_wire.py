@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from forecaster.wire import (
+from forecaster.net.wire import (
     ErrorReport,
     Frame,
     Prediction,

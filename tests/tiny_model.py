@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from forecaster.checkpoint import save_checkpoint
-from forecaster.config import ModelConfig, RunConfig
-from forecaster.features import Normalizer, feature_chains, used_chains
-from forecaster.model import AMGAN
-from forecaster.runtime import TorchPredictor
+from forecaster.data.features import Normalizer, feature_chains, used_chains
+from forecaster.model.checkpoint import save_checkpoint
+from forecaster.model.config import ModelConfig, RunConfig
+from forecaster.model.network import AMGAN
+from forecaster.model.runtime import TorchPredictor
 
 CONFIG = ModelConfig(
     encoder_hidden=16,

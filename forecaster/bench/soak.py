@@ -1,0 +1,355 @@
+"""``forecaster bench --soak``: hold many streams against a real service and watch it.
+
+Starts ``forecaster serve`` as a subprocess on free ``tcp://127.0.0.1`` ports, drives
+``--streams`` streams at ``--rate`` Hz from one publisher thread (h36m17 positions: real
+recordings or Human3.6M sequences given with ``--motion``, else synthetic motion made by
+forward kinematics of smooth joint rotations), subscribes to every prediction and error,
+and samples the service's resident memory (``VmRSS`` of ``/proc/<pid>/status``) every
+``--sample-every`` seconds. At the end it asks the service for its counts, stops it with
+SIGTERM (it must exit 0) and reports, per ``--window`` of time, the latency percentiles
+(p50/p90/p99/max, ms) of capture-to-arrival here and of receive-to-publish in the
+service, the prediction rate and skipped and lost predictions; RSS first/baseline/last/
+max; errors. ``--json`` prints the report as JSON; a PNG of RSS and latency over time is
+written to ``--png``. The exit code is 1 when a check fails (errors, RSS growth beyond
+``--max-rss-growth-mb`` after ``--warmup``, a prediction rate under ``--min-rate``
+(95 %) of streams x rate, or an unclean service exit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from forecaster.bench.soak_report import Samples, build_report, summary_lines, write_plot
+from forecaster.errors import ForecasterError, run_guarded
+from forecaster.net.processes import free_endpoint
+from forecaster.resources import SOURCE_ROOT
+
+PROG = "forecaster bench --soak"
+REPO = SOURCE_ROOT
+LAYOUT = "h36m17"
+START_TIMEOUT_S = 60.0
+
+if TYPE_CHECKING:
+    from forecaster.net.client import PredictionSubscriber
+
+
+@dataclass(frozen=True)
+class SoakConfig:
+    """Settings of a soak run.
+
+    Attributes:
+        streams: streams driven at once.
+        rate_hz: frames per second of each stream.
+        duration_s: how long the streams are driven.
+        sample_every_s: period of RSS samples.
+        window_s: length of the windows latency percentiles are reported for.
+        warmup_s: RSS growth is measured from the first sample at or after this time.
+        max_rss_growth_mb: most RSS growth (max - baseline) that passes.
+        min_rate_fraction: least share of ``streams * rate_hz`` predictions per second
+            (after warm-up) that passes.
+        predictor: ``forecaster serve --predictor``.
+        checkpoint: ``--checkpoint`` for ``predictor="model"``.
+        runtime: ``--runtime`` for ``predictor="model"``.
+        motion: frame recordings or Human3.6M ``.txt`` files; synthetic motion when empty.
+        png: where to write the plot of RSS and latency; None for none.
+    """
+
+    streams: int = 32
+    rate_hz: float = 25.0
+    duration_s: float = 600.0
+    sample_every_s: float = 5.0
+    window_s: float = 60.0
+    warmup_s: float = 10.0
+    max_rss_growth_mb: float = 20.0
+    min_rate_fraction: float = 0.95
+    predictor: str = "zero-velocity"
+    checkpoint: str | None = None
+    runtime: str = "torch"
+    motion: tuple[str, ...] = ()
+    png: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.streams < 1 or not self.rate_hz > 0 or not self.duration_s > 0:
+            raise ForecasterError("soak: streams must be >= 1, rate and duration > 0")
+        if not self.sample_every_s > 0 or not self.window_s > 0 or self.warmup_s < 0:
+            raise ForecasterError("soak: sample-every and window must be > 0, warmup >= 0")
+
+
+def rss_kb(pid: int) -> int:
+    """Resident set size of a process in KiB, from ``/proc/<pid>/status``."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        raise ForecasterError(f"process {pid} is gone") from None
+    for line in status.splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise ForecasterError(f"no VmRSS for process {pid}")
+
+
+def synthetic_motion(frames: int, rate_hz: float, seed: int) -> np.ndarray:
+    """Smooth made-up motion with true bone lengths that loops without a jump.
+
+    Every joint rotates by up to 0.1 rad with its own phase, at a whole number of cycles
+    per clip nearest to 0.2-1.0 Hz, so frame ``frames`` would equal frame 0.
+
+    Returns:
+        (frames, 17, 3) float32 h36m17 positions in mm (forward kinematics).
+    """
+    from forecaster.data.skeleton import forward_kinematics, layout_joints
+
+    rng = np.random.default_rng(seed)
+    clip_s = frames / rate_hz
+    cycles = np.maximum(1, np.round(rng.uniform(0.2, 1.0, 93) * clip_s))
+    phase = rng.uniform(0, 2 * np.pi, 93)
+    t = np.arange(frames)[:, None] / rate_hz
+    expmap = np.zeros((frames, 99))
+    expmap[:, 6:] = 0.1 * np.sin(2 * np.pi * cycles / clip_s * t + phase)  # (T, 93) rotations
+    xyz = forward_kinematics(expmap).reshape(frames, 32, 3)
+    return xyz[:, list(layout_joints(LAYOUT))].astype(np.float32)
+
+
+def load_motion(config: SoakConfig) -> list[np.ndarray]:
+    """The clips the streams cycle through: (T, 17, 3) float32 each."""
+    if not config.motion:
+        frames = max(2, int(10 * config.rate_hz))
+        return [synthetic_motion(frames, config.rate_hz, seed) for seed in range(4)]
+    from forecaster.data.recordings import load_frames
+
+    return [load_frames(path, LAYOUT).joints for path in config.motion]
+
+
+class StreamDriver:
+    """Publishes ``streams`` streams at ``rate_hz`` from one thread with one
+    :class:`~forecaster.net.client.FramePublisher`; stream ``i`` plays clip ``i % clips``
+    from its own offset, looping. Start and stop from one thread; ``sent`` and ``late``
+    are read after :meth:`stop`.
+    """
+
+    def __init__(
+        self, endpoint: str, streams: int, rate_hz: float, clips: list[np.ndarray]
+    ) -> None:
+        self._endpoint = endpoint
+        self._names = [f"s{index:03d}" for index in range(streams)]
+        self._period = 1.0 / rate_hz
+        self._clips = clips
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="soak-publisher", daemon=True)
+        self.sent = 0
+        self.late = 0  # ticks that started over one period behind schedule
+
+    def start(self) -> None:
+        """Start publishing."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop publishing and wait for the thread."""
+        self._stop.set()
+        self._thread.join(10)
+
+    def _run(self) -> None:
+        from forecaster.net.client import FramePublisher
+
+        with FramePublisher(self._endpoint, layout=LAYOUT) as publisher:
+            start = time.monotonic()
+            tick = 0
+            while not self._stop.is_set():
+                for index, name in enumerate(self._names):
+                    clip = self._clips[index % len(self._clips)]
+                    publisher.publish(name, clip[(tick + 7 * index) % len(clip)])
+                self.sent += len(self._names)
+                tick += 1
+                delay = start + tick * self._period - time.monotonic()
+                if delay > 0:
+                    self._stop.wait(delay)
+                elif delay < -self._period:
+                    self.late += 1
+
+
+def start_serve(config: SoakConfig, log: Path) -> tuple[subprocess.Popen, dict[str, str]]:
+    """Start ``forecaster serve`` on free loopback ports; wait until it is ready."""
+    ends = {role: free_endpoint() for role in ("frames", "predictions", "control")}
+    command = [sys.executable, "-m", "pipelines.serve", "--predictor", config.predictor]
+    command += ["--runtime", config.runtime]
+    if config.checkpoint:
+        command += ["--checkpoint", config.checkpoint]
+    command += [arg for role, end in ends.items() for arg in (f"--{role}", end)]
+    with log.open("w") as sink:
+        process = subprocess.Popen(command, cwd=REPO, stdout=sink, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while "ready" not in log.read_text():
+        if process.poll() is not None or time.monotonic() > deadline:
+            stop_serve(process)
+            raise ForecasterError(f"the service did not start:\n{log.read_text()}")
+        time.sleep(0.05)
+    return process, ends
+
+
+def stop_serve(process: subprocess.Popen, timeout_s: float = 10.0) -> int:
+    """SIGTERM the service and return its exit code (killed after ``timeout_s``: -9)."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout_s)
+    return process.returncode
+
+
+def _collect(
+    config: SoakConfig, pid: int, ends: dict[str, str], driver: StreamDriver
+) -> tuple[Samples, int, int]:
+    """Drive and measure for ``duration_s``; return the samples, missed and rejected."""
+    from forecaster.net.client import PredictionSubscriber
+    from forecaster.net.wire import ERROR, PRED
+
+    samples = Samples()
+    with PredictionSubscriber(ends["predictions"], kinds=(PRED, ERROR)) as subscriber:
+        time.sleep(0.3)  # the subscription reaches the service before the first frame
+        start = time.time()
+        driver.start()
+        try:
+            _measure(config, pid, subscriber, samples, start)
+        finally:
+            driver.stop()
+        return samples, subscriber.missed, subscriber.rejected
+
+
+def _measure(
+    config: SoakConfig, pid: int, subscriber: PredictionSubscriber, samples: Samples, start: float
+) -> None:
+    from forecaster.net.wire import ErrorReport, Prediction
+
+    next_sample = 0.0
+    while (now := time.time() - start) < config.duration_s:
+        if now >= next_sample:
+            samples.rss.append((round(now, 3), rss_kb(pid)))
+            next_sample += config.sample_every_s
+        message = subscriber.receive(min(0.1, max(0.0, next_sample - now)))
+        arrival = time.time()
+        if isinstance(message, Prediction):
+            samples.arrival.append(arrival - start)
+            samples.end_to_end_ms.append((arrival - message.t_capture) * 1e3)
+            samples.service_ms.append((message.t_publish - message.t_receive) * 1e3)
+            samples.skipped.append(message.skipped)
+        elif isinstance(message, ErrorReport):
+            samples.error_codes[message.code] += 1
+    samples.rss.append((round(time.time() - start, 3), rss_kb(pid)))
+
+
+def run_soak(config: SoakConfig) -> dict[str, Any]:
+    """Run one soak: start the service, drive it, measure, stop it; return the report.
+
+    Raises:
+        ForecasterError: the service would not start, or a motion file is unusable.
+    """
+    from forecaster.net.client import ControlClient
+
+    clips = load_motion(config)
+    with tempfile.TemporaryDirectory(prefix="soak-") as folder:
+        log = Path(folder) / "serve.log"
+        process, ends = start_serve(config, log)
+        try:
+            driver = StreamDriver(ends["frames"], config.streams, config.rate_hz, clips)
+            samples, missed, rejected = _collect(config, process.pid, ends, driver)
+            with ControlClient(ends["control"], timeout_s=5.0) as control:
+                status = control.request("status")["state"]
+                stats = control.request("stats")["state"]
+        finally:
+            exit_code = stop_serve(process)
+        final = [line for line in log.read_text().splitlines() if "final stats" in line]
+    extra = {
+        "frames_sent": driver.sent,
+        "late_ticks": driver.late,
+        "missed": missed,
+        "rejected": rejected,
+        "service_status": {key: status[key] for key in ("totals", "errors", "batches")},
+        "service_latency_ms": stats["latency_ms"],
+        "service_inference_ms": stats["inference_ms"],
+        "service_batch_size": stats["batch_size"],
+        "service_final_stats": json.loads(final[-1].split("final stats ", 1)[1]) if final else None,
+        "service_exit_code": exit_code,
+    }
+    report = build_report(config, samples, extra)
+    if config.png:
+        write_plot(report, samples, config.png)
+    return report
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface of the soak run."""
+    d = SoakConfig()
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser.add_argument("--streams", type=int, default=d.streams)
+    parser.add_argument("--rate", type=float, default=d.rate_hz, help="Hz per stream")
+    parser.add_argument("--duration", type=float, default=d.duration_s, help="seconds")
+    parser.add_argument("--sample-every", type=float, default=d.sample_every_s, metavar="S")
+    parser.add_argument("--window", type=float, default=d.window_s, metavar="S")
+    parser.add_argument("--warmup", type=float, default=d.warmup_s, metavar="S")
+    parser.add_argument("--max-rss-growth-mb", type=float, default=d.max_rss_growth_mb)
+    parser.add_argument(
+        "--min-rate",
+        type=float,
+        default=d.min_rate_fraction,
+        metavar="FRACTION",
+        help="least predictions/s, as a share of streams x rate, that passes",
+    )
+    parser.add_argument("--predictor", default=d.predictor)
+    parser.add_argument("--checkpoint", metavar="NAME_OR_PATH")
+    parser.add_argument("--runtime", default=d.runtime)
+    parser.add_argument("--motion", nargs="+", default=[], metavar="FILE")
+    parser.add_argument("--png", default="soak.png", help="plot file ('' for none)")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument("--soak", action="store_true", help=argparse.SUPPRESS)  # bench's flag
+    return parser
+
+
+def config_from(args: argparse.Namespace) -> SoakConfig:
+    """The :class:`SoakConfig` of parsed command-line arguments."""
+    return SoakConfig(
+        streams=args.streams,
+        rate_hz=args.rate,
+        duration_s=args.duration,
+        sample_every_s=args.sample_every,
+        window_s=args.window,
+        warmup_s=args.warmup,
+        max_rss_growth_mb=args.max_rss_growth_mb,
+        min_rate_fraction=args.min_rate,
+        predictor=args.predictor,
+        checkpoint=args.checkpoint,
+        runtime=args.runtime,
+        motion=tuple(args.motion),
+        png=args.png or None,
+    )
+
+
+def _soak(args: argparse.Namespace) -> int:
+    report = run_soak(config_from(args))
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print("\n".join(summary_lines(report)), flush=True)
+    return 0 if report["ok"] else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run a soak; returns 0 when every check passed."""
+    args = build_parser().parse_args(argv)
+    return run_guarded(PROG, lambda: _soak(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,215 @@
+"""Controlled forecasting: action transfer and per-chain control, one batched call.
+
+AM-GAN, "Action transfer": the decoder's latent code moves from z1 (encoded from the
+observed motion) to z2 (a code of the target action) over a few transition frames (the
+paper shows six). "Fine-grained pose control": chosen chains generate the target action
+from the first frame while the others continue the observed motion; the aggregation
+layer (eq. 3) makes the whole pose coherent. Here z2 comes from the generator's latent
+bank, the mean posterior of each chain over the training windows of each action
+(:func:`build_latent_bank`), and a control is a per-chain, per-frame ``blend`` weight
+(``forecaster.model.network.Generator.generate``):
+
+* transfer to ``action``: every chain's weight ramps 0 -> 1 over ``transition`` frames,
+  frame t getting ``(t + 1) / (transition + 1)`` until it reaches 1;
+* ``chain_actions``: the named chains get weight 1 from the first frame, with their own
+  target; the others keep the observed motion (or transfer, when ``action`` is given).
+  Every chain named is the same as transfer with ``transition=0``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+from forecaster.data.h36m import action_index
+from forecaster.errors import ForecasterError
+
+if TYPE_CHECKING:
+    import torch
+
+    from forecaster.data.training_windows import TrainingData
+    from forecaster.model.network import Generator
+
+BANK_WINDOWS = 16_384  # training windows averaged into the bank (~1000 per action)
+BANK_BATCH = 512
+PAPER_TRANSITION = 6  # "the middle six frames are generated transition frames"
+
+
+class ControlInputs(NamedTuple):
+    """The generator's control inputs for one batch.
+
+    Attributes:
+        actions: (B, C) int64 observed-motion label per chain, -1 = no label.
+        target_actions: (B, C) int64 target action per chain, -1 where none.
+        blend: (B, C, horizon) float32 weight of the target; None when nothing is
+            controlled (the plain forecast).
+    """
+
+    actions: np.ndarray
+    target_actions: np.ndarray
+    blend: np.ndarray | None
+
+
+def transition_ramp(transition: int, horizon: int) -> np.ndarray:
+    """(horizon,) float32 weights ramping to 1: ``min(1, (t + 1) / (transition + 1))``."""
+    if transition < 0:
+        raise ForecasterError(f"transition must be >= 0 frames, got {transition}")
+    steps = np.arange(1, horizon + 1, dtype=np.float32)
+    return np.minimum(1.0, steps / (transition + 1)).astype(np.float32)
+
+
+def control_inputs(
+    chain_names: Sequence[str],
+    batch: int,
+    horizon: int,
+    action: str | None = None,
+    transition: int = PAPER_TRANSITION,
+    chain_actions: Mapping[str, str] | None = None,
+    source_action: str | None = None,
+) -> ControlInputs:
+    """The same control for every row (see the module docstring for the modes).
+
+    Args:
+        chain_names: the model's chains, in order.
+        batch: B.
+        horizon: frames predicted.
+        action: transfer every chain (not in ``chain_actions``) to this action.
+        transition: frames of the transfer's ramp (0: at once).
+        chain_actions: chain name -> action generated from the first frame.
+        source_action: the observed motion's label, None = no label.
+
+    Raises:
+        ForecasterError: an unknown action or chain name (listing the valid ones).
+    """
+    overrides = dict(chain_actions or {})
+    unknown = sorted(set(overrides) - set(chain_names))
+    if unknown:
+        raise ForecasterError(
+            f"unknown chain {unknown[0]!r}; this model's chains are: {', '.join(chain_names)}"
+        )
+    source = -1 if source_action is None else action_index(source_action)
+    ramp = transition_ramp(transition, horizon)
+    targets, rows = [], []
+    for chain in chain_names:
+        if chain in overrides:
+            targets.append(action_index(overrides[chain]))
+            rows.append(np.ones(horizon, np.float32))
+        elif action is not None:
+            targets.append(action_index(action))
+            rows.append(ramp)
+        else:
+            targets.append(-1)
+            rows.append(np.zeros(horizon, np.float32))
+    n_chains = len(chain_names)
+    actions = np.full((batch, n_chains), source, np.int64)
+    target_actions = np.repeat(np.array(targets, np.int64)[None], batch, axis=0)
+    controlled = action is not None or bool(overrides)
+    blend = np.repeat(np.stack(rows)[None], batch, axis=0) if controlled else None
+    return ControlInputs(actions, target_actions, blend)
+
+
+def forecast(
+    model: Any,
+    observed: np.ndarray,
+    horizon: int = 25,
+    action: str | None = None,
+    transition: int = PAPER_TRANSITION,
+    chain_actions: Mapping[str, str] | None = None,
+    source_action: str | None = None,
+    samples: int = 1,
+    seed: int | None = None,
+) -> np.ndarray:
+    """Forecast with control, every mode through one batched model call.
+
+    Args:
+        model: a ``TorchPredictor`` or ``OnnxPredictor`` (``forecaster.model.runtime``), or a
+            shipped model name / checkpoint path (loaded with the torch runtime).
+        observed: (B, T_obs, D) raw features (the model's representation and units).
+        horizon: frames to predict.
+        action: action transfer target for every chain (None: no transfer).
+        transition: frames over which the transfer ramps in (paper: 6; 0 = at once).
+        chain_actions: chain name -> action for chain control (weight 1 from frame 0).
+        source_action: label of the observed motion (None: no label).
+        samples: K forecasts per row, each with its own latent draws.
+        seed: seeds the draws. With ``samples=1`` and no seed the posterior mean is used
+            (z = mu, the deterministic forecast ``predict`` gives).
+
+    Returns:
+        (B, K, horizon, D) float64, always four axes (K = ``samples``, 1 included).
+
+    Raises:
+        ForecasterError: unknown action or chain names, bad shapes, ``samples < 1``.
+    """
+    predictor = _predictor(model)
+    observed = np.asarray(observed, dtype=np.float64)
+    if observed.ndim != 3:
+        raise ForecasterError(f"observed frames must be (B, T, D), got shape {observed.shape}")
+    if samples < 1:
+        raise ForecasterError(f"samples must be >= 1, got {samples}")
+    batch, chains = observed.shape[0], predictor.chain_names
+    controls = control_inputs(
+        chains, batch * samples, horizon, action, transition, chain_actions, source_action
+    )
+    noise = None
+    if samples > 1 or seed is not None:
+        shape = (batch * samples, len(chains), predictor.config.latent)
+        noise = np.random.default_rng(seed).standard_normal(shape).astype(np.float32)
+    future = predictor.predict(
+        np.repeat(observed, samples, axis=0),  # rows b * K + k
+        horizon,
+        controls.actions,
+        noise,
+        controls.target_actions,
+        controls.blend,
+    )
+    return future.reshape(batch, samples, horizon, -1)
+
+
+def _predictor(model: Any) -> Any:
+    if isinstance(model, str | Path):
+        from forecaster.model.runtime import load_predictor
+
+        return load_predictor(str(model))
+    if not hasattr(model, "predict") or not hasattr(model, "chain_names"):
+        raise ForecasterError(
+            f"expected a TorchPredictor, an OnnxPredictor or a checkpoint, got {type(model)}"
+        )
+    return model
+
+
+def build_latent_bank(
+    generator: Generator, data: TrainingData, windows: int = BANK_WINDOWS
+) -> torch.Tensor:
+    """The action-transfer targets: mean posterior mu per chain and action.
+
+    Averages over the first ``windows`` of ``data.train``: random windows of the
+    training subjects only (S1, S6, S7, S8, S9; never the test subject S5), with their
+    sequence's action label.
+
+    Args:
+        generator: the trained generator (its normaliser must be ``data.normalizer``).
+        data: the run's training data (``forecaster.data.training_windows.load_data``).
+        windows: how many training windows to average.
+
+    Returns:
+        (C, n_actions + 1, L) float32; rows of actions without windows, and the last
+        ("no label") row, are zeros.
+    """
+    import torch
+
+    bank = torch.zeros_like(generator.latent_bank)  # (C, A + 1, L)
+    counts = torch.zeros(bank.shape[1])
+    dataset = data.train
+    total = min(windows, len(dataset))
+    with torch.inference_mode():
+        for start in range(0, total, BANK_BATCH):
+            items = [dataset[i] for i in range(start, min(total, start + BANK_BATCH))]
+            observed = torch.stack([item[0] for item in items])  # (b, T_obs, D)
+            labels = torch.stack([item[2] for item in items])  # (b,)
+            mu, _ = generator.posterior(observed)  # (b, C, L)
+            bank.index_add_(1, labels, mu.transpose(0, 1))
+            counts.index_add_(0, labels, torch.ones(len(items)))
+    return bank / counts.clamp_min(1)[None, :, None]

@@ -1,0 +1,390 @@
+"""Model and training configuration: frozen dataclasses, two presets, JSON loading.
+
+A run is fully described by a :class:`ModelConfig` (what the network is) and a
+:class:`TrainConfig` (how it is fitted). Both are frozen; a JSON file holds
+``{"model": {...}, "train": {...}}`` with any subset of fields, applied on top of a
+preset, and an unknown key is an error that names it.
+
+Presets:
+
+* ``paper``: the sizes of AM-GAN's "Implementation Details" (GRU 1024 encoder and
+  decoder per chain, aggregation 1024, local critics 3 FC layers of 512, global critic
+  3 FC of 1024, Adam 5e-5, batch 16) with WGAN-GP's 5 critic steps per generator step
+  (Gulrajani et al. 2017).
+* ``realtime``: small enough that one 25-to-25 forecast (generator + aggregation,
+  batch 1) runs in a few milliseconds on one CPU core, with a learning rate and one
+  critic step per generator step chosen for a ~1 hour CPU training budget.
+
+The paper gives no values for its loss weights (alpha ... eta); both presets share the
+defaults below, chosen so the ground-truth terms dominate the gradient (see
+``TrainConfig``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from forecaster.errors import ForecasterError
+
+REPRESENTATIONS = ("expmap", "xyz")
+LAYOUTS = ("h36m32", "h36m17", "h36m22")
+GROUND_TRUTH_LOSSES = ("l1", "l2")
+PRESETS = ("realtime", "paper")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The network and the features it reads.
+
+    Attributes:
+        representation: ``expmap`` (the 99 exponential-map values) or ``xyz`` (joint
+            positions in mm, global rotation and translation removed).
+        layout: joint subset for ``xyz`` features (``h36m32``, ``h36m17``, ``h36m22``).
+        observed: observed frames at 25 Hz (the paper: 25).
+        predicted: predicted frames at 25 Hz (the paper: 25).
+        encoder_hidden: GRU hidden size of each chain's VAE encoder.
+        decoder_hidden: GRU hidden size of each chain's VAE decoder.
+        latent: size of each chain's latent code z.
+        agg_hidden: hidden units of the aggregation layer (paper eq. 3).
+        local_critic_hidden: units per hidden layer of each local critic.
+        global_critic_hidden: units per hidden layer of the global critic.
+        critic_layers: fully connected layers per critic, output layer included.
+        critic_sees_observed: critics score observed+future frames (a conditional
+            critic) rather than the future alone.
+        action_conditioning: feed a learned action embedding to each chain decoder.
+        n_actions: number of action labels (Human3.6M: 15); index ``n_actions`` or -1
+            means "no label".
+        action_embedding: size of the action embedding.
+        local_critics: ablation switch: one critic per chain (paper eq. 4-5).
+        global_critic: ablation switch: a critic over the aggregated pose (eq. 7).
+        sub_gans: ablation switch: False = one GAN over the whole pose, i.e. a single
+            chain holding every feature.
+    """
+
+    representation: str = "xyz"
+    layout: str = "h36m17"
+    observed: int = 25
+    predicted: int = 25
+    encoder_hidden: int = 64
+    decoder_hidden: int = 64
+    latent: int = 32
+    agg_hidden: int = 256
+    local_critic_hidden: int = 128
+    global_critic_hidden: int = 256
+    critic_layers: int = 3
+    critic_sees_observed: bool = True
+    action_conditioning: bool = True
+    n_actions: int = 15
+    action_embedding: int = 8
+    local_critics: bool = True
+    global_critic: bool = True
+    sub_gans: bool = True
+
+    def __post_init__(self) -> None:
+        _check_choice("model.representation", self.representation, REPRESENTATIONS)
+        _check_choice("model.layout", self.layout, LAYOUTS)
+        for name in (
+            "observed",
+            "predicted",
+            "encoder_hidden",
+            "decoder_hidden",
+            "latent",
+            "agg_hidden",
+            "local_critic_hidden",
+            "global_critic_hidden",
+            "n_actions",
+            "action_embedding",
+        ):
+            _check_positive(f"model.{name}", getattr(self, name))
+        if self.critic_layers < 2:
+            raise ForecasterError(f"model.critic_layers must be >= 2, got {self.critic_layers}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How the model is fitted (paper eqs. 4-9 and WGAN-GP).
+
+    The generator minimises
+    ``sum_j(alpha L_chain_j + gamma L_gt_j) + beta L_stability
+    + lambda_ L_pose + mu L_consistency + eta L_gt + kl_weight KL``.
+    A critic's gradient penalty keeps its input gradient norm near 1, so a Wasserstein
+    term's gradient is ~sqrt(T*D) times that of an L1 ground-truth mean over the same
+    T*D values; alpha and lambda_ of a few 1e-3 keep the adversarial gradient at about
+    a tenth of the ground-truth one.
+
+    Attributes:
+        alpha: chain Wasserstein loss weight (eq. 6).
+        beta: stability loss weight (eq. 5-6).
+        gamma: chain ground-truth loss weight (eq. 6).
+        lambda_: pose Wasserstein loss weight (eq. 9).
+        mu: consistency loss weight (eq. 8-9).
+        eta: pose ground-truth loss weight (eq. 9).
+        gradient_penalty: WGAN-GP weight (Gulrajani et al. 2017: 10).
+        kl_weight: weight of the VAE KL term (summed over latent dims and chains).
+        ground_truth_loss: ``l1`` or ``l2`` on normalised features.
+        critic_steps: critic updates per generator update.
+        lr: Adam learning rate (generator and critics).
+        betas: Adam betas.
+        lr_min_ratio: cosine decay of the learning rate to ``lr * lr_min_ratio`` at the
+            last step (1.0 = constant).
+        grad_clip: generator gradient-norm clip (0 = off).
+        batch_size: windows per step and per process.
+        steps: generator steps in total.
+        seed: seeds initialisation, data order and noise.
+        action_dropout: probability of replacing a chain's action label by "no label"
+            in training, so the model also works unlabelled.
+        validate_every: steps between validations on S11.
+        checkpoint_every: steps between writes of ``last.pt``.
+        log_every: steps between rows of ``metrics.csv``.
+        val_windows: fixed S11 windows scored at each validation.
+        protocol_validation: also run the benchmark protocol (srnn8 for expmap,
+            dense256 for xyz) at each validation, when ``forecaster.evaluation.evaluate`` exists.
+        num_threads: torch intra-op threads (0 = torch's default).
+        init_from: a checkpoint whose model weights start the run ("" = fresh weights);
+            the optimisers and the step counter start anew.
+        steer_weight: weight of the steering classifier's cross-entropy on controlled
+            forecasts (``forecaster.model.steering``; 0 = off).
+        steer_classifier: the frozen steering classifier bank (``python -m
+            forecaster.model.action_classifier``), or several, comma-separated (their losses are
+            averaged); never one that ``evaluate-control`` measures with.
+        steer_fraction: fraction of each batch re-generated under a random control.
+        steer_keep: weight of the L1 of uncontrolled chains to the real future.
+        steer_bone: weight of the bone-length drift (per mm) of controlled forecasts.
+        steer_accel: weight of the acceleration hinge (per mm/frame^2) on them.
+        steer_chain_share: fraction of the controlled rows that are chain control (the
+            rest is action transfer).
+    """
+
+    alpha: float = 0.003
+    beta: float = 0.001
+    gamma: float = 1.0
+    lambda_: float = 0.003
+    mu: float = 0.01
+    eta: float = 1.0
+    gradient_penalty: float = 10.0
+    kl_weight: float = 1e-4
+    ground_truth_loss: str = "l1"
+    critic_steps: int = 1
+    lr: float = 2e-3
+    betas: tuple[float, float] = (0.5, 0.9)
+    lr_min_ratio: float = 0.05
+    grad_clip: float = 1.0
+    batch_size: int = 64
+    steps: int = 20000
+    seed: int = 0
+    action_dropout: float = 0.2
+    validate_every: int = 1000
+    checkpoint_every: int = 500
+    log_every: int = 100
+    val_windows: int = 512
+    protocol_validation: bool = True
+    num_threads: int = 1
+    init_from: str = ""
+    steer_weight: float = 0.0
+    steer_classifier: str = ""
+    steer_fraction: float = 0.5
+    steer_keep: float = 1.0
+    steer_bone: float = 0.01
+    steer_accel: float = 0.0
+    steer_chain_share: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check_choice("train.ground_truth_loss", self.ground_truth_loss, GROUND_TRUTH_LOSSES)
+        for name in (
+            "critic_steps",
+            "batch_size",
+            "steps",
+            "validate_every",
+            "checkpoint_every",
+            "log_every",
+            "val_windows",
+        ):
+            _check_positive(f"train.{name}", getattr(self, name))
+        if not self.lr > 0:
+            raise ForecasterError(f"train.lr must be > 0, got {self.lr}")
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            raise ForecasterError(f"train.betas must be two numbers in [0, 1), got {self.betas}")
+        if not 0 < self.lr_min_ratio <= 1:
+            raise ForecasterError(f"train.lr_min_ratio must be in (0, 1], got {self.lr_min_ratio}")
+        if not 0 <= self.action_dropout <= 1:
+            raise ForecasterError(
+                f"train.action_dropout must be in [0, 1], got {self.action_dropout}"
+            )
+        if self.num_threads < 0:
+            raise ForecasterError(f"train.num_threads must be >= 0, got {self.num_threads}")
+        if self.steer_weight < 0:
+            raise ForecasterError(f"train.steer_weight must be >= 0, got {self.steer_weight}")
+        if self.steer_weight > 0 and not self.steer_classifier:
+            raise ForecasterError("train.steer_weight > 0 needs train.steer_classifier (a path)")
+        if not 0 <= self.steer_chain_share <= 1:
+            raise ForecasterError(
+                f"train.steer_chain_share must be in [0, 1], got {self.steer_chain_share}"
+            )
+        if not 0 < self.steer_fraction <= 1:
+            raise ForecasterError(
+                f"train.steer_fraction must be in (0, 1], got {self.steer_fraction}"
+            )
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A model and its training: what a run directory's ``config.json`` holds."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain nested dict (JSON- and ``weights_only``-checkpoint-safe)."""
+        train = dataclasses.asdict(self.train)
+        train["betas"] = list(train["betas"])
+        return {"model": dataclasses.asdict(self.model), "train": train}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], base: RunConfig | None = None) -> RunConfig:
+        """Apply ``{"model": {...}, "train": {...}}`` on top of ``base`` (default fields).
+
+        Raises:
+            ForecasterError: an unknown section or key (named), or a bad value.
+        """
+        base = base or cls()
+        if not isinstance(data, dict):
+            raise ForecasterError("a config must be a JSON object with 'model'/'train' sections")
+        unknown = sorted(set(data) - {"model", "train"})
+        if unknown:
+            raise ForecasterError(
+                f"unknown config section {unknown[0]!r}; sections are 'model' and 'train'"
+            )
+        model = _replace(base.model, data.get("model", {}), "model")
+        train = _replace(base.train, data.get("train", {}), "train")
+        return cls(model=model, train=train)
+
+
+def preset(name: str) -> RunConfig:
+    """The named preset (``realtime`` or ``paper``).
+
+    Raises:
+        ForecasterError: an unknown preset name.
+    """
+    if name == "realtime":
+        return RunConfig()
+    if name == "paper":
+        return RunConfig(
+            model=ModelConfig(
+                encoder_hidden=1024,
+                decoder_hidden=1024,
+                agg_hidden=1024,
+                local_critic_hidden=512,
+                global_critic_hidden=1024,
+            ),
+            train=TrainConfig(
+                lr=5e-5, batch_size=16, critic_steps=5, lr_min_ratio=1.0, grad_clip=0.0
+            ),
+        )
+    raise ForecasterError(f"unknown preset {name!r}; choose one of: {', '.join(PRESETS)}")
+
+
+def load_config(path: str | Path, base: RunConfig | None = None) -> RunConfig:
+    """Read a JSON config file and apply it on top of ``base``.
+
+    Raises:
+        ForecasterError: a missing or malformed file, or an unknown key (named).
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ForecasterError(f"config file not found: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ForecasterError(f"cannot read config {path}: {error}") from None
+    try:
+        return RunConfig.from_dict(data, base)
+    except ForecasterError as error:
+        raise ForecasterError(f"{path}: {error}") from None
+
+
+def apply_overrides(config: RunConfig, assignments: list[str]) -> RunConfig:
+    """Apply ``--set`` assignments such as ``train.lr=3e-4`` or ``latent=16``.
+
+    A bare key is looked up in both sections and must name exactly one field. Values
+    are parsed as JSON where possible (numbers, booleans, lists), else taken as strings.
+
+    Raises:
+        ForecasterError: a malformed assignment, an unknown or ambiguous key.
+    """
+    data: dict[str, dict[str, Any]] = {"model": {}, "train": {}}
+    for assignment in assignments:
+        key, sep, raw = assignment.partition("=")
+        if not sep or not key:
+            raise ForecasterError(f"--set expects key=value, got {assignment!r}")
+        section, _, name = key.rpartition(".")
+        if not section:
+            owners = [
+                s
+                for s, c in (("model", config.model), ("train", config.train))
+                if name in _field_names(c)
+            ]
+            if len(owners) != 1:
+                raise ForecasterError(
+                    f"unknown config key {key!r}"
+                    if not owners
+                    else f"ambiguous config key {key!r}; prefix a section"
+                )
+            section = owners[0]
+        if section not in data:
+            raise ForecasterError(f"unknown config section {section!r} in --set {assignment!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        data[section][name] = value
+    return RunConfig.from_dict(data, config)
+
+
+def _field_names(obj: Any) -> set[str]:
+    return {f.name for f in dataclasses.fields(obj)}
+
+
+def _replace(obj: Any, values: Any, section: str) -> Any:
+    if not isinstance(values, dict):
+        raise ForecasterError(f"config section {section!r} must be an object")
+    names = _field_names(obj)
+    for key in values:
+        if key not in names:
+            raise ForecasterError(f"unknown config key {section}.{key}")
+    types = {f.name: f.type for f in dataclasses.fields(obj)}
+    coerced = {key: _coerce(f"{section}.{key}", types[key], v) for key, v in values.items()}
+    return dataclasses.replace(obj, **coerced)
+
+
+def _coerce(name: str, type_name: Any, value: Any) -> Any:
+    """Check a JSON value against a field's annotation (a string under __future__)."""
+    type_name = str(type_name)
+    ok = {
+        "bool": isinstance(value, bool),
+        "int": isinstance(value, int) and not isinstance(value, bool),
+        "float": isinstance(value, int | float) and not isinstance(value, bool),
+        "str": isinstance(value, str),
+    }.get(type_name)
+    if type_name.startswith("tuple"):
+        if isinstance(value, list | tuple) and all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in value
+        ):
+            return tuple(float(v) for v in value)
+        ok = False
+    if not ok:
+        raise ForecasterError(f"config key {name} expects {type_name}, got {value!r}")
+    return float(value) if type_name == "float" else value
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ForecasterError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+def _check_positive(name: str, value: int) -> None:
+    if not isinstance(value, int) or value < 1:
+        raise ForecasterError(f"{name} must be a positive integer, got {value!r}")

@@ -1,0 +1,567 @@
+"""AM-GAN: Aggregated Multi-GANs for Controlled 3D Human Motion Prediction (AAAI 2021).
+
+The network of the paper's "Architecture Overview", one sub-GAN per kinematic chain
+(torso and four limbs) plus a global GAN:
+
+* ``ChainGenerator`` (one per chain, built from the chain's feature indices): a VAE whose
+  GRU encoder maps the chain's observed frames to z_j (eq. 1) and whose GRU decoder
+  generates the chain's future frames recursively from z_j (eq. 2). Each decoder step
+  reads the previous predicted frame, z_j and an optional action embedding, and adds a
+  velocity to the previous frame; the velocity layer starts at zero, so an untrained
+  decoder repeats the last observed frame (the zero-velocity baseline). Both GRUs also
+  read each frame's velocity (its difference from the frame before), scaled to unit
+  variance with statistics of the training data: normalised velocities are ~10x smaller
+  than normalised poses, and without the explicit, scaled velocity a small GRU learns
+  the motion's momentum several times more slowly.
+* ``Aggregation`` (eq. 3): a fully connected layer mapping the five chains' outputs and
+  latent contexts to the whole future pose sequence, as a residual correction (zero at
+  initialisation) on top of the chain outputs scattered back into the pose vector.
+* ``Generator``: the chains plus aggregation, ``forward(observed, actions, noise)``,
+  free of data-dependent control flow so it traces to ONNX. Control ("Action transfer",
+  "Fine-grained pose control"): optional ``target_actions`` and a per-chain, per-step
+  ``blend`` move each chain's decoder context from the observed motion's
+  [z1_j, emb(source)] to the target's [z2_j, emb(target)], z2_j from a latent bank of
+  mean posteriors per chain and action (``forecaster.control.forecast.build_latent_bank``).
+* ``Critic``: the three-layer fully connected critic used both per chain (local, eq. 4)
+  and over the aggregated pose (global, eq. 7).
+* ``AMGAN``: the generator and its critics, as one module for training and checkpoints.
+
+Inputs are normalised features ``(B, T, D)`` float32; ``chain_dims`` names which of the
+D features belong to each chain. The losses (eqs. 4-9) live in ``forecaster.model.losses``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from forecaster.errors import ForecasterError
+from forecaster.model.config import ModelConfig
+
+WHOLE_BODY = "body"  # the single chain when sub-GANs are switched off
+LEAKY_SLOPE = 0.2  # of the aggregation and critic activations (DCGAN/WGAN-GP practice)
+MIN_VELOCITY_STD = 1e-6  # guards the velocity scale of (nearly) still features
+
+
+class GeneratorOutput(NamedTuple):
+    """What one generator pass produces, for the losses.
+
+    Attributes:
+        future: (B, T_fut, D) aggregated future pose sequence P'.
+        chains: (B, T_fut, D) the chain outputs C'_j scattered into the pose vector,
+            before aggregation.
+        mu: (B, C, L) posterior means of z, one row per chain.
+        logvar: (B, C, L) posterior log-variances of z.
+    """
+
+    future: torch.Tensor
+    chains: torch.Tensor
+    mu: torch.Tensor
+    logvar: torch.Tensor
+
+
+class ChainGenerator(nn.Module):
+    """The generator of one sub-GAN: a GRU VAE over one kinematic chain (eqs. 1-2).
+
+    Args:
+        config: model sizes.
+        n_dims: number of features in this chain.
+    """
+
+    def __init__(self, config: ModelConfig, n_dims: int) -> None:
+        super().__init__()
+        self.encoder = nn.GRUCell(2 * n_dims, config.encoder_hidden)  # [frame, velocity]
+        self.posterior = nn.Linear(config.encoder_hidden, 2 * config.latent)
+        context = config.latent
+        self.action_embedding: nn.Embedding | None = None
+        if config.action_conditioning:
+            # one extra row: the "no label" embedding
+            self.action_embedding = nn.Embedding(config.n_actions + 1, config.action_embedding)
+            context += config.action_embedding
+        self.initial_hidden = nn.Linear(context, config.decoder_hidden)
+        # input: [previous frame, its velocity, context]
+        self.decoder = nn.GRUCell(2 * n_dims + context, config.decoder_hidden)
+        self.velocity = nn.Linear(config.decoder_hidden, n_dims)
+        nn.init.zeros_(self.velocity.weight)
+        nn.init.zeros_(self.velocity.bias)
+
+    def context(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """What every decoder step reads besides the previous frame and its velocity.
+
+        Args:
+            z: (B, L) latent code.
+            action: (B,) int64 action index, ``n_actions`` meaning "no label".
+
+        Returns:
+            (B, L + A) z with the action embedding (A = 0 without action conditioning).
+        """
+        if self.action_embedding is None:
+            return z
+        return torch.cat([z, self.action_embedding(action)], dim=-1)
+
+
+class Aggregation(nn.Module):
+    """The aggregation layer (eq. 3): chains and latent contexts to the whole pose.
+
+    Computes ``P' = scatter(C'_1..C'_5) + FC([C'_1..C'_5, z_1..z_5])``; the last layer
+    starts at zero, so at initialisation P' is exactly the chains' own prediction.
+
+    Args:
+        config: model sizes.
+        n_features: D, features per pose.
+        n_chains: C, number of chains.
+    """
+
+    def __init__(self, config: ModelConfig, n_features: int, n_chains: int) -> None:
+        super().__init__()
+        size = config.predicted * n_features
+        self.hidden = nn.Linear(size + n_chains * config.latent, config.agg_hidden)
+        self.activation = nn.LeakyReLU(LEAKY_SLOPE)
+        self.correction = nn.Linear(config.agg_hidden, size)
+        nn.init.zeros_(self.correction.weight)
+        nn.init.zeros_(self.correction.bias)
+
+    def forward(self, chains: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Aggregate.
+
+        Args:
+            chains: (B, T_fut, D) chain outputs scattered into the pose vector.
+            z: (B, C, L) latent codes.
+
+        Returns:
+            (B, T_fut, D) aggregated future poses.
+        """
+        flat = torch.cat([chains.flatten(1), z.flatten(1)], dim=-1)  # (B, T*D + C*L)
+        correction = self.correction(self.activation(self.hidden(flat)))  # (B, T*D)
+        return chains + correction.view_as(chains)
+
+
+class Generator(nn.Module):
+    """Sub-GAN generators plus aggregation: observed poses to future poses.
+
+    The five chain decoders run as one batched GRU (their weights stacked along a chain
+    axis, chain features zero-padded to the widest chain): the same arithmetic as
+    stepping each chain's ``GRUCell`` in turn, with a fifth of the operator calls.
+
+    Args:
+        config: model sizes.
+        n_features: D, features per pose.
+        chain_dims: chain name -> indices into the D features (a partition of range(D)).
+    """
+
+    def __init__(
+        self, config: ModelConfig, n_features: int, chain_dims: dict[str, list[int]]
+    ) -> None:
+        super().__init__()
+        self.chain_names = tuple(chain_dims)
+        self.chain_sizes = [len(indices) for indices in chain_dims.values()]
+        self.width = max(self.chain_sizes)  # chains are zero-padded to this many features
+        self.horizon = config.predicted
+        self.latent = config.latent
+        self.no_label = config.n_actions
+        self.chains = nn.ModuleList(ChainGenerator(config, size) for size in self.chain_sizes)
+        order = torch.tensor([i for indices in chain_dims.values() for i in indices])
+        self.register_buffer("order", order, persistent=False)  # chain-major feature order
+        self.register_buffer("inverse_order", torch.argsort(order), persistent=False)
+        # per chain, padded: 1 / std of frame-to-frame velocities (set from the training data)
+        self.register_buffer("velocity_scale", torch.ones(len(self.chain_sizes), 1, self.width))
+        # per chain and action (row n_actions: no label, zeros): the mean posterior mu over
+        # training windows; not in the state dict, it comes from checkpoint metadata
+        bank = torch.zeros(len(self.chain_sizes), config.n_actions + 1, config.latent)
+        self.register_buffer("latent_bank", bank, persistent=False)
+        self.aggregation = Aggregation(config, n_features, len(self.chain_names))
+
+    def set_velocity_scale(self, velocity_std: torch.Tensor) -> None:
+        """Scale velocity inputs to unit variance: (D,) std of velocities, normalised units."""
+        parts = self.split(velocity_std.to(self.velocity_scale).view(1, 1, -1))
+        scale = [_pad_last(1 / part.clamp_min(MIN_VELOCITY_STD), self.width)[0] for part in parts]
+        self.velocity_scale.copy_(torch.stack(scale))  # (C, 1, width)
+
+    def set_latent_bank(self, bank: torch.Tensor) -> None:
+        """Set the action-transfer targets: (C, n_actions + 1, L) mean z per chain and action.
+
+        Raises:
+            ForecasterError: the bank's shape does not fit this generator.
+        """
+        bank = torch.as_tensor(bank, dtype=self.latent_bank.dtype)
+        if bank.shape != self.latent_bank.shape:
+            raise ForecasterError(
+                f"latent bank must have shape {tuple(self.latent_bank.shape)}, "
+                f"got {tuple(bank.shape)}"
+            )
+        self.latent_bank.copy_(bank)
+
+    def split(self, poses: torch.Tensor) -> list[torch.Tensor]:
+        """Per-chain views of poses: (B, T, D) -> [(B, T, d_j)] in chain order."""
+        return list(poses.index_select(-1, self.order).split(self.chain_sizes, dim=-1))
+
+    def merge(self, chains: list[torch.Tensor]) -> torch.Tensor:
+        """Inverse of :meth:`split`: [(B, T, d_j)] -> (B, T, D)."""
+        return torch.cat(chains, dim=-1).index_select(-1, self.inverse_order)
+
+    def generate(
+        self,
+        observed: torch.Tensor,
+        actions: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
+        target_actions: torch.Tensor | None = None,
+        blend: torch.Tensor | None = None,
+        target_codes: torch.Tensor | None = None,
+    ) -> GeneratorOutput:
+        """Forecast, keeping the intermediate results the losses need.
+
+        Args:
+            observed: (B, T_obs, D) observed normalised poses.
+            actions: (B, C) int64 action index per chain; -1 or ``n_actions`` = no label;
+                None = no label anywhere.
+            noise: (B, C, L) standard-normal draws for the reparameterisation
+                z = mu + sigma * noise. None: random in training mode, zeros (z = mu)
+                in eval mode. The target code z2 = bank + sigma * noise uses the same draws.
+            target_actions: (B, C) int64 target action per chain (-1 = no label); None =
+                ``actions``. Read only with ``blend``.
+            blend: (B, C, T_fut) weight of the target at each decoding step, per chain.
+                The context enters the decoder GRU's gates linearly, so blending contexts
+                is blending their gate contributions; the initial hidden state uses the
+                step-0 weight and the aggregation the last step's blended z. None (or
+                zeros): the uncontrolled forecast, bit for bit.
+            target_codes: (B, C, L) target codes z2 in place of the latent bank's rows
+                (training: the posterior mean of a window of the target action).
+
+        Returns:
+            The :class:`GeneratorOutput` (``mu``/``logvar``: the observed motion's posterior).
+        """
+        actions = self._labels(actions, observed)
+        targets = actions if target_actions is None else self._labels(target_actions, observed)
+        observed_chains = self.split(observed)
+        encoded = self._encode(observed_chains)  # (C, B, H)
+        mus, logvars, codes, contexts, target_contexts = [], [], [], [], []
+        for j, chain in enumerate(self.chains):
+            mu, logvar = chain.posterior(encoded[j]).chunk(2, dim=-1)  # (B, L) each
+            eps = noise[:, j] if noise is not None else None
+            if eps is None and self.training:
+                eps = torch.randn_like(mu)
+            z = mu if eps is None else mu + torch.exp(0.5 * logvar) * eps
+            mus.append(mu)
+            logvars.append(logvar)
+            contexts.append(chain.context(z, actions[:, j]))
+            if blend is not None:
+                if target_codes is None:
+                    z2 = self.latent_bank[j].index_select(0, targets[:, j])  # (B, L)
+                else:
+                    z2 = target_codes[:, j]
+                if eps is not None:
+                    z2 = z2 + torch.exp(0.5 * logvar) * eps
+                target_contexts.append(chain.context(z2, targets[:, j]))
+                z = z + blend[:, j, -1:] * (z2 - z)
+            codes.append(z)
+        last = [chain_frames[:, -2:] for chain_frames in observed_chains]
+        decoded = self._decode(last, contexts, target_contexts, blend)
+        chains = self.merge(decoded)  # (B, T_fut, D)
+        z_all = torch.stack(codes, dim=1)  # (B, C, L)
+        future = self.aggregation(chains, z_all)
+        return GeneratorOutput(future, chains, torch.stack(mus, 1), torch.stack(logvars, 1))
+
+    def posterior(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The posterior of z per chain (eq. 1): (B, T_obs, D) -> mu, logvar (B, C, L)."""
+        encoded = self._encode(self.split(observed))  # (C, B, H)
+        pairs = [chain.posterior(encoded[j]).chunk(2, -1) for j, chain in enumerate(self.chains)]
+        return torch.stack([mu for mu, _ in pairs], 1), torch.stack([lv for _, lv in pairs], 1)
+
+    def _labels(self, actions: torch.Tensor | None, observed: torch.Tensor) -> torch.Tensor:
+        """(B, C) action indices with -1 (and None: everywhere) mapped to ``n_actions``."""
+        if actions is None:
+            return torch.full(
+                (observed.shape[0], len(self.chain_names)),
+                self.no_label,
+                dtype=torch.long,
+                device=observed.device,
+            )
+        return torch.where(actions < 0, torch.full_like(actions, self.no_label), actions)
+
+    def _encode(self, observed: list[torch.Tensor]) -> torch.Tensor:
+        """Run every chain's encoder GRU (eq. 1) over its observed frames, batched.
+
+        Args:
+            observed: per chain (B, T_obs, d_j).
+
+        Returns:
+            (C, B, H) each chain's last hidden state.
+        """
+        if torch.onnx.is_in_onnx_export():
+            return self._encode_gru_nodes(observed)
+        width = self.width
+        cells = [chain.encoder for chain in self.chains]
+        frames = torch.stack([_pad_last(x, width) for x in observed])  # (C, B, T, width)
+        previous = torch.cat([frames[:, :, :1], frames[:, :, :-1]], dim=2)  # first: no motion
+        velocities = frames - previous  # (aten::diff does not export to ONNX)
+        velocities = velocities * self.velocity_scale[:, None]  # unit variance, like the frames
+        frames = torch.cat([frames, velocities], dim=-1)  # (C, B, T, 2 width)
+        w_in = torch.stack(
+            [
+                _stack_inputs(c.weight_ih, size, 2, width)
+                for c, size in zip(cells, self.chain_sizes, strict=True)
+            ]
+        )  # (C, 2 width, 3H)
+        b_in = torch.stack([cell.bias_ih for cell in cells])[:, None, None]  # (C, 1, 1, 3H)
+        gates_in = torch.matmul(frames, w_in[:, None]) + b_in  # (C, B, T, 3H): all steps at once
+        w_hh = torch.stack([cell.weight_hh.t() for cell in cells])  # (C, H, 3H)
+        b_hh = torch.stack([cell.bias_hh for cell in cells])[:, None]  # (C, 1, 3H)
+        h = torch.zeros_like(gates_in[:, :, 0, : w_hh.shape[1]])  # (C, B, H); traces batch-free
+        for step_gates in gates_in.unbind(2):  # unbind: one gradient buffer, not T
+            h = _gru_update(step_gates, h, w_hh, b_hh, cells[0].hidden_size)
+        return h
+
+    def _encode_gru_nodes(self, observed: list[torch.Tensor]) -> torch.Tensor:
+        """:meth:`_encode` as one ``aten::gru`` per chain: one ONNX ``GRU`` node each.
+
+        The same arithmetic as the chain-batched cell loop (the export parity tests hold
+        them to 1e-4), in 5 graph nodes instead of ~13 per observed frame, which takes
+        onnxruntime from 1.30 to 1.14 ms per forecast (batch 1, one thread). Eager torch
+        keeps the loop, which is what training differentiates.
+        """
+        states = []
+        for j, (chain, frames) in enumerate(zip(self.chains, observed, strict=True)):
+            previous = torch.cat([frames[:, :1], frames[:, :-1]], dim=1)
+            scale = self.velocity_scale[j, :, : frames.shape[-1]]  # (1, d_j)
+            inputs = torch.cat([frames, (frames - previous) * scale], dim=-1)  # (B, T, 2 d_j)
+            cell = chain.encoder
+            h0 = inputs.new_zeros(1, inputs.shape[0], cell.hidden_size)
+            weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
+            _, h = torch.gru(inputs, h0, weights, True, 1, 0.0, False, False, True)
+            states.append(h[0])
+        return torch.stack(states)  # (C, B, H)
+
+    def _decode(
+        self,
+        last: list[torch.Tensor],
+        contexts: list[torch.Tensor],
+        target_contexts: list[torch.Tensor],
+        blend: torch.Tensor | None,
+    ) -> list[torch.Tensor]:
+        """Run every chain's decoder (eq. 2) for ``horizon`` steps, batched over chains.
+
+        Args:
+            last: per chain (B, 2, d_j), the last two observed frames.
+            contexts: per chain (B, K), z_j with the action embedding.
+            target_contexts: per chain (B, K), the target's context (read with ``blend``).
+            blend: (B, C, T_fut) weight of the target context per step, or None.
+
+        Returns:
+            per chain (B, T_fut, d_j), the predicted frames.
+        """
+        width = self.width
+        cells = [chain.decoder for chain in self.chains]
+        sizes = self.chain_sizes
+        w_motion = torch.stack(
+            [
+                _stack_inputs(c.weight_ih, size, 2, width)
+                for c, size in zip(cells, sizes, strict=True)
+            ]
+        )  # (C, 2 width, 3H): the [frame, velocity] part of the input weights
+        w_motion = torch.cat(
+            [w_motion[:, :width], w_motion[:, width:] * self.velocity_scale.transpose(1, 2)], 1
+        )  # the velocity scale folded into the weights
+        w_context = torch.stack(
+            [c.weight_ih[:, 2 * size :].t() for c, size in zip(cells, sizes, strict=True)]
+        )  # (C, K, 3H)
+        w_hh = torch.stack([cell.weight_hh.t() for cell in cells])  # (C, H, 3H)
+        b_hh = torch.stack([cell.bias_hh for cell in cells])[:, None]  # (C, 1, 3H)
+        w_out = torch.stack([_pad_last(c.velocity.weight.t(), width) for c in self.chains])
+        b_out = torch.stack([_pad_last(c.velocity.bias, width) for c in self.chains])[:, None]
+        # the context's share of the input gates is the same at every step
+        b_ih = torch.stack([cell.bias_ih for cell in cells])[:, None]  # (C, 1, 3H)
+        gates_context = torch.baddbmm(b_ih, torch.stack(contexts), w_context)  # (C, B, 3H)
+        start = [chain.initial_hidden(c) for chain, c in zip(self.chains, contexts, strict=True)]
+        if blend is not None:  # linear in the context: blend the gates, not the contexts
+            weights = blend.permute(1, 0, 2).unsqueeze(-1)  # (C, B, T_fut, 1)
+            target_gates = torch.baddbmm(b_ih, torch.stack(target_contexts), w_context)
+            gates_delta = target_gates - gates_context  # (C, B, 3H)
+            start = [
+                s + weights[j, :, 0] * (chain.initial_hidden(target_contexts[j]) - s)
+                for j, (chain, s) in enumerate(zip(self.chains, start, strict=True))
+            ]
+        h = torch.stack([torch.tanh(s) for s in start])  # (C, B, H)
+        two = torch.stack([_pad_last(x, width) for x in last])  # (C, B, 2, width)
+        frame, velocity = two[:, :, 1], two[:, :, 1] - two[:, :, 0]  # (C, B, width) each
+        outputs = []
+        for step in range(self.horizon):
+            motion = torch.cat([frame, velocity], dim=-1)  # (C, B, 2 width)
+            context = gates_context
+            if blend is not None:
+                context = gates_context + weights[:, :, step] * gates_delta
+            gates_in = torch.baddbmm(context, motion, w_motion)
+            h = _gru_update(gates_in, h, w_hh, b_hh, cells[0].hidden_size)
+            velocity = torch.baddbmm(b_out, h, w_out)  # residual: predict the velocity
+            frame = frame + velocity
+            outputs.append(frame)
+        stacked = torch.stack(outputs, dim=2)  # (C, B, T_fut, width)
+        return [chain[..., :size] for chain, size in zip(stacked.unbind(0), sizes, strict=True)]
+
+    def forward(
+        self,
+        observed: torch.Tensor,
+        actions: torch.Tensor | None = None,
+        noise: torch.Tensor | None = None,
+        target_actions: torch.Tensor | None = None,
+        blend: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Forecast: (B, T_obs, D) observed -> (B, T_fut, D) future (see :meth:`generate`)."""
+        return self.generate(observed, actions, noise, target_actions, blend).future
+
+
+def _gru_update(
+    gates_in: torch.Tensor, h: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, hidden: int
+) -> torch.Tensor:
+    """One GRU step for C stacked cells (``nn.GRUCell``'s equations, gate order r, z, n).
+
+    Args:
+        gates_in: (C, B, 3H) input contribution ``x W_ih^T + b_ih``.
+        h: (C, B, H) previous hidden state.
+        w_hh: (C, H, 3H) transposed hidden weights.
+        b_hh: (C, 1, 3H) hidden biases.
+        hidden: H, as a Python int: ``h.shape[-1]`` would trace to Shape/Gather nodes and
+            slicing to one Slice per gate, per step; static ``split`` sizes export as one
+            Split node (a third fewer ONNX nodes, which bound onnxruntime's time here).
+
+    Returns:
+        (C, B, H) the next hidden state.
+    """
+    gates_h = torch.baddbmm(b_hh, h, w_hh)  # (C, B, 3H)
+    in_rz, in_n = torch.split(gates_in, [2 * hidden, hidden], dim=-1)
+    h_rz, h_n = torch.split(gates_h, [2 * hidden, hidden], dim=-1)
+    r, z = torch.split(torch.sigmoid(in_rz + h_rz), [hidden, hidden], dim=-1)
+    n = torch.tanh(in_n + r * h_n)
+    return n + z * (h - n)
+
+
+def _stack_inputs(weight_ih: torch.Tensor, size: int, blocks: int, width: int) -> torch.Tensor:
+    """A GRU's input weights for ``blocks`` inputs of ``size`` features, each padded to ``width``.
+
+    Args:
+        weight_ih: (3H, blocks * size + rest) the cell's input weights.
+
+    Returns:
+        (blocks * width, 3H) transposed, zero rows where the inputs are padding.
+    """
+    parts = [weight_ih[:, k * size : (k + 1) * size].t() for k in range(blocks)]
+    return torch.cat([_pad_rows(part, width) for part in parts])
+
+
+def _pad_last(x: torch.Tensor, width: int) -> torch.Tensor:
+    """Zero-pad the last axis to ``width``."""
+    return F.pad(x, (0, width - x.shape[-1]))
+
+
+def _pad_rows(x: torch.Tensor, rows: int) -> torch.Tensor:
+    """Zero-pad the second-to-last axis to ``rows``."""
+    return F.pad(x, (0, 0, 0, rows - x.shape[-2]))
+
+
+class Critic(nn.Module):
+    """A fully connected WGAN critic over a flattened pose sequence (local or global).
+
+    Args:
+        in_features: frames times features of the sequences it scores.
+        hidden: units per hidden layer.
+        layers: linear layers in total, output layer included (the paper: 3).
+    """
+
+    def __init__(self, in_features: int, hidden: int, layers: int) -> None:
+        super().__init__()
+        blocks: list[nn.Module] = []
+        width = in_features
+        for _ in range(layers - 1):
+            blocks += [nn.Linear(width, hidden), nn.LeakyReLU(LEAKY_SLOPE)]
+            width = hidden
+        blocks.append(nn.Linear(width, 1))
+        self.net = nn.Sequential(*blocks)
+
+    def forward(self, sequence: torch.Tensor) -> torch.Tensor:
+        """Score sequences: (B, T, d) -> (B,) (higher = more real)."""
+        return self.net(sequence.flatten(1)).squeeze(-1)
+
+
+class AMGAN(nn.Module):
+    """The generator with its local (per chain) and global critics.
+
+    Args:
+        config: the model configuration.
+        n_features: D, features per (normalised, used-dims) pose.
+        chain_dims: chain name -> indices into the D features; must partition range(D).
+            With ``config.sub_gans`` off, the chains collapse into one chain ``body``.
+
+    Raises:
+        ForecasterError: ``chain_dims`` is not a partition of range(D) into non-empty chains.
+    """
+
+    def __init__(
+        self, config: ModelConfig, n_features: int, chain_dims: dict[str, list[int]]
+    ) -> None:
+        super().__init__()
+        check_partition(chain_dims, n_features)
+        self.config = config
+        self.n_features = n_features
+        self.chain_dims = {name: list(indices) for name, indices in chain_dims.items()}
+        model_chains = self.chain_dims
+        if not config.sub_gans:
+            model_chains = {WHOLE_BODY: list(range(n_features))}
+        self.generator = Generator(config, n_features, model_chains)
+        frames = config.predicted + (config.observed if config.critic_sees_observed else 0)
+        self.local_critics = nn.ModuleList()
+        if config.local_critics:
+            self.local_critics.extend(
+                Critic(frames * len(indices), config.local_critic_hidden, config.critic_layers)
+                for indices in model_chains.values()
+            )
+        self.global_critic: Critic | None = None
+        if config.global_critic:
+            self.global_critic = Critic(
+                frames * n_features, config.global_critic_hidden, config.critic_layers
+            )
+
+    @property
+    def chain_names(self) -> tuple[str, ...]:
+        """The generator's chains, in the order of the actions and noise rows."""
+        return self.generator.chain_names
+
+    def critic_sequence(self, observed: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
+        """What the critics score: (B, T_obs + T_fut, D) or the future (B, T_fut, D) alone."""
+        if self.config.critic_sees_observed:
+            return torch.cat([observed, future], dim=1)
+        return future
+
+    def local_scores(self, sequence: torch.Tensor) -> torch.Tensor:
+        """Local critic scores per chain: (B, T, D) -> (B, C) (eq. 4's D_j)."""
+        parts = self.generator.split(sequence)
+        return torch.stack(
+            [critic(part) for critic, part in zip(self.local_critics, parts, strict=True)], dim=1
+        )
+
+    def global_scores(self, sequence: torch.Tensor) -> torch.Tensor:
+        """Global critic scores: (B, T, D) -> (B,) (eq. 7's D_G)."""
+        if self.global_critic is None:
+            raise ForecasterError("this model has no global critic (model.global_critic=false)")
+        return self.global_critic(sequence)
+
+    def critic_parameters(self) -> list[nn.Parameter]:
+        """Parameters of every critic (for their optimiser)."""
+        params = list(self.local_critics.parameters())
+        if self.global_critic is not None:
+            params += list(self.global_critic.parameters())
+        return params
+
+
+def check_partition(chain_dims: dict[str, list[int]], n_features: int) -> None:
+    """Raise ForecasterError unless the chains are non-empty and partition range(n_features)."""
+    for name, indices in chain_dims.items():
+        if not indices:
+            raise ForecasterError(f"chain {name!r} has no features")
+    flat = sorted(i for indices in chain_dims.values() for i in indices)
+    if flat != list(range(n_features)):
+        raise ForecasterError(
+            f"chain dims must partition range({n_features}); got {len(flat)} indices "
+            f"covering {len(set(flat))} distinct features"
+        )

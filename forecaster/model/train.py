@@ -1,0 +1,416 @@
+"""``forecaster train``: fit AM-GAN on Human3.6M (paper eqs. 4-9 with WGAN-GP).
+
+    forecaster train --out RUN_DIR [--preset realtime|paper] [--config FILE]
+                     [--set key=value ...] [--steps N] [--data-dir DIR] [--resume]
+
+Trains on the training subjects (S1, S6, S7, S8, S9) and validates on fixed S11 windows
+every ``validate_every`` steps: the error in model space (mm per joint for ``xyz``,
+expmap radians for ``expmap``) and, with ``forecaster.evaluation.evaluate``, the benchmark
+protocol (srnn8 for expmap, dense256 for xyz). RUN_DIR receives ``config.json``,
+``metrics.csv``, ``curves.png``, ``last.pt`` (every ``checkpoint_every`` steps, with the
+optimiser state, for ``--resume``) and ``best.pt`` (lowest validation error).
+
+``--resume`` continues RUN_DIR/last.pt with its stored config; ``--steps`` may raise the
+total (the cosine learning-rate schedule then stretches to the new total).
+
+Every step's randomness (latent noise, label dropout, gradient-penalty mixing) comes
+from a generator seeded by (seed, step, rank), and the windows of step s are fixed by
+the seed and s, so a resumed run continues exactly as an uninterrupted one would.
+
+Launched by ``torchrun --nproc-per-node N``, each process trains on its own windows and
+gradients are averaged with one all-reduce per optimiser step (gloo on CPU); rank 0
+validates and writes. (The all-reduce is done by hand rather than by wrapping the
+modules in ``DistributedDataParallel``: a WGAN-GP step runs several forwards and a
+double backward per optimiser step, which DDP's reducer does not support.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from forecaster.data.training_windows import TrainingData, load_data, validation_error
+from forecaster.errors import ForecasterError, run_guarded
+from forecaster.model import losses
+from forecaster.model.checkpoint import read_checkpoint, save_checkpoint
+from forecaster.model.config import PRESETS, RunConfig, apply_overrides, load_config, preset
+from forecaster.model.network import AMGAN, GeneratorOutput
+from forecaster.model.run_log import RunLog
+from forecaster.model.steering import STEER_TERMS, Steering
+
+
+class Trainer:
+    """The model, its optimisers and the step counter of one training run.
+
+    Args:
+        config: the run configuration.
+        data: windows and normaliser.
+        rank: this process's rank (0 without distributed training).
+        world: number of processes.
+    """
+
+    def __init__(self, config: RunConfig, data: TrainingData, rank: int = 0, world: int = 1):
+        self.config, self.data, self.rank, self.world = config, data, rank, world
+        torch.manual_seed(config.train.seed)
+        self.model = AMGAN(config.model, data.normalizer.n_used, data.chain_dims)
+        self.model.generator.set_velocity_scale(torch.from_numpy(data.velocity_std))
+        train = config.train
+        if train.init_from:
+            self.model.load_state_dict(read_checkpoint(train.init_from)["model"])
+        self.steering = Steering(config, data, self.model) if train.steer_weight > 0 else None
+        self.generator_optimizer = torch.optim.Adam(
+            self.model.generator.parameters(), lr=train.lr, betas=train.betas
+        )
+        self.critic_params = self.model.critic_parameters()
+        self.critic_optimizer = (
+            torch.optim.Adam(self.critic_params, lr=train.lr, betas=train.betas)
+            if self.critic_params
+            else None
+        )
+        self.step = 0
+        self.best = math.inf
+        self.wall_s = 0.0
+        if world > 1:
+            for tensor in self.model.state_dict().values():
+                dist.broadcast(tensor, src=0)
+
+    # -- state -------------------------------------------------------------------------
+
+    def training_state(self) -> dict:
+        """What ``last.pt`` needs beyond the weights to resume."""
+        state = {
+            "generator_optimizer": self.generator_optimizer.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "best": self.best,
+            "wall_s": self.wall_s,
+        }
+        if self.critic_optimizer is not None:
+            state["critic_optimizer"] = self.critic_optimizer.state_dict()
+        return state
+
+    def resume(self, path: Path) -> None:
+        """Restore weights, optimisers, RNG and counters from ``path``."""
+        payload = read_checkpoint(path)
+        if "training" not in payload:
+            raise ForecasterError(f"{path}: holds no training state (written by best.pt?)")
+        self.model.load_state_dict(payload["model"])
+        state = payload["training"]
+        self.generator_optimizer.load_state_dict(state["generator_optimizer"])
+        if self.critic_optimizer is not None:
+            self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        self.step, self.best, self.wall_s = payload["step"], state["best"], state["wall_s"]
+
+    def save(self, path: Path, with_training: bool) -> None:
+        """Write a checkpoint (rank 0 only calls this)."""
+        save_checkpoint(
+            path,
+            self.model,
+            self.config,
+            self.step,
+            self.data.normalizer.to_dict(),
+            self.training_state() if with_training else None,
+        )
+
+    # -- one step ----------------------------------------------------------------------
+
+    def learning_rate(self, step: int) -> float:
+        """Cosine decay from ``lr`` to ``lr * lr_min_ratio`` over ``steps``."""
+        train = self.config.train
+        progress = min(step / train.steps, 1.0)
+        ratio = train.lr_min_ratio + (1 - train.lr_min_ratio) * 0.5 * (
+            1 + math.cos(math.pi * progress)
+        )
+        return train.lr * ratio
+
+    def _batches(self, rng: torch.Generator) -> list[tuple[torch.Tensor, ...]]:
+        """This step's (observed, future, per-chain actions, labels) batches, one per critic
+        update (the per-chain actions with label dropout, the labels without)."""
+        train = self.config.train
+        count = train.critic_steps if self.critic_optimizer is not None else 1
+        dataset = self.data.train
+        batches = []
+        for j in range(count):
+            start = ((self.step * count + j) * self.world + self.rank) * train.batch_size
+            items = [dataset[(start + i) % len(dataset)] for i in range(train.batch_size)]
+            observed, future, action = (torch.stack(column) for column in zip(*items, strict=True))
+            n_chains = len(self.model.chain_names)
+            actions = action[:, None].repeat(1, n_chains)  # (B, C)
+            drop = torch.rand(actions.shape, generator=rng) < train.action_dropout
+            batches.append((observed, future, actions.masked_fill(drop, -1), action))
+        return batches
+
+    def _noise(self, observed: torch.Tensor, rng: torch.Generator) -> torch.Tensor:
+        shape = (observed.shape[0], len(self.model.chain_names), self.config.model.latent)
+        return torch.randn(shape, generator=rng)
+
+    def train_step(self) -> dict[str, float]:
+        """One generator update (after ``critic_steps`` critic updates); returns the losses."""
+        seed = np.random.SeedSequence([self.config.train.seed, self.step, self.rank])
+        rng = torch.Generator().manual_seed(int(seed.generate_state(1)[0]))
+        for group in self.generator_optimizer.param_groups + (
+            self.critic_optimizer.param_groups if self.critic_optimizer else []
+        ):
+            group["lr"] = self.learning_rate(self.step)
+        batches = self._batches(rng)
+        logs: dict[str, float] = {}
+        for observed, future, actions, _ in batches[:-1]:
+            with torch.no_grad():
+                fake = self.model.generator.generate(observed, actions, self._noise(observed, rng))
+            logs = self._critic_update(observed, future, fake, rng)
+        observed, future, actions, labels = batches[-1]
+        out = self.model.generator.generate(observed, actions, self._noise(observed, rng))
+        if self.critic_optimizer is not None:
+            logs = self._critic_update(observed, future, _detached(out), rng)
+        steer = None
+        if self.steering is not None:
+            steer = self.steering.loss(self.model, observed, future, actions, labels, out.mu, rng)
+        logs.update(self._generator_update(observed, future, out, steer))
+        self.step += 1
+        return logs
+
+    def _critic_update(self, observed, future, fake, rng) -> dict[str, float]:
+        """One critic step on a detached generator output."""
+        mix = torch.rand(observed.shape[0], generator=rng)
+        total, logs = losses.critic_objective(
+            self.model, observed, future, fake, mix, self.config.train.gradient_penalty
+        )
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self._average_gradients(self.critic_params)
+        self.critic_optimizer.step()
+        return logs
+
+    def _generator_update(self, observed, future, out, steer=None) -> dict[str, float]:
+        """One generator step (the critics are frozen for it), plus the steering loss."""
+        for p in self.critic_params:
+            p.requires_grad_(False)
+        try:
+            total, terms = losses.generator_objective(
+                self.model, observed, future, out, self.config.train
+            )
+        finally:
+            for p in self.critic_params:
+                p.requires_grad_(True)
+        if steer is not None:
+            total = total + steer[0]
+            terms.update(steer[1])
+        self.generator_optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        params = list(self.model.generator.parameters())
+        self._average_gradients(params)
+        if self.config.train.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(params, self.config.train.grad_clip)
+        self.generator_optimizer.step()
+        return {"loss": total.item(), **{name: value.item() for name, value in terms.items()}}
+
+    def _average_gradients(self, params: list[torch.nn.Parameter]) -> None:
+        """Mean of the gradients over processes: one all-reduce of a flat buffer."""
+        if self.world == 1:
+            return
+        grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+        flat = torch.cat([g.reshape(-1) for g in grads])
+        dist.all_reduce(flat)
+        flat /= self.world
+        offset = 0
+        for p, g in zip(params, grads, strict=True):
+            p.grad = flat[offset : offset + g.numel()].view_as(p).clone()
+            offset += g.numel()
+
+    # -- validation --------------------------------------------------------------------
+
+    def validate(self) -> dict[str, float]:
+        """Validation metrics on the fixed S11 windows (and the benchmark protocol)."""
+        self.model.eval()
+        try:
+            return validation_error(self.model.generator, self.config, self.data)
+        finally:
+            self.model.train()
+
+
+def _detached(out: GeneratorOutput) -> GeneratorOutput:
+    """A generator output cut from the generator's graph (what the critics train on)."""
+    return GeneratorOutput(*(tensor.detach() for tensor in out))
+
+
+def loss_names(config: RunConfig) -> list[str]:
+    """The training losses a run logs, in column order."""
+    names = ["loss", "gt_chain", "gt_pose", "consistency", "kl"]
+    if config.model.local_critics:
+        names += ["w_chain", "stability", "critic_w_chain", "gp_local"]
+    if config.model.global_critic:
+        names += ["w_pose", "critic_w_pose", "gp_global"]
+    if config.train.steer_weight > 0:
+        names += list(STEER_TERMS)
+    return names
+
+
+def fit(
+    config: RunConfig,
+    data: TrainingData,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+) -> Trainer:
+    """Train to ``config.train.steps`` steps, writing the run directory (rank 0).
+
+    Uses the default process group when one is initialised (torchrun), else one process.
+
+    Args:
+        config: the run configuration.
+        data: windows and normaliser (see ``forecaster.data.training_windows``).
+        out_dir: the run directory.
+        resume: continue from ``out_dir/last.pt``.
+        progress: show a progress bar on rank 0.
+
+    Returns:
+        The trainer after the last step.
+    """
+    out_dir = Path(out_dir)
+    distributed = dist.is_available() and dist.is_initialized()
+    rank, world = (dist.get_rank(), dist.get_world_size()) if distributed else (0, 1)
+    if config.train.num_threads:
+        torch.set_num_threads(config.train.num_threads)
+    trainer = Trainer(config, data, rank, world)
+    if resume:
+        trainer.resume(out_dir / "last.pt")
+    log = RunLog(
+        out_dir,
+        config,
+        loss_names(config),
+        enabled=rank == 0,
+        resume_step=trainer.step if resume else None,
+    )
+    train = config.train
+    bar = tqdm(
+        total=train.steps,
+        initial=trainer.step,
+        disable=not progress or rank != 0,
+        dynamic_ncols=True,
+        mininterval=1.0,
+        desc="train",
+    )
+    if rank == 0 and log.columns is None:  # a new run: its step-0 row is zero-velocity
+        log.validation(trainer.step, trainer.wall_s, trainer.validate(), bar)
+    log.start(trainer.step, trainer.wall_s)
+    started = time.perf_counter() - trainer.wall_s
+    while trainer.step < train.steps:
+        logs = trainer.train_step()
+        trainer.wall_s = time.perf_counter() - started
+        step = trainer.step
+        bar.update(1)
+        log.add(logs)
+        if step % train.log_every == 0 or step == train.steps:
+            bar.set_postfix(log.flush_train(step, trainer.wall_s, trainer.learning_rate(step)))
+        if rank == 0 and (step % train.validate_every == 0 or step == train.steps):
+            metrics = trainer.validate()
+            log.validation(step, trainer.wall_s, metrics, bar)
+            if metrics["val_err_mean"] < trainer.best:
+                trainer.best = metrics["val_err_mean"]
+                trainer.save(out_dir / "best.pt", with_training=False)
+        if rank == 0 and (step % train.checkpoint_every == 0 or step == train.steps):
+            trainer.save(out_dir / "last.pt", with_training=True)
+    bar.close()
+    log.plot()
+    return trainer
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="forecaster train", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, type=Path, help="run directory")
+    parser.add_argument("--preset", choices=PRESETS, help="base config (default: realtime)")
+    parser.add_argument("--config", type=Path, help="JSON {'model': {...}, 'train': {...}}")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one field, e.g. train.lr=3e-4 (repeatable)",
+    )
+    parser.add_argument("--steps", type=int, help="total generator steps (train.steps)")
+    parser.add_argument(
+        "--data-dir",
+        type=Path,
+        help="Human3.6M folder (default: $FORECASTER_DATA_DIR, else ../shared/data/h3.6m)",
+    )
+    parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def resolve_config(args: argparse.Namespace) -> RunConfig:
+    """The run's config: preset, then --config, then --set, then --steps.
+
+    With ``--resume`` the stored config is used; options that would change it (other
+    than a larger ``--steps``) are an error naming the differing keys.
+    """
+    config = preset(args.preset or "realtime")
+    if args.config is not None:
+        config = load_config(args.config, config)
+    config = apply_overrides(config, args.set)
+    if args.steps is not None:
+        config = apply_overrides(config, [f"train.steps={args.steps}"])
+    if not args.resume:
+        return config
+    stored = RunConfig.from_dict(read_checkpoint(args.out / "last.pt")["config"])
+    asked = [args.config is not None, bool(args.set), args.preset is not None]
+    if any(asked):
+        stored_dict, new_dict = stored.to_dict(), config.to_dict()
+        differ = [
+            f"{s}.{k}"
+            for s in new_dict
+            for k in new_dict[s]
+            if new_dict[s][k] != stored_dict[s][k] and f"{s}.{k}" != "train.steps"
+        ]
+        if differ:
+            raise ForecasterError(
+                f"--resume continues {args.out / 'last.pt'} with its stored config; these "
+                f"options differ from it: {', '.join(differ)}"
+            )
+    if args.steps is not None:
+        stored = RunConfig(stored.model, dataclasses.replace(stored.train, steps=args.steps))
+    return stored
+
+
+def _run(args: argparse.Namespace) -> int:
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed:
+        dist.init_process_group("gloo")
+    try:
+        config = resolve_config(args)
+        if not args.resume and (args.out / "last.pt").exists():
+            raise ForecasterError(
+                f"{args.out} already holds a run (last.pt); pass --resume or choose another --out"
+            )
+        if not distributed or dist.get_rank() == 0:
+            args.out.mkdir(parents=True, exist_ok=True)
+        data = load_data(config, args.data_dir)
+        trainer = fit(config, data, args.out, resume=args.resume, progress=not args.no_progress)
+        if trainer.rank == 0:
+            print(
+                f"done: {trainer.step} steps, best val_err_mean {trainer.best:.4f}; "
+                f"checkpoints in {args.out}"
+            )
+    finally:
+        if distributed:
+            dist.destroy_process_group()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``forecaster train``: see the module docstring."""
+    args = build_parser().parse_args(argv)
+    return run_guarded("forecaster train", lambda: _run(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

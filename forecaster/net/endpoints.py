@@ -1,0 +1,139 @@
+"""The endpoint and security flags every pipeline takes, with the same defaults.
+
+Who binds and who connects (documented once, here and in ``docs/protocol.md``):
+
+- ``--frames``: ``forecaster serve`` binds a SUB socket; publishers (``replay``, pose
+  estimators via ``FramePublisher``) connect PUB sockets.
+- ``--predictions``: ``serve`` binds a PUB socket; ``listen``, ``record`` and
+  ``PredictionSubscriber`` connect SUB sockets.
+- ``--control``: ``serve`` binds a ROUTER socket; ``control`` and ``ControlClient``
+  connect REQ sockets.
+
+Security (``forecaster/net/security.py``): ``serve`` binds loopback addresses only, unless
+given ``--curve-dir DIR`` (CurveZMQ; keys from ``forecaster keys --out DIR``) or
+``--insecure``. With CurveZMQ on, every client needs ``--curve-dir`` too (it reads the
+service's public key and ``--curve-client NAME``'s key pair there).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+
+from forecaster.errors import ForecasterError
+from forecaster.net.keys import (
+    DEFAULT_CLIENT,
+    ClientKeys,
+    ServerKeys,
+    load_client_keys,
+    load_server_keys,
+)
+from forecaster.serving.settings import StreamConfig
+
+
+@dataclass(frozen=True)
+class Endpoints:
+    """The three service endpoints."""
+
+    frames: str
+    predictions: str
+    control: str
+
+
+def add_endpoint_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--frames``, ``--predictions`` and ``--control`` to a command's parser."""
+    defaults = StreamConfig()
+    group = parser.add_argument_group("endpoints (the same defaults for every command)")
+    group.add_argument(
+        "--frames",
+        metavar="ENDPOINT",
+        help=f"frame input, bound by serve (default {defaults.frames_endpoint}; publishers: "
+        "a comma-separated list connects to every shard)",
+    )
+    group.add_argument(
+        "--predictions",
+        metavar="ENDPOINT",
+        help=f"prediction output, bound by serve (default {defaults.predictions_endpoint}; "
+        "subscribers: a comma-separated list connects to every shard)",
+    )
+    group.add_argument(
+        "--control",
+        metavar="ENDPOINT",
+        help=f"control requests, bound by serve (default {defaults.control_endpoint})",
+    )
+
+
+def endpoints_from(args: argparse.Namespace, config: StreamConfig | None = None) -> Endpoints:
+    """The endpoints given on the command line, else those of ``config`` (or the defaults)."""
+    config = StreamConfig() if config is None else config
+    return Endpoints(
+        frames=args.frames or config.frames_endpoint,
+        predictions=args.predictions or config.predictions_endpoint,
+        control=args.control or config.control_endpoint,
+    )
+
+
+def endpoint_list(value: str) -> list[str]:
+    """A client's endpoints: a comma-separated list connects to every shard of a service
+    sharded over several ``serve`` instances (``docs/protocol.md``, "Scale-out").
+
+    Raises:
+        ForecasterError: an empty entry in the list.
+    """
+    endpoints = [part.strip() for part in value.split(",")]
+    if not all(endpoints):
+        raise ForecasterError(f"empty endpoint in {value!r}; separate endpoints by commas")
+    return endpoints
+
+
+def add_client_security_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--curve-dir`` and ``--curve-client`` to a client command's parser."""
+    group = parser.add_argument_group("security (CurveZMQ, for a service run with --curve-dir)")
+    group.add_argument(
+        "--curve-dir",
+        metavar="DIR",
+        help="key folder from 'forecaster keys': server.key and this client's key pair",
+    )
+    group.add_argument(
+        "--curve-client",
+        metavar="NAME",
+        default=DEFAULT_CLIENT,
+        help=f"this client's key pair NAME.key_secret in --curve-dir (default {DEFAULT_CLIENT})",
+    )
+
+
+def add_server_security_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--curve-dir``, ``--curve-allowed`` and ``--insecure`` to ``serve``'s parser."""
+    group = parser.add_argument_group("security (loopback only unless one of these is given)")
+    group.add_argument(
+        "--curve-dir",
+        metavar="DIR",
+        help="CurveZMQ: encrypt, and admit only the client keys in DIR/authorized "
+        "(DIR holds server.key_secret; create it with 'forecaster keys --out DIR')",
+    )
+    group.add_argument(
+        "--curve-allowed",
+        metavar="DIR",
+        help="folder of authorized client public keys (default: DIR/authorized)",
+    )
+    group.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow binding non-loopback addresses without CurveZMQ (trusted networks only)",
+    )
+
+
+def client_keys_from(args: argparse.Namespace) -> ClientKeys | None:
+    """The client's CurveZMQ keys named on the command line, or None without ``--curve-dir``."""
+    if args.curve_dir is None:
+        return None
+    return load_client_keys(args.curve_dir, args.curve_client)
+
+
+def server_keys_from(args: argparse.Namespace) -> ServerKeys | None:
+    """The service's CurveZMQ keys named on the command line, or None without ``--curve-dir``."""
+    if args.curve_dir is None:
+        if args.curve_allowed is not None:
+            raise ForecasterError("--curve-allowed needs --curve-dir")
+        return None
+    return load_server_keys(args.curve_dir, args.curve_allowed)

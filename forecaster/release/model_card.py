@@ -1,0 +1,244 @@
+"""Write a shipped model's card from its training run, re-measuring every number.
+
+``python -m forecaster.release.model_card --name default --run runs/default`` reads the run's
+``config.json`` and ``metrics.csv``, evaluates the shipped model on the validation subject
+S11 (dense256 for xyz models, srnn8 for expmap ones, plus dense256 for both), times one
+25-to-25 forecast at batch 1 on one thread, and writes ``forecaster/assets/models/<name>.md``.
+Every figure in the card is produced by this command; S5 is never read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+from forecaster.errors import ForecasterError, run_guarded
+from forecaster.evaluation.evaluate import Evaluation, evaluate_predictor, load_predictor
+from forecaster.evaluation.protocols import HORIZONS_MS
+from forecaster.model.shipped import MODELS_DIR, resolve
+
+
+def _time_forecast(name: str, runtimes: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    """runtime -> p50 / p99 ms of one batch-1 forecast on one thread, back to back and
+    paced one frame period apart (``forecaster.bench.model_latency``; timed before anything else
+    runs in this process)."""
+    from forecaster.bench.model_latency import ModelBenchConfig, run_model_bench
+
+    config = ModelBenchConfig(name, runtimes, batches=(1,), threads=(1,), iterations=300)
+    report = run_model_bench(config, lambda line: None)
+    paced = {row["runtime"]: row for row in report["paced"]}
+    return {
+        row["runtime"]: {
+            "p50_ms": row["p50_ms"],
+            "p99_ms": row["p99_ms"],
+            "paced_p50_ms": paced[row["runtime"]]["p50_ms"],
+        }
+        for row in report["runs"]
+    }
+
+
+def lineage(run: Path) -> list[tuple[Path, dict, list[dict]]]:
+    """The run and the runs its weights started from (``train.init_from``), newest first:
+    (run folder, config, metrics rows); a start outside a run folder ends the chain."""
+    chain = []
+    seen = set()
+    while run not in seen and (run / "metrics.csv").is_file():
+        seen.add(run)
+        config = json.loads((run / "config.json").read_text())
+        with open(run / "metrics.csv") as handle:
+            chain.append((run, config, list(csv.DictReader(handle))))
+        start = config["train"].get("init_from", "")
+        if not start:
+            break
+        run = Path(start).parent
+    return chain
+
+
+def train_commands(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
+    """The ``forecaster train`` commands that rebuild a lineage, oldest first: each run as
+    the overrides of its parent's config (the oldest: of the ``realtime`` preset)."""
+    from forecaster.model.config import RunConfig, preset
+
+    commands = []
+    parent = preset("realtime").to_dict()
+    base = "--preset realtime"
+    for run, stored, _ in reversed(chain):
+        config = RunConfig.from_dict(stored).to_dict()  # fields added since: their defaults
+        sets = [
+            f"--set {section}.{key}={json.dumps(value)}"
+            for section in config
+            for key, value in config[section].items()
+            if key != "steps" and parent[section].get(key) != value
+        ]
+        steps = config["train"]["steps"]
+        commands.append(f"forecaster train --out {run} {base} --steps {steps} " + " ".join(sets))
+        parent, base = config, f"--config {run}/config.json"
+    return commands
+
+
+def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
+    """How the steering classifier of a steered lineage was made (from its stored config)."""
+    from forecaster.model.action_classifier import ClassifierBank
+    from forecaster.model.steering import steer_classifiers
+
+    paths = {
+        p for _, c, _ in chain for p in steer_classifiers(c["train"].get("steer_classifier", ""))
+    }
+    lines = []
+    for path in sorted(paths):
+        try:
+            cfg = ClassifierBank.load(path).cfg
+        except ForecasterError:
+            lines.append(f"- steering classifier `{path}` (not on this machine)")
+            continue
+        lines.append(
+            f"- steering classifier: `python -m forecaster.model.action_classifier --out {path} "
+            f"--steps "
+            f"{cfg.steps} --seed {cfg.seed} --hidden {cfg.hidden} --kernel {cfg.kernel} "
+            f"--arch {cfg.arch} --layers {cfg.layers}` "
+            "(training subjects only; not a classifier `evaluate-control` measures with)"
+        )
+    return lines
+
+
+def _control_lines(name: str) -> list[str]:
+    """The ``evaluate-control`` summary of an xyz model, as card lines."""
+    from forecaster.data.h36m import VALIDATION_SUBJECTS, default_data_dir, load_subjects
+    from forecaster.evaluation.control_eval import CLASSIFIER, CROSS_CHECKS, evaluate_control
+    from forecaster.model.action_classifier import ClassifierBank
+
+    subject = VALIDATION_SUBJECTS[0]
+    seqs = load_subjects(default_data_dir(), [subject])
+    predictor = load_predictor("model", name, "torch")
+    cross = {p.stem: ClassifierBank.load(p) for p in CROSS_CHECKS if p.is_file()}
+    absent = [p.name for p in CROSS_CHECKS if not p.is_file()]
+    summary, _ = evaluate_control(predictor, ClassifierBank.load(CLASSIFIER), seqs, subject,
+                                  6, progress=False, cross_check=cross)  # fmt: skip
+    keys = ("transfer_success", "chain_success", "uncontrolled_kept", "max_speed_ratio",
+            "max_accel_ratio", "bone_error_mm", "apd")  # fmt: skip
+    lines = ["", f"## Control on {subject} (`forecaster evaluate-control --checkpoint {name}`)", ""]
+    lines += ["| metric | value |", "|---|---|"]
+    lines += [f"| {key} | {summary[key]:.3f} |" for key in keys]
+    best, single = summary["best_of_10"], summary["single_sample"]
+    lines.append(f"| best-of-10 / single MPJPE at 400 ms (mm) | {best['400']:.1f} / "
+                 f"{single['400']:.1f} |")  # fmt: skip
+    lines += [f"| (cross-check bank {name} not on this machine) | |" for name in absent]
+    for judge, crossed in summary.get("cross_check", {}).items():
+        for key in ("transfer_success", "chain_success", "uncontrolled_kept"):
+            lines.append(f"| {key}, judged by `{judge}` ({crossed['arch']}) | "
+                         f"{crossed[key]:.3f} |")  # fmt: skip
+    return lines
+
+
+def _table(ev: Evaluation) -> list[str]:
+    digits = 3 if ev.metric == "euler" else 1
+    head = "| action | " + " | ".join(str(h) for h in HORIZONS_MS) + " |"
+    lines = [head, "|---" * (len(HORIZONS_MS) + 1) + "|"]
+    rows = ev.to_json()
+    for action, row in [*rows["results"].items(), ("**average**", rows["average"])]:
+        cells = " | ".join(f"{row[str(h)]:.{digits}f}" for h in HORIZONS_MS)
+        lines.append(f"| {action} | {cells} |")
+    return lines
+
+
+def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
+    """Evaluate and time the shipped model ``name``; write its markdown card."""
+    timing = _time_forecast(name, runtimes)
+    chain = lineage(run)
+    _, config, rows = chain[0]
+    checkpoint = resolve(name, ".pt")
+    from forecaster.model.checkpoint import read_checkpoint
+
+    shipped_step = int(read_checkpoint(checkpoint)["step"])
+    last = next(r for r in rows if int(r["step"]) == shipped_step)
+    final = rows[-1]
+    predictor = load_predictor("model", name, "torch")
+    model = config["model"]
+    protocols = ["srnn8", "dense256"] if model["representation"] == "expmap" else ["dense256"]
+    tables = {p: evaluate_predictor(predictor, p, progress=True) for p in protocols}
+    size_mb = sum(p.stat().st_size for p in MODELS_DIR.glob(f"{name}.*") if p.suffix != ".md")
+    lines = [
+        f"# Model card: `{name}`",
+        "",
+        f"AM-GAN, preset `realtime`, representation `{model['representation']}`, layout "
+        f"`{model['layout']}`, action-conditioned: {model['action_conditioning']}.",
+        "",
+        "## Data",
+        "Human3.6M expmap release, training subjects S1 S6 S7 S8 S9 (this copy's missing "
+        "files skipped), validated on S11. S5 (the test subject) is never read. Licence: "
+        "Human3.6M is for non-commercial research; these weights inherit that restriction.",
+        "",
+        "## Training",
+        f"- shipped weights: step {shipped_step} of a {final['step']}-step run at batch "
+        f"{config['train']['batch_size']}, lr {config['train']['lr']} (cosine to "
+        f"x{config['train']['lr_min_ratio']})",
+        f"- wall time to that step: {float(last['wall_s']) / 60:.1f} min on one CPU core "
+        "(2-core machine, two runs side by side)",
+        f"- run: `forecaster train --preset realtime --out {run} ...` (config: "
+        f"`{run}/config.json` as copied below)",
+    ]
+    for earlier, earlier_config, earlier_rows in chain[1:]:
+        lines.append(
+            f"- started from `{earlier}` ({earlier_rows[-1]['step']} steps, "
+            f"{float(earlier_rows[-1]['wall_s']) / 60:.1f} min; steering weight "
+            f"{earlier_config['train'].get('steer_weight', 0.0)})"
+        )
+    if len(chain) > 1:
+        total = float(last["wall_s"]) + sum(float(r[-1]["wall_s"]) for _, _, r in chain[1:])
+        lines.append(f"- training time in all: {total / 60:.1f} min")
+    lines += _steering_classifier_lines(chain)
+    lines += ["- rebuild, oldest run first:", "", "```bash", *train_commands(chain), "```"]
+    lines += [
+        "",
+        "## Size and latency",
+        f"- files: {size_mb / 1e6:.2f} MB ({checkpoint.name} and its ONNX graph)",
+    ]
+    for rt, t in timing.items():
+        lines.append(
+            f"- one 25-to-25 forecast, batch 1, one thread, {rt}: p50 {t['p50_ms']:.2f} ms, "
+            f"p99 {t['p99_ms']:.2f} ms back to back; p50 {t['paced_p50_ms']:.2f} ms at one "
+            "call per 40 ms frame"
+        )
+    for protocol, ev in tables.items():
+        lines += ["", f"## Validation on S11: {protocol} ({ev.metric})", ""]
+        lines += _table(ev)
+    if model["representation"] == "xyz":
+        lines += _control_lines(name)
+    lines += [
+        "",
+        f"Measured by `python -m forecaster.release.model_card --name {name} --run {run}`.",
+        "",
+        "## Configuration",
+        "```json",
+        json.dumps(config, indent=1),
+        "```",
+        "",
+    ]
+    out = MODELS_DIR / f"{name}.md"
+    out.write_text("\n".join(lines))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m forecaster.release.model_card",
+        description="Re-measure a shipped model and write its model card.",
+    )
+    parser.add_argument("--name", required=True, choices=("default", "benchmark"))
+    parser.add_argument("--run", required=True, type=Path, help="the training run folder")
+    parser.add_argument("--runtimes", nargs="+", default=["torch", "onnx"])
+    args = parser.parse_args(argv)
+
+    def body() -> int:
+        if not (args.run / "metrics.csv").is_file():
+            raise ForecasterError(f"{args.run} holds no metrics.csv (not a training run)")
+        print(write_card(args.name, args.run, tuple(args.runtimes)))
+        return 0
+
+    return run_guarded("forecaster model_card", body)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,106 @@
+"""``python -m forecaster.release.package_model --run RUN --name default``: ship a trained model.
+
+From ``RUN_DIR/best.pt`` it writes, into ``forecaster/assets/models`` (or ``--out-dir``):
+
+* ``<name>.pt``: a slim checkpoint (no optimiser or RNG state) with the latent bank
+  (``forecaster.control.forecast.build_latent_bank``, training subjects S1, S6, S7, S8, S9 only)
+  and, for xyz models, the template of the canonical frame (``forecaster.data.canonical_frame``);
+* ``<name>.onnx``: the same model as one ONNX graph carrying its metadata
+  (``forecaster.model.export``);
+* ``MANIFEST.json``: SHA-256 and size of every model file there (``forecaster.model.shipped``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from forecaster.errors import ForecasterError, run_guarded
+from forecaster.model.shipped import MODELS_DIR, NAMES, write_manifest
+
+PROG = "python -m forecaster.release.package_model"
+BEST = "best.pt"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser.add_argument("--run", required=True, metavar="RUN_DIR", help=f"holds {BEST}")
+    parser.add_argument("--name", required=True, choices=NAMES, help="shipped model name")
+    parser.add_argument("--out-dir", default=str(MODELS_DIR), help=f"default {MODELS_DIR}")
+    parser.add_argument("--data-dir", help="Human3.6M folder (default: as forecaster train)")
+    parser.add_argument("--bank-windows", type=int, default=None, help="windows for the bank")
+    parser.add_argument(
+        "--checkpoint", default=BEST, choices=(BEST, "last.pt"),
+        help="which checkpoint of the run to ship (default: the best on S11 validation)",
+    )  # fmt: skip
+    return parser
+
+
+def package(
+    run: Path,
+    name: str,
+    out_dir: Path,
+    data_dir: str | None,
+    windows: int | None,
+    checkpoint: str = BEST,
+) -> dict[str, Any]:
+    """Write ``<name>.pt``, ``<name>.onnx`` and the manifest; return the manifest entries.
+
+    Raises:
+        ForecasterError: a missing or damaged checkpoint, data that does not match the
+            run's normaliser, or an unwritable folder.
+    """
+    import numpy as np
+
+    from forecaster.control.forecast import BANK_WINDOWS, build_latent_bank
+    from forecaster.data.canonical_frame import Template
+    from forecaster.data.training_windows import load_data
+    from forecaster.model.checkpoint import load_checkpoint, save_checkpoint
+    from forecaster.model.export import export_model
+
+    model, meta = load_checkpoint(run / checkpoint)
+    config = meta["config"]
+    data = load_data(config, data_dir)
+    if not np.allclose(data.normalizer.mean, np.asarray(meta["normalizer"]["mean"])):
+        raise ForecasterError(
+            f"the training data under {data_dir or 'the default data folder'} does not match "
+            f"the normaliser of {run / checkpoint} (other data or representation?)"
+        )
+    bank = build_latent_bank(model.generator, data, windows or BANK_WINDOWS)
+    model.generator.set_latent_bank(bank)
+    extra: dict[str, Any] = {"latent_bank": bank}
+    if config.model.representation == "xyz":
+        layout = config.model.layout
+        extra["torso_template"] = Template.from_normalizer(data.normalizer, layout).to_dict(layout)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(
+        out_dir / f"{name}.pt", model, config, meta["step"], meta["normalizer"], extra=extra
+    )
+    graph = export_model(model, {**meta, **extra}, name)
+    try:
+        (out_dir / f"{name}.onnx").write_bytes(graph)
+    except OSError as error:
+        raise ForecasterError(f"cannot write {out_dir / name}.onnx: {error}") from None
+    return write_manifest(out_dir)
+
+
+def _run(args: argparse.Namespace) -> int:
+    out_dir = Path(args.out_dir)
+    entries = package(
+        Path(args.run), args.name, out_dir, args.data_dir, args.bank_windows, args.checkpoint
+    )
+    for file, entry in entries.items():
+        print(f"{PROG}: {out_dir / file}  {entry['bytes']} bytes  sha256 {entry['sha256'][:16]}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Package a run; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    return run_guarded(PROG, lambda: _run(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

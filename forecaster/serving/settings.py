@@ -1,0 +1,177 @@
+"""``StreamConfig``: every setting of the streaming service, frozen and passed explicitly.
+
+A JSON file may override any field (``forecaster serve --config FILE``); unknown keys are
+rejected with a message naming the key, and ``limits`` is a nested object of
+:class:`~forecaster.net.wire.WireLimits` fields.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from forecaster.errors import ForecasterError
+from forecaster.net.spin import SpinConfig
+from forecaster.net.wire import WireLimits
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """Settings of ``forecaster serve`` and the defaults every pipeline shares.
+
+    Attributes:
+        layout: skeleton layout the service predicts; frames must use it.
+        buffer_frames: frames at ``rate_hz`` the predictor observes.
+        horizon: frames predicted per input frame.
+        rate_hz: the model's frame rate; input is resampled to it.
+        interpolate_gap_s: capture-time gaps up to this are filled by linear interpolation.
+        reset_gap_s: gaps up to this (and above ``interpolate_gap_s``) are filled by holding
+            the last pose until the frame before the new one; longer gaps reset the
+            stream's buffer.
+        silence_timeout_s: a stream with no accepted frame for this long (wall clock) is
+            dropped.
+        max_streams: most streams served at once; frames of further streams are rejected.
+        time_tolerance_s: capture times this close to a resampling instant are used as
+            they are, so input at the model's rate passes through unchanged.
+        frames_endpoint: where the service binds its frame input (SUB).
+        predictions_endpoint: where the service binds its output (PUB).
+        control_endpoint: where the service binds its control socket (ROUTER, for REQ).
+        socket_hwm: ZeroMQ high-water mark of the frame input and the output.
+        max_transport_bytes: ZeroMQ ``MAXMSGSIZE`` of the frame and control sockets: a
+            peer sending a larger part is disconnected by ZeroMQ (it reconnects) with no
+            error report; this only guards memory. ``limits`` reports smaller excesses.
+        max_drain_messages: most frame messages read per tick before predicting.
+        poll_interval_s: longest sleep between housekeeping passes (silence timeouts).
+        batch_gap_s: after a frame, while other ready streams have none yet, the serve
+            loop waits this long for more before predicting, so frames captured together
+            (a burst of streams on one clock) share one batched inference instead of
+            queueing behind each other's.
+        batch_max_wait_s: the longest it gathers a burst after its first frame.
+        spin_lead_s: the serve loop stops blocking this long before a stream's next frame
+            is due and polls without sleeping until it comes (``forecaster.net.spin``: saves
+            the kernel wake-up; on 2 cores the gain was within the noise, README); 0
+            (the default) never spins.
+            Worth it only with a core to spare: on a 2-core machine that also runs the
+            sender and the subscriber, the spinning core is one they lack, and the
+            1-stream p99 rose from ~10 to 12-14 ms in two of four spinning A/B runs.
+        spin_late_s: how long after a frame was due the loop keeps spinning for it.
+        spin_budget: most spinning as a share of wall-clock time (per second); beyond it
+            the loop blocks as if ``spin_lead_s`` were 0.
+        stats_window: latencies kept for the percentiles of ``stats``.
+        default_transition_frames: ``set_action``'s transition when a request gives none.
+        limits: decoder limits for frames and control requests.
+    """
+
+    layout: str = "h36m17"
+    buffer_frames: int = 25
+    horizon: int = 25
+    rate_hz: float = 25.0
+    interpolate_gap_s: float = 0.2
+    reset_gap_s: float = 0.5
+    silence_timeout_s: float = 2.0
+    max_streams: int = 64
+    time_tolerance_s: float = 1e-4
+    frames_endpoint: str = "tcp://127.0.0.1:5570"
+    predictions_endpoint: str = "tcp://127.0.0.1:5571"
+    control_endpoint: str = "tcp://127.0.0.1:5572"
+    socket_hwm: int = 1000
+    max_transport_bytes: int = 1_048_576
+    max_drain_messages: int = 10_000
+    poll_interval_s: float = 0.05
+    batch_gap_s: float = 0.0005
+    batch_max_wait_s: float = 0.003
+    spin_lead_s: float = 0.0
+    spin_late_s: float = 0.002
+    spin_budget: float = 0.1
+    stats_window: int = 2000
+    default_transition_frames: int = 10
+    limits: WireLimits = field(default_factory=WireLimits)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "buffer_frames",
+            "horizon",
+            "max_streams",
+            "socket_hwm",
+            "max_transport_bytes",
+            "max_drain_messages",
+        ):
+            if getattr(self, name) < 1:
+                raise ForecasterError(f"StreamConfig.{name} must be >= 1")
+        for name in ("batch_gap_s", "batch_max_wait_s", "spin_lead_s", "spin_late_s"):
+            if getattr(self, name) < 0:
+                raise ForecasterError(f"StreamConfig.{name} must be >= 0")
+        for name in ("rate_hz", "interpolate_gap_s", "silence_timeout_s", "poll_interval_s"):
+            if not getattr(self, name) > 0:
+                raise ForecasterError(f"StreamConfig.{name} must be > 0")
+        if not 0 <= self.spin_budget <= 1:
+            raise ForecasterError("StreamConfig.spin_budget must be in [0, 1]")
+        if self.interpolate_gap_s < self.frame_period_s:
+            raise ForecasterError("StreamConfig.interpolate_gap_s must be >= one frame period")
+        if self.reset_gap_s < self.interpolate_gap_s:
+            raise ForecasterError("StreamConfig.reset_gap_s must be >= interpolate_gap_s")
+        if not 0 <= self.time_tolerance_s < 0.5 / self.rate_hz:
+            raise ForecasterError("StreamConfig.time_tolerance_s must be in [0, half a frame)")
+        if self.stats_window < 1 or not 0 <= self.default_transition_frames <= self.horizon:
+            raise ForecasterError(
+                "StreamConfig.stats_window must be >= 1 and "
+                "default_transition_frames in [0, horizon]"
+            )
+
+    @property
+    def frame_period_s(self) -> float:
+        """Seconds between model frames."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def spin(self) -> SpinConfig:
+        """The serve loop's busy-polling settings."""
+        return SpinConfig(self.spin_lead_s, self.spin_late_s, self.spin_budget)
+
+
+def _replace(cls: type, base: Any, values: Any, where: str) -> Any:
+    if not isinstance(values, dict):
+        raise ForecasterError(f"{where}: expected an object, got {type(values).__name__}")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    changes: dict[str, Any] = {}
+    for key, value in values.items():
+        if key not in known:
+            raise ForecasterError(
+                f"{where}: unknown key {key!r}; valid keys: {', '.join(sorted(known))}"
+            )
+        if key == "limits":
+            value = _replace(WireLimits, base.limits, value, f"{where}.limits")
+        else:
+            value = _check_type(getattr(base, key), value, f"{where}: {key}")
+        changes[key] = value
+    try:
+        return dataclasses.replace(base, **changes)
+    except TypeError as error:
+        raise ForecasterError(f"{where}: {error}") from None
+
+
+def _check_type(default: Any, value: Any, where: str) -> Any:
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if type(value) is not type(default):
+        raise ForecasterError(
+            f"{where} must be {type(default).__name__}, got {type(value).__name__}"
+        )
+    return value
+
+
+def stream_config_from_dict(values: dict[str, Any]) -> StreamConfig:
+    """Build a config from the defaults and a (possibly nested) dict of overrides."""
+    return _replace(StreamConfig, StreamConfig(), values, "stream config")
+
+
+def load_stream_config(path: str | Path) -> StreamConfig:
+    """Read a JSON object of :class:`StreamConfig` overrides from ``path``."""
+    try:
+        values = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:
+        raise ForecasterError(f"cannot read stream config {path}: {error}") from None
+    return _replace(StreamConfig, StreamConfig(), values, str(path))

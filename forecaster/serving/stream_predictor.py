@@ -1,0 +1,134 @@
+"""The trained AM-GAN behind the service's stream predictor (``StreamPredictor``).
+
+Per tick the service hands over every due stream's window and controls; this makes ONE
+batched model call for all of them:
+
+* each row's :class:`~forecaster.control.stream_controls.Controls` becomes the generator's control
+  inputs (``forecaster.control.forecast``): ``action`` ramps every chain to the target over
+  ``transition_frames`` predicted frames, each ``overrides`` chain follows its own action
+  from the first frame (blend 1), no action leaves the observed motion alone;
+* each window moves into the model's canonical body frame and the prediction back out
+  (``forecaster.data.canonical_frame``), so streams may come in any global position and orientation.
+
+The frames are the service's layout in mm; the model must be an xyz model of that layout.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from forecaster.control.forecast import ControlInputs, control_inputs
+from forecaster.control.stream_controls import Controls
+from forecaster.data.canonical_frame import CanonicalFrame, Template, hip_position
+from forecaster.errors import ForecasterError
+
+
+def stream_control_inputs(
+    controls: Sequence[Controls], chain_names: Sequence[str], horizon: int
+) -> ControlInputs:
+    """Per-row control inputs from the rows' :class:`Controls`.
+
+    Overrides of chains the model does not have (a one-chain model) are ignored.
+
+    Returns:
+        actions, target_actions (B, C) int64 and blend (B, C, horizon) float32, or blend
+        None when no row is controlled.
+    """
+    names = tuple(chain_names)
+    rows = [
+        _row_inputs(names, horizon, row.action, row.transition_frames, row.overrides)
+        for row in controls
+    ]
+    if all(row.blend is None for row in rows):
+        blend = None
+    else:
+        zeros = np.zeros((1, len(chain_names), horizon), np.float32)
+        blend = np.concatenate([zeros if row.blend is None else row.blend for row in rows])
+    return ControlInputs(
+        np.concatenate([row.actions for row in rows]),
+        np.concatenate([row.target_actions for row in rows]),
+        blend,
+    )
+
+
+@functools.lru_cache(maxsize=1024)
+def _row_inputs(
+    chain_names: tuple[str, ...],
+    horizon: int,
+    action: str | None,
+    transition: int,
+    overrides: tuple[tuple[str, str], ...],
+) -> ControlInputs:
+    """One row's control inputs; cached, as a stream's controls change rarely and every
+    stream of a tick would otherwise rebuild the same arrays (read-only: callers copy)."""
+    chains = {chain: act for chain, act in overrides if chain in chain_names}
+    inputs = control_inputs(chain_names, 1, horizon, action, transition, chains)
+    for array in inputs:
+        if array is not None:
+            array.flags.writeable = False
+    return inputs
+
+
+class ModelStreamPredictor:
+    """A ``TorchPredictor`` or ``OnnxPredictor`` serving live streams. Not thread-safe.
+
+    Args:
+        predictor: the loaded model (``forecaster.model.runtime.load_predictor``).
+        layout: the service's layout.
+        canonical: move windows into the model's body frame (off: the frames must already
+            be root-relative with the global rotation removed, as the training data).
+
+    Raises:
+        ForecasterError: the model is not an xyz model of ``layout``, or the layout has no
+            hip joint for the canonical frame.
+    """
+
+    def __init__(self, predictor: Any, layout: str, canonical: bool = True) -> None:
+        if predictor.representation != "xyz" or predictor.layout != layout:
+            raise ForecasterError(
+                f"the service streams {layout} joint positions; model {predictor.name!r} "
+                f"predicts {predictor.representation} {predictor.layout} features"
+            )
+        self.predictor = predictor
+        self.layout = layout
+        self.name = predictor.name
+        self.runtime = predictor.runtime
+        self.template: Template | None = None
+        if canonical:
+            hip_position(layout)  # fails early for layouts without a hip
+            stored = predictor.torso_template
+            self.template = Template.for_model(stored, predictor.normalizer, layout)
+
+    def predict(
+        self, observed: np.ndarray, horizon: int, controls: Sequence[Controls]
+    ) -> np.ndarray:
+        """Forecast every row in one model call (see ``StreamPredictor.predict``).
+
+        Args:
+            observed: (B, T_obs, J * 3) frames in mm, any global position/orientation.
+            horizon: frames to predict.
+            controls: B control states.
+
+        Returns:
+            (B, horizon, J * 3) float32 in the stream's frame.
+        """
+        batch, frames, size = observed.shape
+        if len(controls) != batch:
+            raise ForecasterError(f"{len(controls)} control states for {batch} rows")
+        inputs = stream_control_inputs(controls, self.predictor.chain_names, horizon)
+        window = np.asarray(observed, np.float64)
+        frame = None
+        if self.template is not None:
+            joints = window.reshape(batch, frames, -1, 3)
+            frame = CanonicalFrame.fit(joints, self.template, self.layout)
+            window = frame.to_model(joints).reshape(batch, frames, size)
+        future = self.predictor.predict(
+            window, horizon, inputs.actions, None, inputs.target_actions, inputs.blend
+        )
+        if frame is not None:
+            future = frame.to_stream(future.reshape(batch, horizon, -1, 3))
+        return future.reshape(batch, horizon, size).astype(np.float32)
