@@ -33,7 +33,6 @@ from types import FrameType
 
 import zmq
 
-from forecaster.control.stream_controls import PREDICTORS, RUNTIMES, make_stream_predictor
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.endpoints import (
     Endpoints,
@@ -45,6 +44,7 @@ from forecaster.net.endpoints import (
 from forecaster.net.keys import ServerKeys
 from forecaster.net.security import Authenticator, check_bind, secure_server
 from forecaster.net.spin import SpinPlanner
+from forecaster.serving.predictors import PREDICTORS, RUNTIMES, make_stream_predictor
 from forecaster.serving.service import ForecastService
 from forecaster.serving.settings import StreamConfig, load_stream_config
 from forecaster.serving.sharding import Shard

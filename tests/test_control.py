@@ -8,12 +8,13 @@ import pytest
 import torch
 from tiny_model import CONFIG, synthetic_frames, tiny_model, tiny_predictor
 
-from forecaster.control.forecast import build_latent_bank, control_inputs, forecast, transition_ramp
+from forecaster.control.forecast import build_latent_bank, forecast
 from forecaster.data.features import WindowDataset
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import load_checkpoint, save_checkpoint
 from forecaster.model.config import RunConfig
+from forecaster.model.control_inputs import control_inputs, transition_ramp
 from forecaster.model.runtime import TorchPredictor
 
 MODES = {

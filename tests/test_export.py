@@ -10,13 +10,13 @@ import torch
 from onnx import TensorProto, helper
 from tiny_model import CONFIG, save_tiny_checkpoint, tiny_model
 
-from forecaster.control.forecast import control_inputs
 from forecaster.data.features import to_features
 from forecaster.data.h36m import load_subjects
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
 from forecaster.model import shipped as manifest
 from forecaster.model.checkpoint import load_checkpoint
+from forecaster.model.control_inputs import control_inputs
 from forecaster.model.export import OPSET, check_gru_nodes, export_model, main, read_metadata
 from forecaster.model.runtime import OnnxPredictor, TorchPredictor, load_predictor
 

@@ -19,7 +19,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from forecaster.control.requests import COMMANDS
-from forecaster.control.stream_controls import make_stream_predictor
 from forecaster.net.wire import (
     REPLY_LIMITS,
     ErrorReport,
@@ -32,6 +31,7 @@ from forecaster.net.wire import (
     encode_control,
     encode_frame,
 )
+from forecaster.serving.predictors import make_stream_predictor
 from forecaster.serving.service import ForecastService
 from forecaster.serving.settings import StreamConfig
 

@@ -23,7 +23,7 @@ from pipeline_harness import (
     tcp_endpoints,
 )
 
-from forecaster.model.baselines import ConstantVelocity
+from forecaster.evaluation.baselines import ConstantVelocity
 from forecaster.net.wire import ErrorReport, Frame, Prediction, encode_control, encode_frame
 
 CONFIG = {"silence_timeout_s": 0.6, "poll_interval_s": 0.02}

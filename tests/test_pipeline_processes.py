@@ -26,7 +26,7 @@ from pipeline_harness import (
 )
 
 from forecaster.data.recordings import Recording, load_frames, save_frames
-from forecaster.model.baselines import ConstantVelocity
+from forecaster.evaluation.baselines import ConstantVelocity
 from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
 from forecaster.net.wire import Prediction
 

@@ -5,8 +5,8 @@ import pytest
 
 from forecaster.data.h36m import load_subjects
 from forecaster.evaluation import protocols
-from forecaster.evaluation.evaluate import evaluate_predictor
-from forecaster.model.baselines import ConstantVelocity, ZeroVelocity
+from forecaster.evaluation.baselines import ConstantVelocity, ZeroVelocity
+from forecaster.evaluation.scoring import evaluate_predictor
 
 
 @pytest.fixture(scope="module")

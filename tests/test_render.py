@@ -24,7 +24,7 @@ def distance_to_segments(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np
 
 @pytest.mark.parametrize("layout", skeleton.LAYOUTS)
 def test_edges_of_every_layout_form_a_tree(layout):
-    edges = render.layout_edges(layout)
+    edges = skeleton.layout_edges(layout)
     size = skeleton.layout_size(layout)
     assert len(edges) == size - 1
     children = [child for _, child in edges]
@@ -39,7 +39,7 @@ def test_edges_of_every_layout_form_a_tree(layout):
 
 def test_h36m17_edges_are_the_usual_bones():
     names = skeleton.layout_joint_names("h36m17")
-    bones = {(names[p], names[c]) for p, c in render.layout_edges("h36m17")}
+    bones = {(names[p], names[c]) for p, c in skeleton.layout_edges("h36m17")}
     expected = {("hip", "r_hip"), ("r_knee", "r_ankle"), ("hip", "spine"), ("spine", "thorax")}
     expected |= {("thorax", "l_shoulder"), ("l_elbow", "l_wrist"), ("neck_nose", "head")}
     assert expected <= bones
@@ -47,7 +47,7 @@ def test_h36m17_edges_are_the_usual_bones():
 
 def test_full_layout_edges_are_the_skeleton_tree():
     parents = skeleton.load_skeleton().parents
-    assert render.layout_edges("h36m32") == tuple((p, c) for c, p in enumerate(parents) if p >= 0)
+    assert skeleton.layout_edges("h36m32") == tuple((p, c) for c, p in enumerate(parents) if p >= 0)
 
 
 def test_drawing_marks_every_projected_joint():
@@ -76,7 +76,7 @@ def test_highlighting_a_chain_changes_only_pixels_near_its_bones():
     assert len(changed) > 20
     arm = set(skeleton.chains("h36m17")["left_arm"])
     ends = camera.project(pose)
-    bones = [(p, c) for p, c in render.layout_edges("h36m17") if c in arm]
+    bones = [(p, c) for p, c in skeleton.layout_edges("h36m17") if c in arm]
     a, b = ends[[p for p, _ in bones]], ends[[c for _, c in bones]]
     assert distance_to_segments(changed, a, b).max() <= 5  # joint dots, antialiasing
 

@@ -9,11 +9,12 @@ import torch
 from forecaster.data.features import Normalizer, feature_chains, used_chains
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
-from forecaster.model.baselines import Predictor, ZeroVelocity
+from forecaster.evaluation.baselines import Predictor, ZeroVelocity
 from forecaster.model.checkpoint import save_checkpoint
 from forecaster.model.config import ModelConfig, RunConfig
+from forecaster.model.control_inputs import chain_action_indices
 from forecaster.model.network import AMGAN
-from forecaster.model.runtime import TorchPredictor, chain_action_indices, load_predictor
+from forecaster.model.runtime import TorchPredictor, load_predictor
 
 CONFIG = ModelConfig(
     encoder_hidden=16,

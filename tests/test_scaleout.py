@@ -8,11 +8,11 @@ from collections import Counter, defaultdict
 import numpy as np
 import pytest
 
-from forecaster.control.stream_controls import make_stream_predictor
 from forecaster.data.skeleton import LAYOUTS, layout_size
 from forecaster.errors import ForecasterError
 from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
 from forecaster.net.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Prediction, encode_frame
+from forecaster.serving.predictors import make_stream_predictor
 from forecaster.serving.service import ForecastService
 from forecaster.serving.settings import StreamConfig
 from forecaster.serving.sharding import Shard, shard_of

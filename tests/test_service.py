@@ -9,9 +9,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from forecaster.control.stream_controls import Controls, IgnoresControls, make_stream_predictor
+from forecaster.control.stream_controls import Controls
 from forecaster.errors import ForecasterError
-from forecaster.model.baselines import ConstantVelocity
+from forecaster.evaluation.baselines import ConstantVelocity
 from forecaster.net.wire import (
     REPLY_LIMITS,
     ErrorReport,
@@ -23,6 +23,7 @@ from forecaster.net.wire import (
     encode_control,
     encode_frame,
 )
+from forecaster.serving.predictors import IgnoresControls, make_stream_predictor
 from forecaster.serving.service import ForecastService
 from forecaster.serving.settings import StreamConfig
 

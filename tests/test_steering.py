@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from forecaster.control.forecast import PAPER_TRANSITION, transition_ramp
 from forecaster.errors import ForecasterError
 from forecaster.model.action_classifier import (
     VIEWS,
@@ -16,6 +15,7 @@ from forecaster.model.action_classifier import (
     view_joints,
 )
 from forecaster.model.config import apply_overrides
+from forecaster.model.control_inputs import PAPER_TRANSITION, transition_ramp
 from forecaster.model.steering import STEER_TERMS, Steering
 from forecaster.model.steering import _accel as steering_accel
 from forecaster.model.train import Trainer, fit

@@ -11,14 +11,15 @@ import pytest
 from pipeline_harness import clients, running_service, send_and_wait, tcp_endpoints
 from tiny_model import save_tiny_checkpoint, synthetic_frames, tiny_predictor
 
-from forecaster.control.forecast import transition_ramp
-from forecaster.control.stream_controls import Controls, make_stream_predictor
+from forecaster.control.stream_controls import Controls
 from forecaster.data.canonical_frame import CanonicalFrame, Template, fit_rotation
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
+from forecaster.model.control_inputs import row_control_inputs, transition_ramp
 from forecaster.model.runtime import TorchPredictor
 from forecaster.net.wire import Prediction
-from forecaster.serving.stream_predictor import ModelStreamPredictor, stream_control_inputs
+from forecaster.serving.model_predictor import ModelStreamPredictor
+from forecaster.serving.predictors import make_stream_predictor
 
 ROWS = [
     Controls(),
@@ -36,13 +37,13 @@ def random_rotations(count: int, seed: int) -> np.ndarray:
 
 
 def test_controls_become_per_row_blends():
-    inputs = stream_control_inputs(ROWS, CHAIN_NAMES, 25)
+    inputs = row_control_inputs(ROWS, CHAIN_NAMES, 25)
     assert inputs.blend.shape == (3, 5, 25) and (inputs.actions == -1).all()
     assert (inputs.blend[0] == 0).all() and (inputs.target_actions[0] == -1).all()
     np.testing.assert_allclose(inputs.blend[1], np.tile(transition_ramp(10, 25), (5, 1)))
     assert (inputs.blend[2] == 1).all()
     assert inputs.target_actions[2].tolist() == [9, 9, 1, 9, 9]  # sitting, eating on the arm
-    assert stream_control_inputs([Controls()] * 2, CHAIN_NAMES, 25).blend is None
+    assert row_control_inputs([Controls()] * 2, CHAIN_NAMES, 25).blend is None
 
 
 def test_fit_rotation_recovers_rigid_rotations_and_never_reflects():

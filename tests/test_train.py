@@ -16,7 +16,6 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 
 import forecaster
-from forecaster.data.training_windows import TrainingData, prepare_data
 from forecaster.errors import ForecasterError
 from forecaster.model import train as train_module
 from forecaster.model.checkpoint import load_checkpoint
@@ -29,6 +28,7 @@ from forecaster.model.config import (
     preset,
 )
 from forecaster.model.train import Trainer, fit, main
+from forecaster.model.training_data import TrainingData, prepare_data
 
 SOURCE = Path(forecaster.__file__).resolve().parent
 

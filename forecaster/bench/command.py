@@ -37,8 +37,8 @@ from typing import Any
 from forecaster.bench.end_to_end import E2EConfig, E2EResult, run_e2e
 from forecaster.bench.model_latency import ModelBenchConfig, run_model_bench
 from forecaster.bench.transport import TransportConfig, run_transport
-from forecaster.control.stream_controls import PREDICTORS, RUNTIMES
 from forecaster.errors import ForecasterError, run_guarded
+from forecaster.serving.predictors import PREDICTORS, RUNTIMES
 
 PROG = "forecaster bench"
 PARTS = ("model", "transport", "e2e")

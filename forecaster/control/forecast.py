@@ -18,97 +18,23 @@ bank, the mean posterior of each chain over the training windows of each action
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from forecaster.data.h36m import action_index
 from forecaster.errors import ForecasterError
+from forecaster.model.control_inputs import PAPER_TRANSITION, control_inputs
 
 if TYPE_CHECKING:
     import torch
 
-    from forecaster.data.training_windows import TrainingData
     from forecaster.model.network import Generator
+    from forecaster.model.training_data import TrainingData
 
 BANK_WINDOWS = 16_384  # training windows averaged into the bank (~1000 per action)
 BANK_BATCH = 512
-PAPER_TRANSITION = 6  # "the middle six frames are generated transition frames"
-
-
-class ControlInputs(NamedTuple):
-    """The generator's control inputs for one batch.
-
-    Attributes:
-        actions: (B, C) int64 observed-motion label per chain, -1 = no label.
-        target_actions: (B, C) int64 target action per chain, -1 where none.
-        blend: (B, C, horizon) float32 weight of the target; None when nothing is
-            controlled (the plain forecast).
-    """
-
-    actions: np.ndarray
-    target_actions: np.ndarray
-    blend: np.ndarray | None
-
-
-def transition_ramp(transition: int, horizon: int) -> np.ndarray:
-    """(horizon,) float32 weights ramping to 1: ``min(1, (t + 1) / (transition + 1))``."""
-    if transition < 0:
-        raise ForecasterError(f"transition must be >= 0 frames, got {transition}")
-    steps = np.arange(1, horizon + 1, dtype=np.float32)
-    return np.minimum(1.0, steps / (transition + 1)).astype(np.float32)
-
-
-def control_inputs(
-    chain_names: Sequence[str],
-    batch: int,
-    horizon: int,
-    action: str | None = None,
-    transition: int = PAPER_TRANSITION,
-    chain_actions: Mapping[str, str] | None = None,
-    source_action: str | None = None,
-) -> ControlInputs:
-    """The same control for every row (see the module docstring for the modes).
-
-    Args:
-        chain_names: the model's chains, in order.
-        batch: B.
-        horizon: frames predicted.
-        action: transfer every chain (not in ``chain_actions``) to this action.
-        transition: frames of the transfer's ramp (0: at once).
-        chain_actions: chain name -> action generated from the first frame.
-        source_action: the observed motion's label, None = no label.
-
-    Raises:
-        ForecasterError: an unknown action or chain name (listing the valid ones).
-    """
-    overrides = dict(chain_actions or {})
-    unknown = sorted(set(overrides) - set(chain_names))
-    if unknown:
-        raise ForecasterError(
-            f"unknown chain {unknown[0]!r}; this model's chains are: {', '.join(chain_names)}"
-        )
-    source = -1 if source_action is None else action_index(source_action)
-    ramp = transition_ramp(transition, horizon)
-    targets, rows = [], []
-    for chain in chain_names:
-        if chain in overrides:
-            targets.append(action_index(overrides[chain]))
-            rows.append(np.ones(horizon, np.float32))
-        elif action is not None:
-            targets.append(action_index(action))
-            rows.append(ramp)
-        else:
-            targets.append(-1)
-            rows.append(np.zeros(horizon, np.float32))
-    n_chains = len(chain_names)
-    actions = np.full((batch, n_chains), source, np.int64)
-    target_actions = np.repeat(np.array(targets, np.int64)[None], batch, axis=0)
-    controlled = action is not None or bool(overrides)
-    blend = np.repeat(np.stack(rows)[None], batch, axis=0) if controlled else None
-    return ControlInputs(actions, target_actions, blend)
 
 
 def forecast(
@@ -191,7 +117,7 @@ def build_latent_bank(
 
     Args:
         generator: the trained generator (its normaliser must be ``data.normalizer``).
-        data: the run's training data (``forecaster.data.training_windows.load_data``).
+        data: the run's training data (``forecaster.model.training_data.load_data``).
         windows: how many training windows to average.
 
     Returns:

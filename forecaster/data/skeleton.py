@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -202,3 +202,48 @@ def bone_lengths(xyz: np.ndarray, layout: str = "h36m32") -> np.ndarray:
         raise ForecasterError("bone lengths are defined on the full h36m32 tree")
     parents = np.array([max(p, 0) for p in load_skeleton().parents])
     return np.linalg.norm(xyz - xyz[..., parents, :], axis=-1)
+
+
+@cache
+def layout_edges(layout: str) -> tuple[tuple[int, int], ...]:
+    """Bones of a layout as (parent, child) positions within the layout, sorted by child.
+
+    A joint's parent is its nearest ancestor on the 32-joint tree that is in the layout,
+    or that always lies where a layout joint does (a sibling with the same bone offset, or
+    a zero-length bone), so shoulders hang from the thorax when the clavicles are dropped.
+    Joints left without one (``h36m22`` drops the hips) hang from the one of them closest
+    to the tree's root (torso first), so every layout's edges form one tree.
+
+    Returns:
+        ``layout_size(layout) - 1`` edges.
+    """
+    skel = load_skeleton()
+    joints = layout_joints(layout)
+
+    def depth(joint: int) -> int:
+        return 0 if skel.parents[joint] < 0 else 1 + depth(skel.parents[joint])
+
+    def place(joint: int) -> tuple:  # equal for joints at the same spot in every pose
+        parent, offset = skel.parents[joint], tuple(skel.offsets[joint])
+        return (joint,) if parent < 0 else place(parent) if not any(offset) else (parent, offset)
+
+    def below(joint: int, top: int) -> bool:
+        return joint == top or (joint >= 0 and below(skel.parents[joint], top))
+
+    edges: list[tuple[int, int]] = []
+    orphans: list[int] = []
+    for pos, joint in enumerate(joints):
+        ancestor, parent = skel.parents[joint], None
+        while ancestor >= 0 and parent is None:
+            same = [p for p, j in enumerate(joints) if j == ancestor]  # the ancestor first
+            same += [p for p, j in enumerate(joints) if place(j) == place(ancestor)]
+            parent = next((p for p in same if not below(joints[p], joint)), None)
+            ancestor = skel.parents[ancestor]
+        if parent is None:
+            orphans.append(pos)
+        else:
+            edges.append((parent, pos))
+    chain_32 = joint_chain_32()
+    root = min(orphans, key=lambda p: (depth(joints[p]), chain_32[joints[p]] != "torso", p))
+    edges += [(root, pos) for pos in orphans if pos != root]
+    return tuple(sorted(edges, key=lambda edge: edge[1]))

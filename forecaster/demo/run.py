@@ -32,7 +32,6 @@ from typing import Any
 
 import numpy as np
 
-from forecaster.control.stream_controls import PREDICTORS, RUNTIMES
 from forecaster.data.recordings import Recording, load_frames, save_frames, save_predictions
 from forecaster.demo.report import clip_segments, format_summary, render_outputs
 from forecaster.demo.scoring import percentiles, score_against_clip
@@ -41,6 +40,7 @@ from forecaster.net.client import ControlClient, PredictionSubscriber
 from forecaster.net.processes import Children, free_endpoint, signals_interrupt
 from forecaster.net.wire import FRAME, PRED, Frame, Message, Prediction
 from forecaster.resources import DEMO_CLIP
+from forecaster.serving.predictors import PREDICTORS, RUNTIMES
 
 PROG = "forecaster demo"
 CLIP = DEMO_CLIP

@@ -77,9 +77,9 @@ def train_variant(out: Path, variant: str, steps: int, progress: bool) -> None:
 def score(out: Path) -> dict[str, dict]:
     """srnn8 on S11 of every finished variant and of zero-velocity: name -> results."""
     from forecaster.data.h36m import VALIDATION_SUBJECTS, default_data_dir, load_subjects
-    from forecaster.evaluation.evaluate import evaluate_predictor
+    from forecaster.evaluation.baselines import make_baseline
     from forecaster.evaluation.protocols import average
-    from forecaster.model.baselines import make_baseline
+    from forecaster.evaluation.scoring import evaluate_predictor
     from forecaster.model.runtime import TorchPredictor
 
     sequences = load_subjects(default_data_dir(), [VALIDATION_SUBJECTS[0]])

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from forecaster.control.forecast import PAPER_TRANSITION, forecast
+from forecaster.control.forecast import forecast
 from forecaster.data.features import to_features
 from forecaster.data.h36m import ACTIONS, VALIDATION_SUBJECTS, default_data_dir, load_subjects
 from forecaster.data.skeleton import CHAIN_NAMES
@@ -47,6 +47,7 @@ from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation import control_metrics as cm
 from forecaster.evaluation.protocols import HORIZONS_MS, draw_windows, horizon_frames
 from forecaster.model.action_classifier import VIEWS, ClassifierBank
+from forecaster.model.control_inputs import PAPER_TRANSITION
 from forecaster.model.shipped import MODELS_DIR
 
 CLASSIFIER = MODELS_DIR / "classifier.pt"

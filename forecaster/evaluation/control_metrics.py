@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from forecaster.viz.render import layout_edges
+from forecaster.data.skeleton import layout_edges
 
 
 def joint_speed(xyz: np.ndarray) -> np.ndarray:

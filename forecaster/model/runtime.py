@@ -1,4 +1,4 @@
-"""Trained AM-GAN models behind the predictor interface of ``forecaster.model.baselines``.
+"""Trained AM-GAN models behind the predictor interface of ``forecaster.evaluation.baselines``.
 
 :class:`TorchPredictor` (eager torch) and :class:`OnnxPredictor` (onnxruntime, a graph
 written by ``forecaster export-onnx``) take raw features (expmap radians or xyz
@@ -11,91 +11,24 @@ Dimensions the model does not predict (constant in training) repeat the last obs
 frame. Horizons beyond the model's 25 frames are rolled out by feeding predictions back
 as observations. Per-chain action labels: ``predict(..., actions=...)``, see
 :func:`chain_action_indices`; action transfer and chain control: ``target_actions`` and
-``blend`` (built by ``forecaster.control.forecast``).
+``blend`` (built by ``forecaster.model.control_inputs``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from forecaster.data.features import Normalizer
-from forecaster.data.h36m import ACTIONS, action_index
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig
+from forecaster.model.control_inputs import Actions, chain_action_indices
 
 if TYPE_CHECKING:
     from forecaster.model.network import Generator
-
-Actions = Any  # None | int | str | Mapping[str, int | str | None] | Sequence[Mapping] | ndarray
-
-
-def chain_action_indices(
-    actions: Actions, chain_names: Sequence[str], batch: int, n_actions: int = len(ACTIONS)
-) -> np.ndarray:
-    """Turn an action request into one action index per batch row and chain.
-
-    Args:
-        actions: None (no label anywhere); one action (index or name) for every chain;
-            a mapping chain name -> action (index, name or None; absent chains get no
-            label); a sequence of B such mappings, one per row; or an integer array of
-            shape (C,) or (B, C) in ``chain_names`` order. -1 or None means "no label".
-        chain_names: the model's chains, in order.
-        batch: B.
-        n_actions: number of action labels (index ``n_actions`` also means no label).
-
-    Returns:
-        (B, C) int64, each in ``-1 .. n_actions``.
-
-    Raises:
-        ForecasterError: an unknown action or chain name, an index out of range, or an
-            array of the wrong shape.
-    """
-    n_chains = len(chain_names)
-    if actions is None:
-        return np.full((batch, n_chains), -1, dtype=np.int64)
-    if isinstance(actions, int | str | np.integer):
-        return np.full((batch, n_chains), _index(actions, n_actions), dtype=np.int64)
-    if isinstance(actions, Mapping):
-        return np.repeat(_row(actions, chain_names, n_actions)[None], batch, axis=0)
-    if isinstance(actions, Sequence) and actions and isinstance(actions[0], Mapping):
-        if len(actions) != batch:
-            raise ForecasterError(f"got {len(actions)} per-row action mappings for {batch} rows")
-        return np.stack([_row(row, chain_names, n_actions) for row in actions])
-    array = np.asarray(actions)
-    if not np.issubdtype(array.dtype, np.integer) or array.shape not in (
-        (n_chains,),
-        (batch, n_chains),
-    ):
-        raise ForecasterError(
-            f"actions must be integers of shape ({n_chains},) or ({batch}, {n_chains}) "
-            f"for chains {', '.join(chain_names)}; got {array.dtype} {array.shape}"
-        )
-    if array.min() < -1 or array.max() > n_actions:
-        raise ForecasterError(f"action indices must be in -1..{n_actions}, got {array.tolist()}")
-    return np.broadcast_to(array, (batch, n_chains)).astype(np.int64)
-
-
-def _index(action: int | str | None, n_actions: int) -> int:
-    if action is None:
-        return -1
-    if isinstance(action, str):
-        return action_index(action)
-    if not -1 <= int(action) <= n_actions:
-        raise ForecasterError(f"action index must be in -1..{n_actions}, got {action}")
-    return int(action)
-
-
-def _row(mapping: Mapping, chain_names: Sequence[str], n_actions: int) -> np.ndarray:
-    unknown = sorted(set(mapping) - set(chain_names))
-    if unknown:
-        raise ForecasterError(
-            f"unknown chain {unknown[0]!r}; this model's chains are: {', '.join(chain_names)}"
-        )
-    return np.array([_index(mapping.get(name), n_actions) for name in chain_names], np.int64)
 
 
 class _RawPredictor:

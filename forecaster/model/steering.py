@@ -39,15 +39,14 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from forecaster.control.forecast import PAPER_TRANSITION, transition_ramp
-from forecaster.data.skeleton import CHAIN_NAMES
-from forecaster.data.training_windows import TrainingData
+from forecaster.data.skeleton import CHAIN_NAMES, layout_edges
 from forecaster.errors import ForecasterError
 from forecaster.model import losses
 from forecaster.model.action_classifier import VIEWS, ClassifierBank, view_joints
 from forecaster.model.config import RunConfig
+from forecaster.model.control_inputs import PAPER_TRANSITION, transition_ramp
 from forecaster.model.network import AMGAN
-from forecaster.viz.render import layout_edges
+from forecaster.model.training_data import TrainingData
 
 STEER_TERMS = (
     "steer_action",

@@ -38,7 +38,6 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from forecaster.data.training_windows import TrainingData, load_data, validation_error
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.model import losses
 from forecaster.model.checkpoint import read_checkpoint, save_checkpoint
@@ -46,6 +45,8 @@ from forecaster.model.config import PRESETS, RunConfig, apply_overrides, load_co
 from forecaster.model.network import AMGAN, GeneratorOutput
 from forecaster.model.run_log import RunLog
 from forecaster.model.steering import STEER_TERMS, Steering
+from forecaster.model.training_data import TrainingData, load_data
+from forecaster.model.validation import validation_error
 
 
 class Trainer:
@@ -267,7 +268,7 @@ def fit(
 
     Args:
         config: the run configuration.
-        data: windows and normaliser (see ``forecaster.data.training_windows``).
+        data: windows and normaliser (see ``forecaster.model.training_data``).
         out_dir: the run directory.
         resume: continue from ``out_dir/last.pt``.
         progress: show a progress bar on rank 0.

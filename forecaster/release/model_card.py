@@ -15,8 +15,9 @@ import json
 from pathlib import Path
 
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.evaluation.evaluate import Evaluation, evaluate_predictor, load_predictor
+from forecaster.evaluation.evaluate import load_predictor
 from forecaster.evaluation.protocols import HORIZONS_MS
+from forecaster.evaluation.scoring import Evaluation, evaluate_predictor
 from forecaster.model.shipped import MODELS_DIR, resolve
 
 

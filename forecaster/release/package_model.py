@@ -56,9 +56,9 @@ def package(
 
     from forecaster.control.forecast import BANK_WINDOWS, build_latent_bank
     from forecaster.data.canonical_frame import Template
-    from forecaster.data.training_windows import load_data
     from forecaster.model.checkpoint import load_checkpoint, save_checkpoint
     from forecaster.model.export import export_model
+    from forecaster.model.training_data import load_data
 
     model, meta = load_checkpoint(run / checkpoint)
     config = meta["config"]

@@ -24,7 +24,7 @@ from forecaster.control.requests import (
     ok_reply,
     parse_command,
 )
-from forecaster.control.stream_controls import Controls, StreamPredictor
+from forecaster.control.stream_controls import Controls
 from forecaster.net.spin import ArrivalClock
 from forecaster.net.wire import (
     STREAM_ID,
@@ -39,6 +39,7 @@ from forecaster.net.wire import (
     encode_error,
     encode_prediction,
 )
+from forecaster.serving.predictors import StreamPredictor
 from forecaster.serving.settings import StreamConfig
 from forecaster.serving.sharding import Shard
 from forecaster.serving.stream_buffer import Gap, StreamBuffer

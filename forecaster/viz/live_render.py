@@ -21,6 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from forecaster.data import skeleton
 from forecaster.net.wire import Frame, Message, Prediction
 from forecaster.viz import render
 from forecaster.viz.video import VideoWriter
@@ -61,7 +62,7 @@ def _draw_chain(
     """The bones of one chain of (J, 3) ``joints``, in the highlight colour."""
     owner = render.joint_chains(layout)
     pixels = np.round(camera.project(joints)).astype(np.int32)
-    for parent, child in render.layout_edges(layout):
+    for parent, child in skeleton.layout_edges(layout):
         if owner[child] == chain:
             a, b = tuple(int(v) for v in pixels[parent]), tuple(int(v) for v in pixels[child])
             cv2.line(image, a, b, render.HIGHLIGHT, 2, cv2.LINE_AA)

@@ -94,51 +94,6 @@ class Camera:
 
 
 @cache
-def layout_edges(layout: str) -> tuple[tuple[int, int], ...]:
-    """Bones of a layout as (parent, child) positions within the layout, sorted by child.
-
-    A joint's parent is its nearest ancestor on the 32-joint tree that is in the layout,
-    or that always lies where a layout joint does (a sibling with the same bone offset, or
-    a zero-length bone), so shoulders hang from the thorax when the clavicles are dropped.
-    Joints left without one (``h36m22`` drops the hips) hang from the one of them closest
-    to the tree's root (torso first), so every layout's edges form one tree.
-
-    Returns:
-        ``layout_size(layout) - 1`` edges.
-    """
-    skel = skeleton.load_skeleton()
-    joints = skeleton.layout_joints(layout)
-
-    def depth(joint: int) -> int:
-        return 0 if skel.parents[joint] < 0 else 1 + depth(skel.parents[joint])
-
-    def place(joint: int) -> tuple:  # equal for joints at the same spot in every pose
-        parent, offset = skel.parents[joint], tuple(skel.offsets[joint])
-        return (joint,) if parent < 0 else place(parent) if not any(offset) else (parent, offset)
-
-    def below(joint: int, top: int) -> bool:
-        return joint == top or (joint >= 0 and below(skel.parents[joint], top))
-
-    edges: list[tuple[int, int]] = []
-    orphans: list[int] = []
-    for pos, joint in enumerate(joints):
-        ancestor, parent = skel.parents[joint], None
-        while ancestor >= 0 and parent is None:
-            same = [p for p, j in enumerate(joints) if j == ancestor]  # the ancestor first
-            same += [p for p, j in enumerate(joints) if place(j) == place(ancestor)]
-            parent = next((p for p in same if not below(joints[p], joint)), None)
-            ancestor = skel.parents[ancestor]
-        if parent is None:
-            orphans.append(pos)
-        else:
-            edges.append((parent, pos))
-    chain_32 = skeleton.joint_chain_32()
-    root = min(orphans, key=lambda p: (depth(joints[p]), chain_32[joints[p]] != "torso", p))
-    edges += [(root, pos) for pos in orphans if pos != root]
-    return tuple(sorted(edges, key=lambda edge: edge[1]))
-
-
-@cache
 def joint_chains(layout: str) -> tuple[str, ...]:
     """The chain name of each of a layout's joints, in layout order."""
     owner = {pos: name for name, members in skeleton.chains(layout).items() for pos in members}
@@ -183,7 +138,9 @@ def draw_pose(
     per_joint = joint_chains(layout)
     paint = [highlight.get(name, color) for name in per_joint]
     # highlighted chains last, so crossing bones never hide them
-    for parent, child in sorted(layout_edges(layout), key=lambda e: per_joint[e[1]] in highlight):
+    for parent, child in sorted(
+        skeleton.layout_edges(layout), key=lambda e: per_joint[e[1]] in highlight
+    ):
         a, b = tuple(pixels[parent]), tuple(pixels[child])
         cv2.line(canvas, a, b, paint[child], thickness, cv2.LINE_AA, _SHIFT)
     for j in sorted(range(len(joints)), key=lambda j: per_joint[j] in highlight):

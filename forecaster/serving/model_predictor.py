@@ -4,7 +4,7 @@ Per tick the service hands over every due stream's window and controls; this mak
 batched model call for all of them:
 
 * each row's :class:`~forecaster.control.stream_controls.Controls` becomes the generator's control
-  inputs (``forecaster.control.forecast``): ``action`` ramps every chain to the target over
+  inputs (``forecaster.model.control_inputs``): ``action`` ramps every chain to the target over
   ``transition_frames`` predicted frames, each ``overrides`` chain follows its own action
   from the first frame (blend 1), no action leaves the observed motion alone;
 * each window moves into the model's canonical body frame and the prediction back out
@@ -15,62 +15,15 @@ The frames are the service's layout in mm; the model must be an xyz model of tha
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from forecaster.control.forecast import ControlInputs, control_inputs
 from forecaster.control.stream_controls import Controls
 from forecaster.data.canonical_frame import CanonicalFrame, Template, hip_position
 from forecaster.errors import ForecasterError
-
-
-def stream_control_inputs(
-    controls: Sequence[Controls], chain_names: Sequence[str], horizon: int
-) -> ControlInputs:
-    """Per-row control inputs from the rows' :class:`Controls`.
-
-    Overrides of chains the model does not have (a one-chain model) are ignored.
-
-    Returns:
-        actions, target_actions (B, C) int64 and blend (B, C, horizon) float32, or blend
-        None when no row is controlled.
-    """
-    names = tuple(chain_names)
-    rows = [
-        _row_inputs(names, horizon, row.action, row.transition_frames, row.overrides)
-        for row in controls
-    ]
-    if all(row.blend is None for row in rows):
-        blend = None
-    else:
-        zeros = np.zeros((1, len(chain_names), horizon), np.float32)
-        blend = np.concatenate([zeros if row.blend is None else row.blend for row in rows])
-    return ControlInputs(
-        np.concatenate([row.actions for row in rows]),
-        np.concatenate([row.target_actions for row in rows]),
-        blend,
-    )
-
-
-@functools.lru_cache(maxsize=1024)
-def _row_inputs(
-    chain_names: tuple[str, ...],
-    horizon: int,
-    action: str | None,
-    transition: int,
-    overrides: tuple[tuple[str, str], ...],
-) -> ControlInputs:
-    """One row's control inputs; cached, as a stream's controls change rarely and every
-    stream of a tick would otherwise rebuild the same arrays (read-only: callers copy)."""
-    chains = {chain: act for chain, act in overrides if chain in chain_names}
-    inputs = control_inputs(chain_names, 1, horizon, action, transition, chains)
-    for array in inputs:
-        if array is not None:
-            array.flags.writeable = False
-    return inputs
+from forecaster.model.control_inputs import row_control_inputs
 
 
 class ModelStreamPredictor:
@@ -119,7 +72,7 @@ class ModelStreamPredictor:
         batch, frames, size = observed.shape
         if len(controls) != batch:
             raise ForecasterError(f"{len(controls)} control states for {batch} rows")
-        inputs = stream_control_inputs(controls, self.predictor.chain_names, horizon)
+        inputs = row_control_inputs(controls, self.predictor.chain_names, horizon)
         window = np.asarray(observed, np.float64)
         frame = None
         if self.template is not None:

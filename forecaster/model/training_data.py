@@ -1,0 +1,120 @@
+"""What a training run reads: normalised training windows and fixed validation windows.
+
+:func:`load_data` loads the training subjects (S1, S6, S7, S8, S9) and the validation
+subject (S11), converts them to the run's representation, fits the normaliser on the
+training subjects only and draws the windows. Scoring a generator on them is
+:mod:`forecaster.model.validation`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from forecaster.data.features import (
+    Normalizer,
+    WindowDataset,
+    feature_chains,
+    to_features,
+    used_chains,
+)
+from forecaster.data.h36m import (
+    TRAIN_SUBJECTS,
+    VALIDATION_SUBJECTS,
+    action_index,
+    default_data_dir,
+    load_subjects,
+)
+from forecaster.model.config import RunConfig
+
+TRAIN_WINDOWS = 1 << 20  # windows of one pass; the training stream wraps around after it
+VALIDATION_SEED = 0  # the S11 windows are the same for every run
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """Training windows, validation windows and the normaliser.
+
+    Attributes:
+        train: random training windows of normalised modelled features.
+        validation: fixed windows ``(observed (N, T_obs, D), future (N, T_fut, D),
+            action (N,))``, normalised.
+        normalizer: fitted on the training subjects.
+        chain_dims: chain name -> indices into the D modelled features.
+        velocity_std: (D,) std of frame-to-frame velocities of the normalised training
+            sequences (the model scales its velocity inputs by its inverse).
+        protocol_sequences: raw 25 Hz S11 sequences for the benchmark protocol, or None.
+    """
+
+    train: WindowDataset
+    validation: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+    normalizer: Normalizer
+    chain_dims: dict[str, list[int]]
+    velocity_std: np.ndarray
+    protocol_sequences: dict[tuple[str, str, int], np.ndarray] | None = None
+
+
+def prepare_data(
+    config: RunConfig,
+    train_features: list[np.ndarray],
+    train_labels: list[int],
+    val_features: list[np.ndarray],
+    val_labels: list[int],
+    protocol_sequences: dict[tuple[str, str, int], np.ndarray] | None = None,
+) -> TrainingData:
+    """Normalise feature sequences and draw the windows.
+
+    Args:
+        config: the run (representation, layout, frame counts, seed, validation size).
+        train_features: (T, D_raw) raw feature sequences to train on.
+        train_labels: their action indices.
+        val_features: (T, D_raw) raw feature sequences to validate on.
+        val_labels: their action indices.
+        protocol_sequences: raw S11 sequences for the benchmark protocol, if wanted.
+    """
+    model, train = config.model, config.train
+    normalizer = Normalizer.fit(train_features)
+    chains = used_chains(feature_chains(model.representation, model.layout), normalizer.used)
+    normalized = [normalizer.normalize(f) for f in train_features]
+    velocity_std = np.concatenate([np.diff(seq, axis=0) for seq in normalized]).std(axis=0)
+    windows = WindowDataset(
+        normalized,
+        train_labels,
+        model.observed,
+        model.predicted,
+        TRAIN_WINDOWS,
+        train.seed,
+    )
+    fixed = WindowDataset(
+        [normalizer.normalize(f) for f in val_features],
+        val_labels,
+        model.observed,
+        model.predicted,
+        train.val_windows,
+        VALIDATION_SEED,
+    )
+    validation = tuple(torch.stack(column) for column in zip(*fixed, strict=True))
+    return TrainingData(windows, validation, normalizer, chains, velocity_std, protocol_sequences)
+
+
+def load_data(config: RunConfig, data_dir: str | Path | None = None) -> TrainingData:
+    """Load Human3.6M for a run (see the module docstring).
+
+    Raises:
+        ForecasterError: the data directory is missing or holds no usable sequence.
+    """
+    root = Path(data_dir) if data_dir else default_data_dir()
+    model = config.model
+
+    def features(subjects: tuple[str, ...]) -> tuple[list[np.ndarray], list[int], dict]:
+        raw = load_subjects(root, subjects)
+        feats = [to_features(seq, model.representation, model.layout) for seq in raw.values()]
+        return feats, [action_index(action) for _, action, _ in raw], raw
+
+    train_features, train_labels, _ = features(TRAIN_SUBJECTS)
+    val_features, val_labels, val_raw = features(VALIDATION_SUBJECTS)
+    protocol = val_raw if config.train.protocol_validation else None
+    return prepare_data(config, train_features, train_labels, val_features, val_labels, protocol)
