@@ -46,7 +46,7 @@ from forecaster.net.security import Authenticator, check_bind, secure_server
 from forecaster.net.spin import SpinPlanner
 from forecaster.serving.predictors import PREDICTORS, RUNTIMES, make_stream_predictor
 from forecaster.serving.service import ForecastService
-from forecaster.serving.settings import StreamConfig, load_stream_config
+from forecaster.serving.settings import StreamConfig, load_stream_config, service_endpoints
 from forecaster.serving.sharding import Shard
 
 PROG = "forecaster serve"
@@ -192,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _configure(args: argparse.Namespace) -> StreamConfig:
     config = load_stream_config(args.config) if args.config else StreamConfig()
-    ends = endpoints_from(args, config)
+    ends = endpoints_from(args, service_endpoints(config))
     for role, endpoint in (("frames", ends.frames), ("predictions", ends.predictions)):
         if "," in endpoint:
             raise ForecasterError(

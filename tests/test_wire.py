@@ -164,3 +164,10 @@ def test_decoded_joints_are_a_copy_free_view_of_the_data() -> None:
     joints = np.random.default_rng(0).normal(size=(17, 3)).astype(np.float32)
     frame = decode_frame(encode_frame(Frame("s", 0, 0.0, joints)), LIMITS, SIZES)
     assert not frame.joints.flags.writeable  # a view of the received bytes, never mutated
+
+
+def test_the_wire_units_are_the_skeletons():
+    from forecaster.data.skeleton import POSITION_UNITS
+    from forecaster.net.wire import UNITS
+
+    assert UNITS == POSITION_UNITS

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from forecaster.bench.soak import SoakConfig
+    from forecaster.bench.soak_config import SoakConfig
 
 
 @dataclass

@@ -25,16 +25,32 @@ import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
+from forecaster.data.skeleton import POSITION_UNITS as UNITS
 from forecaster.errors import ForecasterError
-from forecaster.net.wire import UNITS, Prediction
 
 H36M_RATE_HZ = 50.0  # the expmap release's recording rate; replay keeps every second frame
 FRAMES, PREDICTIONS = "frames", "predictions"
 _PREDICTION_COLUMNS = ("seq", "input_seq", "t_capture", "step")
 SUFFIXES = (".npz", ".csv", ".txt", ".txt.gz")
+
+
+class ReceivedPrediction(Protocol):
+    """What a prediction recording keeps of each message (``forecaster.net.wire.Prediction``)."""
+
+    seq: int
+    input_seq: int
+    t_capture: float
+    t_receive: float
+    t_publish: float
+    layout: str
+    rate_hz: float
+    horizon: int
+    controls: dict
+    joints: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -268,8 +284,9 @@ def save_frames(path: str | Path, recording: Recording) -> None:
         raise ForecasterError(f"{path}: frame recordings are .npz or .csv")
 
 
-def save_predictions(path: str | Path, predictions: Sequence[Prediction]) -> None:
-    """Write received predictions of one stream as ``.npz`` or ``.csv``."""
+def save_predictions(path: str | Path, predictions: Sequence[ReceivedPrediction]) -> None:
+    """Write received predictions of one stream (``forecaster.net.wire.Prediction``) as
+    ``.npz`` or ``.csv``."""
     path = Path(path)
     suffix = _suffix(path)
     first = predictions[0]

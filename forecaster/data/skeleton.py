@@ -45,6 +45,7 @@ CHAIN_ROOTS: dict[str, str] = {
 LAYOUTS: tuple[str, ...] = ("h36m32", "h36m22", "h36m17")
 
 _ASSET = SKELETON_FILE
+POSITION_UNITS = "mm"  # every joint position in the project: frames, forecasts, recordings
 
 
 @dataclass(frozen=True)

@@ -25,8 +25,8 @@ from forecaster.data.features import to_features
 from forecaster.data.h36m import TRAIN_SUBJECTS, default_data_dir, downsample, read_sequence
 from forecaster.data.h36m import sequence_path as _sequence_path
 from forecaster.data.recordings import FRAMES
+from forecaster.data.skeleton import POSITION_UNITS as UNITS
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.net.wire import UNITS
 from forecaster.resources import DEMO_CLIP
 
 PROG = "python -m forecaster.demo.clip"

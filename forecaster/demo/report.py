@@ -19,7 +19,7 @@ from forecaster.viz import render
 from forecaster.viz.live_render import StreamRenderer
 
 if TYPE_CHECKING:
-    from forecaster.demo.run import Scenario, Session
+    from forecaster.demo.scenario import Scenario, Session
 
 CAPTION_PX = 30
 SHEET_COLUMNS = 3

@@ -26,10 +26,12 @@ import numpy as np
 import zmq
 
 from forecaster.errors import ForecasterError
+from forecaster.net.endpoints import DEFAULT_ENDPOINTS, DEFAULT_SOCKET_HWM
 from forecaster.net.keys import ClientKeys
 from forecaster.net.security import secure_client
 from forecaster.net.spin import ArrivalClock, SpinConfig, SpinPlanner
 from forecaster.net.wire import (
+    DEFAULT_LAYOUT,
     ERROR,
     FRAME,
     PRED,
@@ -46,9 +48,9 @@ from forecaster.net.wire import (
     encode_frame,
     topic,
 )
-from forecaster.serving.settings import StreamConfig
 
-_DEFAULTS = StreamConfig()
+DEFAULT_LIMITS = WireLimits()  # what the service's own decoder accepts by default
+
 SEND_HWM = 100  # frames queued per connection before a publisher drops the newest
 SPIN_HOUSEKEEPING_S = 0.05  # longest block of a spinning subscriber between re-plans
 
@@ -107,9 +109,9 @@ class FramePublisher(_Socket):
 
     def __init__(
         self,
-        endpoint: str | Sequence[str] = _DEFAULTS.frames_endpoint,
+        endpoint: str | Sequence[str] = DEFAULT_ENDPOINTS.frames,
         *,
-        layout: str = _DEFAULTS.layout,
+        layout: str = DEFAULT_LAYOUT,
         context: zmq.Context | None = None,
         hwm: int = SEND_HWM,
         curve: ClientKeys | None = None,
@@ -180,13 +182,13 @@ class PredictionSubscriber(_Socket):
 
     def __init__(
         self,
-        endpoint: str | Sequence[str] = _DEFAULTS.predictions_endpoint,
+        endpoint: str | Sequence[str] = DEFAULT_ENDPOINTS.predictions,
         *,
         streams: Sequence[str] | None = None,
         kinds: Sequence[str] = (PRED,),
         context: zmq.Context | None = None,
-        limits: WireLimits = _DEFAULTS.limits,
-        hwm: int = _DEFAULTS.socket_hwm,
+        limits: WireLimits = DEFAULT_LIMITS,
+        hwm: int = DEFAULT_SOCKET_HWM,
         curve: ClientKeys | None = None,
         spin: SpinConfig | None = None,
     ) -> None:
@@ -288,7 +290,7 @@ class ControlClient(_Socket):
 
     def __init__(
         self,
-        endpoint: str = _DEFAULTS.control_endpoint,
+        endpoint: str = DEFAULT_ENDPOINTS.control,
         *,
         timeout_s: float = 1.0,
         retries: int = 2,

@@ -28,7 +28,6 @@ from forecaster.net.keys import (
     load_client_keys,
     load_server_keys,
 )
-from forecaster.serving.settings import StreamConfig
 
 
 @dataclass(frozen=True)
@@ -40,36 +39,44 @@ class Endpoints:
     control: str
 
 
+# Where serve binds and every client connects unless told otherwise (docs/protocol.md).
+DEFAULT_ENDPOINTS = Endpoints(
+    frames="tcp://127.0.0.1:5570",
+    predictions="tcp://127.0.0.1:5571",
+    control="tcp://127.0.0.1:5572",
+)
+DEFAULT_SOCKET_HWM = 1000  # ZeroMQ high-water mark of the frame and prediction sockets
+
+
 def add_endpoint_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--frames``, ``--predictions`` and ``--control`` to a command's parser."""
-    defaults = StreamConfig()
+    defaults = DEFAULT_ENDPOINTS
     group = parser.add_argument_group("endpoints (the same defaults for every command)")
     group.add_argument(
         "--frames",
         metavar="ENDPOINT",
-        help=f"frame input, bound by serve (default {defaults.frames_endpoint}; publishers: "
+        help=f"frame input, bound by serve (default {defaults.frames}; publishers: "
         "a comma-separated list connects to every shard)",
     )
     group.add_argument(
         "--predictions",
         metavar="ENDPOINT",
-        help=f"prediction output, bound by serve (default {defaults.predictions_endpoint}; "
+        help=f"prediction output, bound by serve (default {defaults.predictions}; "
         "subscribers: a comma-separated list connects to every shard)",
     )
     group.add_argument(
         "--control",
         metavar="ENDPOINT",
-        help=f"control requests, bound by serve (default {defaults.control_endpoint})",
+        help=f"control requests, bound by serve (default {defaults.control})",
     )
 
 
-def endpoints_from(args: argparse.Namespace, config: StreamConfig | None = None) -> Endpoints:
-    """The endpoints given on the command line, else those of ``config`` (or the defaults)."""
-    config = StreamConfig() if config is None else config
+def endpoints_from(args: argparse.Namespace, defaults: Endpoints = DEFAULT_ENDPOINTS) -> Endpoints:
+    """The endpoints given on the command line, else ``defaults``."""
     return Endpoints(
-        frames=args.frames or config.frames_endpoint,
-        predictions=args.predictions or config.predictions_endpoint,
-        control=args.control or config.control_endpoint,
+        frames=args.frames or defaults.frames,
+        predictions=args.predictions or defaults.predictions,
+        control=args.control or defaults.control,
     )
 
 

@@ -26,7 +26,9 @@ import numpy as np
 from forecaster.errors import ForecasterError
 
 VERSION = 1
-UNITS = "mm"
+# the layout of frames when nobody says otherwise: what 3D pose estimators emit
+DEFAULT_LAYOUT = "h36m17"
+UNITS = "mm"  # = forecaster.data.skeleton.POSITION_UNITS (tests pin it; wire stays torch-free)
 DTYPE = "<f4"
 STREAM_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 UNATTRIBUTED = "*"  # stream id used on error topics when the sender's stream is unknown

@@ -14,8 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from forecaster.errors import ForecasterError
+from forecaster.net.endpoints import DEFAULT_ENDPOINTS, DEFAULT_SOCKET_HWM, Endpoints
 from forecaster.net.spin import SpinConfig
-from forecaster.net.wire import WireLimits
+from forecaster.net.wire import DEFAULT_LAYOUT, WireLimits
 
 
 @dataclass(frozen=True)
@@ -65,7 +66,7 @@ class StreamConfig:
         limits: decoder limits for frames and control requests.
     """
 
-    layout: str = "h36m17"
+    layout: str = DEFAULT_LAYOUT
     buffer_frames: int = 25
     horizon: int = 25
     rate_hz: float = 25.0
@@ -74,10 +75,10 @@ class StreamConfig:
     silence_timeout_s: float = 2.0
     max_streams: int = 64
     time_tolerance_s: float = 1e-4
-    frames_endpoint: str = "tcp://127.0.0.1:5570"
-    predictions_endpoint: str = "tcp://127.0.0.1:5571"
-    control_endpoint: str = "tcp://127.0.0.1:5572"
-    socket_hwm: int = 1000
+    frames_endpoint: str = DEFAULT_ENDPOINTS.frames
+    predictions_endpoint: str = DEFAULT_ENDPOINTS.predictions
+    control_endpoint: str = DEFAULT_ENDPOINTS.control
+    socket_hwm: int = DEFAULT_SOCKET_HWM
     max_transport_bytes: int = 1_048_576
     max_drain_messages: int = 10_000
     poll_interval_s: float = 0.05
@@ -175,3 +176,8 @@ def load_stream_config(path: str | Path) -> StreamConfig:
     except (OSError, ValueError) as error:
         raise ForecasterError(f"cannot read stream config {path}: {error}") from None
     return _replace(StreamConfig, StreamConfig(), values, str(path))
+
+
+def service_endpoints(config: StreamConfig) -> Endpoints:
+    """The endpoints a service with ``config`` binds (command-line flags aside)."""
+    return Endpoints(config.frames_endpoint, config.predictions_endpoint, config.control_endpoint)
