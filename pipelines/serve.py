@@ -42,120 +42,16 @@ from forecaster.net.endpoints import (
     server_keys_from,
 )
 from forecaster.net.keys import ServerKeys
-from forecaster.net.security import Authenticator, check_bind, secure_server
+from forecaster.net.security import Authenticator, check_bind
+from forecaster.net.server_sockets import ControlServer, FrameInput, PredictionOutput, SocketLimits
 from forecaster.net.spin import SpinPlanner
+from forecaster.serving.batching import gather_burst
 from forecaster.serving.predictors import PREDICTORS, RUNTIMES, make_stream_predictor
 from forecaster.serving.service import ForecastService
 from forecaster.serving.settings import StreamConfig, load_stream_config, service_endpoints
 from forecaster.serving.sharding import Shard
 
 PROG = "forecaster serve"
-
-
-def _bind(socket: zmq.Socket, endpoint: str, role: str, keys: ServerKeys | None) -> str:
-    if keys is not None:
-        secure_server(socket, keys)
-    try:
-        socket.bind(endpoint)
-    except zmq.ZMQError as error:
-        socket.close(linger=0)
-        raise ForecasterError(f"cannot bind {role} endpoint {endpoint}: {error}") from None
-    return socket.getsockopt_string(zmq.LAST_ENDPOINT)
-
-
-class _BoundSocket:
-    """A socket the serve loop binds (a CURVE server when ``keys`` are given) and closes
-    without lingering; subclasses name its ZeroMQ type, role and options. Not thread-safe:
-    the serve loop alone uses it."""
-
-    KIND: int
-    ROLE: str
-
-    def __init__(
-        self,
-        context: zmq.Context,
-        endpoint: str,
-        config: StreamConfig,
-        keys: ServerKeys | None = None,
-    ) -> None:
-        self.socket = context.socket(self.KIND)
-        self.socket.setsockopt(zmq.LINGER, 0)
-        for option, value in self.options(config).items():
-            self.socket.setsockopt(option, value)
-        self.endpoint = _bind(self.socket, endpoint, self.ROLE, keys)
-
-    @staticmethod
-    def options(config: StreamConfig) -> dict[int, int | bytes]:
-        """Socket options beyond ``LINGER``, set before binding."""
-        return {}
-
-    def close(self) -> None:
-        """Close the socket."""
-        self.socket.close(linger=0)
-
-
-class FrameInput(_BoundSocket):
-    """The frame input: a bound SUB socket receiving every topic (bad ones get an error
-    report too)."""
-
-    KIND, ROLE = zmq.SUB, "frames"
-
-    @staticmethod
-    def options(config: StreamConfig) -> dict[int, int | bytes]:
-        return {
-            zmq.RCVHWM: config.socket_hwm,
-            zmq.MAXMSGSIZE: config.max_transport_bytes,
-            zmq.SUBSCRIBE: b"",
-        }
-
-    def drain(self, limit: int) -> list[tuple[list[bytes], float]]:
-        """Up to ``limit`` waiting messages, each with its wall-clock receive time."""
-        messages = []
-        while len(messages) < limit:
-            try:
-                parts = self.socket.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
-                break
-            messages.append((parts, time.time()))
-        return messages
-
-
-class PredictionOutput(_BoundSocket):
-    """The output: a bound PUB socket for ``pred.``, ``frame.`` and ``error.`` messages.
-    Slow subscribers lose messages beyond the high-water mark, never slow the service."""
-
-    KIND, ROLE = zmq.PUB, "predictions"
-
-    @staticmethod
-    def options(config: StreamConfig) -> dict[int, int | bytes]:
-        return {zmq.SNDHWM: config.socket_hwm}
-
-    def send(self, parts: list[bytes]) -> None:
-        """Publish one multipart message (already fully encoded)."""
-        if parts:
-            self.socket.send_multipart(parts)
-
-
-class ControlServer(_BoundSocket):
-    """The control endpoint: a bound ROUTER socket; REQ clients (or DEALER clients that
-    send the empty delimiter frame) connect. Every request is answered."""
-
-    KIND, ROLE = zmq.ROUTER, "control"
-
-    @staticmethod
-    def options(config: StreamConfig) -> dict[int, int | bytes]:
-        return {zmq.MAXMSGSIZE: config.max_transport_bytes}
-
-    def serve_waiting(self, service: ForecastService) -> None:
-        """Answer every waiting request."""
-        while True:
-            try:
-                parts = self.socket.recv_multipart(zmq.NOBLOCK)
-            except zmq.Again:
-                return
-            split = 2 if len(parts) >= 2 and parts[1] == b"" else 1
-            reply = service.control(parts[split:], time.monotonic())
-            self.socket.send_multipart([*parts[:split], reply])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -240,6 +136,7 @@ def _serve(args: argparse.Namespace) -> int:
     sizes = {name: layout_size(name) for name in LAYOUTS}
     service = ForecastService(config, predictor, sizes, args.shard)
     stopping: list[int] = []
+    limits = SocketLimits(config.socket_hwm, config.max_transport_bytes)
     context = zmq.Context()
     with ExitStack() as stack:
         stack.callback(context.term)
@@ -247,13 +144,13 @@ def _serve(args: argparse.Namespace) -> int:
         if keys is not None:  # the ZAP handler must be up before the first bind
             stack.enter_context(closing(Authenticator(context, keys)))
         frames = stack.enter_context(
-            closing(FrameInput(context, config.frames_endpoint, config, keys))
+            closing(FrameInput(context, config.frames_endpoint, limits, keys))
         )
         output = stack.enter_context(
-            closing(PredictionOutput(context, config.predictions_endpoint, config, keys))
+            closing(PredictionOutput(context, config.predictions_endpoint, limits, keys))
         )
         control = stack.enter_context(
-            closing(ControlServer(context, config.control_endpoint, config, keys))
+            closing(ControlServer(context, config.control_endpoint, limits, keys))
         )
         ends = Endpoints(frames.endpoint, output.endpoint, control.endpoint)
         _announce(config, predictor.name, predictor.runtime, ends, keys)
@@ -311,34 +208,6 @@ def _announce(
     )
 
 
-GATHER_NAP_S = 0.0001  # the burst gatherer's polling period
-
-
-def _gather(service: ForecastService, frames: FrameInput) -> list[list[bytes]]:
-    """Ingest every waiting frame; while ready streams still lack this tick's frame, keep
-    ingesting what arrives within ``batch_gap_s`` (up to ``batch_max_wait_s``), so one
-    batched inference answers the whole burst. Returns the echoes and error reports to
-    publish (after the predictions: they are not on the latency path)."""
-    config = service.config
-    start = time.monotonic()
-    quiet_since = start
-    replies = []
-    while True:
-        messages = frames.drain(config.max_drain_messages)
-        for parts, t_receive in messages:
-            replies.append(service.ingest(parts, t_receive, time.monotonic()))
-        now = time.monotonic()
-        if messages:
-            quiet_since = now
-        if (
-            now - start >= config.batch_max_wait_s
-            or now - quiet_since >= config.batch_gap_s
-            or not service.waiting_for_frames()
-        ):
-            return replies
-        time.sleep(GATHER_NAP_S)  # zmq_poll counts whole milliseconds: too coarse here
-
-
 def _loop(
     service: ForecastService,
     frames: FrameInput,
@@ -358,14 +227,14 @@ def _loop(
         due = arrivals.next_due(late) if arrivals is not None else None
         planner.wait(poller.poll, due, config.poll_interval_s)
         try:
-            replies = _gather(service, frames)
+            replies = gather_burst(service, frames.drain)
             try:
                 for parts in service.predict(time.monotonic()):
                     output.send(parts)
             finally:  # echoes and error reports go out even if a prediction failed
                 for parts in replies:
                     output.send(parts)
-            control.serve_waiting(service)
+            control.serve_waiting(service.control)
             now = time.monotonic()
             if now >= next_expiry:
                 service.expire(now)

@@ -9,10 +9,11 @@ import time
 import numpy as np
 import zmq
 
+from forecaster.net.server_sockets import FrameInput
 from forecaster.net.wire import Frame, encode_frame
+from forecaster.serving.batching import gather_burst
 from forecaster.serving.service import ForecastService
 from forecaster.serving.settings import StreamConfig
-from pipelines.serve import FrameInput, _gather
 from tests.test_service import SIZES, Recorder
 
 
@@ -22,7 +23,7 @@ def test_a_late_frame_of_the_same_tick_joins_the_batch() -> None:
     )
     service = ForecastService(config, Recorder(), SIZES)
     context = zmq.Context()
-    frames = FrameInput(context, "tcp://127.0.0.1:0", config)
+    frames = FrameInput(context, "tcp://127.0.0.1:0")
     publisher = context.socket(zmq.PUB)
     publisher.setsockopt(zmq.LINGER, 0)
     publisher.connect(frames.endpoint)
@@ -38,7 +39,7 @@ def test_a_late_frame_of_the_same_tick_joins_the_batch() -> None:
         deadline, echoes = time.monotonic() + 10, []
         while sum(s.frames for s in service.streams.values()) < 50:
             assert time.monotonic() < deadline, "frames did not arrive"
-            echoes += _gather(service, frames)
+            echoes += gather_burst(service, frames.drain)
         # every frame comes back as its echo, for the loop to publish after the predictions
         assert len(echoes) == 50 and all(e[0].startswith(b"frame.") for e in echoes)
         service.predict(0.0)
@@ -51,9 +52,9 @@ def test_a_late_frame_of_the_same_tick_joins_the_batch() -> None:
         sender = threading.Thread(target=late)
         sender.start()
         while not service.streams["a"].pending:
-            _gather(service, frames)  # returns at once while a's frame is in flight
+            gather_burst(service, frames.drain)  # returns at once while a's frame is in flight
         sender.join()
-        assert service.streams["b"].pending == 1  # _gather waited for b's frame
+        assert service.streams["b"].pending == 1  # gather_burst waited for b's frame
         service.predict(0.0)
         assert len(service.predictor.calls[-1][0]) == 2
     finally:

@@ -15,6 +15,7 @@ from typing import Any
 
 from forecaster.errors import ForecasterError
 from forecaster.net.endpoints import DEFAULT_ENDPOINTS, DEFAULT_SOCKET_HWM, Endpoints
+from forecaster.net.server_sockets import DEFAULT_MAX_TRANSPORT_BYTES
 from forecaster.net.spin import SpinConfig
 from forecaster.net.wire import DEFAULT_LAYOUT, WireLimits
 
@@ -79,7 +80,7 @@ class StreamConfig:
     predictions_endpoint: str = DEFAULT_ENDPOINTS.predictions
     control_endpoint: str = DEFAULT_ENDPOINTS.control
     socket_hwm: int = DEFAULT_SOCKET_HWM
-    max_transport_bytes: int = 1_048_576
+    max_transport_bytes: int = DEFAULT_MAX_TRANSPORT_BYTES
     max_drain_messages: int = 10_000
     poll_interval_s: float = 0.05
     batch_gap_s: float = 0.0005
