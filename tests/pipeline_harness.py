@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -18,12 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from forecaster.errors import ForecasterError
 from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
 from forecaster.net.keys import ClientKeys
+from forecaster.net.processes import Child, start_child
 from forecaster.net.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Message, Prediction
 
 REPO = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0
+STOP_GRACE_S = 5.0
 REPLY_TIMEOUT_S = 3.0
 NO_PREDICTION_GRACE_S = 0.05
 
@@ -51,12 +53,19 @@ def endpoint_args(endpoints: dict[str, str]) -> list[str]:
 class Service:
     """A running ``forecaster serve`` subprocess."""
 
-    process: subprocess.Popen
+    child: Child
     endpoints: dict[str, str]
-    log: Path
+
+    @property
+    def process(self) -> subprocess.Popen:
+        return self.child.process
+
+    @property
+    def log(self) -> Path:
+        return self.child.log
 
     def output(self) -> str:
-        return self.log.read_text()
+        return self.child.output()
 
 
 def start_service(
@@ -71,28 +80,20 @@ def start_service(
     config_path = folder / "stream.json"
     config_path.write_text(json.dumps(config))
     log = folder / f"serve-{time.monotonic_ns()}.log"
-    command = [sys.executable, "-m", "pipelines.serve", "--predictor", predictor]
-    command += ["--config", str(config_path), *endpoint_args(endpoints), *extra_args]
-    with log.open("w") as sink:
-        process = subprocess.Popen(command, cwd=REPO, stdout=sink, stderr=subprocess.STDOUT)
-    service = Service(process, endpoints, log)
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while "ready" not in service.output():
-        if process.poll() is not None or time.monotonic() > deadline:
-            stop_service(service)
-            raise AssertionError(f"service did not start:\n{service.output()}")
-        time.sleep(0.05)
-    return service
+    args = ["--predictor", predictor, "--config", str(config_path)]
+    args += [*endpoint_args(endpoints), *extra_args]
+    # the test process has threads (ZeroMQ): no pre-exec hook
+    child = start_child("serve", "pipelines.serve", args, log, STOP_GRACE_S, dies_with_parent=False)
+    try:
+        child.wait_for("ready", START_TIMEOUT_S)
+    except ForecasterError as error:
+        child.stop()
+        raise AssertionError(f"service did not start: {error}") from None
+    return Service(child, endpoints)
 
 
 def stop_service(service: Service) -> None:
-    if service.process.poll() is None:
-        service.process.terminate()
-        try:
-            service.process.wait(5)
-        except subprocess.TimeoutExpired:
-            service.process.kill()
-            service.process.wait(5)
+    service.child.stop()
 
 
 @contextmanager

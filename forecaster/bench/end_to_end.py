@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -32,13 +31,12 @@ import numpy as np
 
 from forecaster.bench.soak import rss_kb
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.net.processes import free_endpoint
+from forecaster.net.processes import Child, free_endpoint, start_child
 from forecaster.resources import SOURCE_ROOT
 
 REPO = SOURCE_ROOT  # the child processes run ``-m`` from here
 START_TIMEOUT_S = 120.0  # a loaded machine starts python and onnxruntime slowly
 FIRST_PREDICTION_TIMEOUT_S = 30.0
-STOP_TIMEOUT_S = 10.0
 RATE_HZ = 25.0
 CLIP_S = 10.0  # length of the synthetic clip each stream loops
 COLUMNS = ("arrival", "t_capture", "t_receive", "t_publish", "skipped")
@@ -116,33 +114,6 @@ def rss_mb(pid: int) -> float:
     return rss_kb(pid) / 1024
 
 
-class ChildProcess:
-    """A child process with its log file; stopped by signal, then killed."""
-
-    def __init__(self, name: str, command: list[str], log: Path) -> None:
-        self.name = name
-        self.log = log
-        with log.open("w") as sink:
-            self.popen = subprocess.Popen(command, cwd=REPO, stdout=sink, stderr=subprocess.STDOUT)
-
-    def wait_for(self, text: str, timeout_s: float = START_TIMEOUT_S) -> None:
-        deadline = time.monotonic() + timeout_s
-        while text not in self.log.read_text():
-            if self.popen.poll() is not None or time.monotonic() > deadline:
-                raise ForecasterError(f"{self.name} did not start:\n{self.log.read_text()[-2000:]}")
-            time.sleep(0.05)
-
-    def stop(self, sig: int = signal.SIGTERM) -> int:
-        if self.popen.poll() is None:
-            self.popen.send_signal(sig)
-            try:
-                self.popen.wait(STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(STOP_TIMEOUT_S)
-        return self.popen.returncode
-
-
 def _motion_files(config: E2EConfig, folder: Path) -> list[str]:
     if config.motion:
         return [config.motion[index % len(config.motion)] for index in range(config.streams)]
@@ -156,9 +127,8 @@ def _motion_files(config: E2EConfig, folder: Path) -> list[str]:
     return [str(path)] * config.streams
 
 
-def _serve_command(config: E2EConfig, ends: dict[str, str]) -> list[str]:
-    command = [sys.executable, "-m", "pipelines.serve", "--predictor", config.predictor]
-    command += ["--runtime", config.runtime]
+def _serve_args(config: E2EConfig, ends: dict[str, str]) -> list[str]:
+    command = ["--predictor", config.predictor, "--runtime", config.runtime]
     if config.checkpoint:
         command += ["--checkpoint", config.checkpoint]
     if config.profile:
@@ -168,11 +138,11 @@ def _serve_command(config: E2EConfig, ends: dict[str, str]) -> list[str]:
     return command + [arg for role, end in ends.items() for arg in (f"--{role}", end)]
 
 
-def _wait_for_predictions(control: Any, serve: ChildProcess) -> None:
+def _wait_for_predictions(control: Any, serve: Child) -> None:
     deadline = time.monotonic() + FIRST_PREDICTION_TIMEOUT_S
     while control.request("status")["state"]["totals"]["predictions"] < 1:
-        if serve.popen.poll() is not None or time.monotonic() > deadline:
-            raise ForecasterError(f"no predictions from the service:\n{serve.log.read_text()}")
+        if serve.process.poll() is not None or time.monotonic() > deadline:
+            raise ForecasterError(f"no predictions from the service:\n{serve.tail()}")
         time.sleep(0.05)
 
 
@@ -189,30 +159,27 @@ def run_e2e(config: E2EConfig, progress: Callable[[str], None] | None = None) ->
         folder = Path(tmp)
         ends = {role: free_endpoint() for role in ("frames", "predictions", "control")}
         files = _motion_files(config, folder)
-        serve = ChildProcess("forecaster serve", _serve_command(config, ends), folder / "serve.log")
+        serve_args = _serve_args(config, ends)
+        serve = start_child("forecaster serve", "pipelines.serve", serve_args, folder / "serve.log")
         processes = [serve]
         try:
-            serve.wait_for("ready")
+            serve.wait_for("ready", START_TIMEOUT_S)
             arrivals = folder / "arrivals.npy"
-            listen = [
-                sys.executable,
-                "-m",
-                "forecaster.bench.end_to_end",
-                ends["predictions"],
-                "--out",
-            ]
-            listen += [str(arrivals), *(["--spin"] if config.subscriber_spin else [])]
-            subscriber = ChildProcess("subscriber", listen, folder / "sub.log")
+            listen = [ends["predictions"], "--out", str(arrivals)]
+            listen += ["--spin"] if config.subscriber_spin else []
+            me = "forecaster.bench.end_to_end"
+            subscriber = start_child("subscriber", me, listen, folder / "sub.log")
             processes.append(subscriber)
-            subscriber.wait_for("ready")
-            replay = [sys.executable, "-m", "pipelines.replay", *files, "--loop"]
+            subscriber.wait_for("ready", START_TIMEOUT_S)
+            replay = [*files, "--loop", "--frames", ends["frames"]]
             replay += [arg for i in range(config.streams) for arg in ("--stream", f"s{i:03d}")]
-            replay += ["--frames", ends["frames"]]
-            processes.append(ChildProcess("replay", replay, folder / "replay.log"))
+            processes.append(
+                start_child("replay", "pipelines.replay", replay, folder / "replay.log")
+            )
             with ControlClient(ends["control"], timeout_s=5.0) as control:
                 _wait_for_predictions(control, serve)
                 time.sleep(config.warmup_s)
-                measured = _measure(config, serve.popen.pid, control, say)
+                measured = _measure(config, serve.pid, control, say)
             for process in reversed(processes[1:]):  # replay first, then the subscriber
                 process.stop(signal.SIGINT)
             exit_code = serve.stop()

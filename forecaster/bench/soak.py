@@ -19,9 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -33,13 +30,14 @@ import numpy as np
 from forecaster.bench.soak_config import SoakConfig
 from forecaster.bench.soak_report import Samples, build_report, summary_lines, write_plot
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.net.processes import free_endpoint
+from forecaster.net.processes import Child, free_endpoint, start_child
 from forecaster.resources import SOURCE_ROOT
 
 PROG = "forecaster bench --soak"
 REPO = SOURCE_ROOT
 LAYOUT = "h36m17"
 START_TIMEOUT_S = 60.0
+STOP_TIMEOUT_S = 10.0
 
 if TYPE_CHECKING:
     from forecaster.net.client import PredictionSubscriber
@@ -136,35 +134,20 @@ class StreamDriver:
                     self.late += 1
 
 
-def start_serve(config: SoakConfig, log: Path) -> tuple[subprocess.Popen, dict[str, str]]:
+def start_serve(config: SoakConfig, log: Path) -> tuple[Child, dict[str, str]]:
     """Start ``forecaster serve`` on free loopback ports; wait until it is ready."""
     ends = {role: free_endpoint() for role in ("frames", "predictions", "control")}
-    command = [sys.executable, "-m", "pipelines.serve", "--predictor", config.predictor]
-    command += ["--runtime", config.runtime]
+    args = ["--predictor", config.predictor, "--runtime", config.runtime]
     if config.checkpoint:
-        command += ["--checkpoint", config.checkpoint]
-    command += [arg for role, end in ends.items() for arg in (f"--{role}", end)]
-    with log.open("w") as sink:
-        process = subprocess.Popen(command, cwd=REPO, stdout=sink, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while "ready" not in log.read_text():
-        if process.poll() is not None or time.monotonic() > deadline:
-            stop_serve(process)
-            raise ForecasterError(f"the service did not start:\n{log.read_text()}")
-        time.sleep(0.05)
-    return process, ends
-
-
-def stop_serve(process: subprocess.Popen, timeout_s: float = 10.0) -> int:
-    """SIGTERM the service and return its exit code (killed after ``timeout_s``: -9)."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout_s)
-    return process.returncode
+        args += ["--checkpoint", config.checkpoint]
+    args += [arg for role, end in ends.items() for arg in (f"--{role}", end)]
+    serve = start_child("the service", "pipelines.serve", args, log, grace_s=STOP_TIMEOUT_S)
+    try:
+        serve.wait_for("ready", START_TIMEOUT_S)
+    except ForecasterError:
+        serve.stop()
+        raise
+    return serve, ends
 
 
 def _collect(
@@ -219,15 +202,15 @@ def run_soak(config: SoakConfig) -> dict[str, Any]:
     clips = load_motion(config)
     with tempfile.TemporaryDirectory(prefix="soak-") as folder:
         log = Path(folder) / "serve.log"
-        process, ends = start_serve(config, log)
+        serve, ends = start_serve(config, log)
         try:
             driver = StreamDriver(ends["frames"], config.streams, config.rate_hz, clips)
-            samples, missed, rejected = _collect(config, process.pid, ends, driver)
+            samples, missed, rejected = _collect(config, serve.pid, ends, driver)
             with ControlClient(ends["control"], timeout_s=5.0) as control:
                 status = control.request("status")["state"]
                 stats = control.request("stats")["state"]
         finally:
-            exit_code = stop_serve(process)
+            exit_code = serve.stop()
         final = [line for line in log.read_text().splitlines() if "final stats" in line]
     extra = {
         "frames_sent": driver.sent,

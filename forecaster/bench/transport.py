@@ -25,9 +25,9 @@ from typing import Any
 import numpy as np
 import zmq
 
-from forecaster.bench.end_to_end import ChildProcess, round_ms
+from forecaster.bench.end_to_end import START_TIMEOUT_S, round_ms
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.net.processes import free_endpoint
+from forecaster.net.processes import Child, free_endpoint, start_child
 from forecaster.net.spin import sleep_until
 
 PERIOD_S = 0.04
@@ -58,17 +58,17 @@ def run_transport(
         folder = Path(tmp)
         first, second = free_endpoint(), free_endpoint()
         out = folder / "arrivals.npy"
-        me = [sys.executable, "-m", "forecaster.bench.transport"]
-        forward = ChildProcess("forwarder", [*me, "forward", first, second], folder / "fwd.log")
-        receive = ChildProcess(
-            "receiver", [*me, "receive", second, str(out), str(total)], folder / "recv.log"
+        me = "forecaster.bench.transport"
+        forward = start_child("forwarder", me, ["forward", first, second], folder / "fwd.log")
+        receive = start_child(
+            "receiver", me, ["receive", second, str(out), str(total)], folder / "recv.log"
         )
         context = zmq.Context()
         sender = context.socket(zmq.PUB)
         sender.setsockopt(zmq.LINGER, 0)
         try:
-            forward.wait_for("ready")
-            receive.wait_for("ready")
+            forward.wait_for("ready", START_TIMEOUT_S)
+            receive.wait_for("ready", START_TIMEOUT_S)
             sender.connect(first)
             _until_through(sender, out.with_suffix(".probe"), receive)
             say(f"transport: {total} messages at 25 Hz through two bare hops")
@@ -77,7 +77,7 @@ def run_transport(
                 sleep_until(start + index * PERIOD_S)
                 sender.send_multipart([b"m", _STAMP.pack(time.time(), 0.0), PAYLOAD])
             try:  # the receiver stops at the last message, or after IDLE_S without one
-                receive.popen.wait(timeout=IDLE_S + 10)
+                receive.process.wait(timeout=IDLE_S + 10)
             except subprocess.TimeoutExpired:
                 raise ForecasterError("transport bench: the receiver did not finish") from None
         finally:
@@ -102,14 +102,12 @@ def run_transport(
     }
 
 
-def _until_through(sender: zmq.Socket, probe: Path, receive: ChildProcess) -> None:
+def _until_through(sender: zmq.Socket, probe: Path, receive: Child) -> None:
     """Send probes until the receiver has one: both subscriptions are then up."""
     deadline = time.monotonic() + 10
     while not probe.exists():
-        if receive.popen.poll() is not None or time.monotonic() > deadline:
-            raise ForecasterError(
-                f"transport bench: no probe came through\n{receive.log.read_text()[-2000:]}"
-            )
+        if receive.process.poll() is not None or time.monotonic() > deadline:
+            raise ForecasterError(f"transport bench: no probe came through\n{receive.tail()}")
         sender.send_multipart([b"p", _STAMP.pack(0.0, 0.0), b""])
         time.sleep(0.05)
     time.sleep(0.1)  # let the last probes drain
