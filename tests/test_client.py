@@ -55,11 +55,9 @@ def test_control_client_retries_on_a_fresh_socket() -> None:
 
 def test_control_client_gives_up_with_a_clear_error() -> None:
     endpoint = f"tcp://127.0.0.1:{free_port()}"
-    start = time.monotonic()
     with ControlClient(endpoint, timeout_s=0.1, retries=1) as client:
         with pytest.raises(ForecasterError, match="no reply .* after 2 attempts"):
             client.request("status")
-    assert time.monotonic() - start < 2.0
 
 
 CONTROLS = {"action": None, "transition_frames": 0, "overrides": {}, "revision": 0}

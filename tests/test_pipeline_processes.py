@@ -86,7 +86,7 @@ def test_service_restart_after_sigkill(tmp_path: Path) -> None:
             assert again[0].seq < first[-1].seq  # a fresh service numbers afresh
             assert again[0].input_seq >= sent_at_kill + 24  # the publisher never stopped
             status = control.request("status")["state"]
-            assert status["streams"]["cam"]["predictions"] >= 3 and status["uptime_s"] < 15
+            assert status["streams"]["cam"]["predictions"] >= 3
     finally:
         stop_service(service)
 

@@ -32,6 +32,7 @@ import numpy as np
 from forecaster.bench.soak import rss_kb
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.processes import Child, free_endpoint, start_child
+from forecaster.percentiles import summarize
 from forecaster.resources import SOURCE_ROOT
 
 REPO = SOURCE_ROOT  # the child processes run ``-m`` from here
@@ -213,7 +214,7 @@ def _summarise(config: E2EConfig, window: _Window, rows: np.ndarray, exit_code: 
     inside = rows[(rows[:, 0] >= t0) & (rows[:, 0] < t1)]
     latency = (inside[:, 0] - inside[:, 1]) * 1e3
     service = (inside[:, 3] - inside[:, 2]) * 1e3
-    p50, p90, p99 = np.percentile(latency, [50, 90, 99]) if len(latency) else [np.nan] * 3
+    percentiles = summarize(latency, suffix="_ms")
     inference = stats["inference_ms"]
     totals0, totals1 = window.status0["totals"], status1["totals"]
     summary = {
@@ -222,10 +223,7 @@ def _summarise(config: E2EConfig, window: _Window, rows: np.ndarray, exit_code: 
         "predictions": int(len(inside)),
         "pred_per_s": round(len(inside) / (t1 - t0), 2),
         "expected_per_s": config.streams * RATE_HZ,
-        "p50_ms": round_ms(p50),
-        "p90_ms": round_ms(p90),
-        "p99_ms": round_ms(p99),
-        "max_ms": round_ms(latency.max() if len(latency) else np.nan),
+        **percentiles,
         "service_p50_ms": round_ms(_median(service)),
         # the two transport legs: replay (scheduled capture time) -> service receive, and
         # service publish -> subscriber (decoded)
@@ -234,7 +232,11 @@ def _summarise(config: E2EConfig, window: _Window, rows: np.ndarray, exit_code: 
         "inference_p50_ms": inference.get("p50"),
         "inference_p99_ms": inference.get("p99"),
         "batch_p50": stats["batch_size"].get("p50"),
-        "overhead_p50_ms": round_ms(p50 - inference["p50"]) if "p50" in inference else None,
+        "overhead_p50_ms": (
+            round_ms(percentiles["p50_ms"] - inference["p50"])
+            if "p50" in inference and percentiles["p50_ms"] is not None
+            else None
+        ),
         "skipped": totals1["skipped"] - totals0["skipped"],
         "frames": totals1["frames"] - totals0["frames"],
         "errors": status1["errors"],

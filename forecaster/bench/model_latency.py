@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from forecaster.errors import ForecasterError
+from forecaster.percentiles import summarize
 
 Progress = Callable[[str], None]
 
@@ -85,17 +86,15 @@ class Timing:
     def summary(self) -> dict[str, Any]:
         """The JSON row: percentiles of the call in ms, and per forecast in the batch."""
         ms = self.ns / 1e6
-        p50, p90, p99 = np.percentile(ms, [50, 90, 99])
+        percentiles = summarize(ms, digits=4, suffix="_ms", with_max=False)
         return {
             "runtime": self.runtime,
             "threads": self.threads,
             "batch": self.batch,
             "iterations": int(len(ms)),
-            "p50_ms": round(float(p50), 4),
-            "p90_ms": round(float(p90), 4),
-            "p99_ms": round(float(p99), 4),
+            **percentiles,
             "mean_ms": round(float(ms.mean()), 4),
-            "per_forecast_p50_ms": round(float(p50) / self.batch, 4),
+            "per_forecast_p50_ms": round(float(np.median(ms)) / self.batch, 4),
         }
 
 

@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from forecaster.percentiles import summarize
+
 if TYPE_CHECKING:
     from forecaster.bench.soak_config import SoakConfig
 
@@ -32,15 +34,7 @@ class Samples:
 
 
 def _percentiles(values: np.ndarray) -> dict[str, float]:
-    if not len(values):
-        return {}
-    p50, p90, p99 = np.percentile(values, [50, 90, 99])
-    return {
-        "p50": round(float(p50), 3),
-        "p90": round(float(p90), 3),
-        "p99": round(float(p99), 3),
-        "max": round(float(values.max()), 3),
-    }
+    return summarize(values) if len(values) else {}
 
 
 def _windows(config: SoakConfig, samples: Samples) -> list[dict[str, Any]]:

@@ -29,6 +29,7 @@ from forecaster.bench.end_to_end import START_TIMEOUT_S, round_ms
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.processes import Child, free_endpoint, start_child
 from forecaster.net.spin import sleep_until
+from forecaster.percentiles import summarize
 
 PERIOD_S = 0.04
 IDLE_S = 2.0  # the receiver gives up this long after the last message (some were lost)
@@ -96,9 +97,7 @@ def run_transport(
         "lost": int(lost),
         "hop1_p50_ms": round_ms(np.median(forwarded - sent)),
         "hop2_p50_ms": round_ms(np.median(arrived - forwarded)),
-        **{
-            f"p{q}_ms": round_ms(np.percentile(arrived - sent, q)) for q in (50, 90, 99)
-        },  # fmt: skip
+        **summarize(arrived - sent, suffix="_ms", with_max=False),
     }
 
 

@@ -20,14 +20,14 @@ import numpy as np
 
 from forecaster.evaluation.protocols import FRAME_MS, mpjpe
 from forecaster.net.wire import Prediction
+from forecaster.percentiles import summarize
 
 HORIZONS_MS: tuple[int, ...] = (80, 400, 1000)
 
 
 def percentiles(values: Iterable[float], qs: Sequence[int] = (50, 99)) -> dict[str, float | None]:
     """``{"p50": ..., "p99": ...}`` of ``values`` (None where there are none)."""
-    data = np.asarray(list(values), dtype=np.float64)
-    return {f"p{q}": (float(np.percentile(data, q)) if data.size else None) for q in qs}
+    return summarize(values, qs, digits=None, with_max=False)
 
 
 def no_control(controls: Mapping[str, Any]) -> bool:

@@ -39,6 +39,7 @@ from forecaster.net.wire import (
     encode_error,
     encode_prediction,
 )
+from forecaster.percentiles import summarize
 from forecaster.serving.predictors import StreamPredictor
 from forecaster.serving.settings import StreamConfig
 from forecaster.serving.sharding import Shard
@@ -63,14 +64,7 @@ class Percentiles:
         if not self._values:
             return {"count": 0}
         values = np.fromiter(self._values, np.float64, len(self._values))
-        p50, p90, p99 = np.percentile(values, [50, 90, 99])
-        return {
-            "count": len(values),
-            "p50": round(float(p50), 4),
-            "p90": round(float(p90), 4),
-            "p99": round(float(p99), 4),
-            "max": round(float(values.max()), 4),
-        }
+        return {"count": len(values), **summarize(values, digits=4)}
 
 
 @dataclass
