@@ -103,10 +103,10 @@ def test_presets():
 @pytest.mark.parametrize(
     ("content", "message"),
     [
-        ({"model": {"hiden": 3}}, "unknown config key model.hiden"),
-        ({"train": {"learning_rate": 1}}, "unknown config key train.learning_rate"),
-        ({"optimiser": {}}, "unknown config section 'optimiser'"),
-        ({"train": {"steps": "many"}}, "train.steps expects int"),
+        ({"model": {"hiden": 3}}, "config.model: unknown key 'hiden'"),
+        ({"train": {"learning_rate": 1}}, "config.train: unknown key 'learning_rate'"),
+        ({"optimiser": {}}, "config: unknown key 'optimiser'"),
+        ({"train": {"steps": "many"}}, "config.train.steps must be int"),
         ({"train": {"betas": [0.5]}}, "train.betas"),
         ({"model": {"representation": "quaternion"}}, "model.representation"),
     ],
@@ -272,7 +272,7 @@ def test_cli_reports_user_errors_in_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"model": {"hidden": 5}}))
     assert main(["--out", str(tmp_path / "run"), "--config", str(bad)]) == 1
-    assert "unknown config key model.hidden" in capsys.readouterr().err
+    assert "config.model: unknown key 'hidden'" in capsys.readouterr().err
     assert main(["--out", str(tmp_path / "run"), "--resume"]) == 1
     assert "checkpoint not found" in capsys.readouterr().err
     fit(TINY, synthetic_data(TINY), tmp_path / "done", progress=False)

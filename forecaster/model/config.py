@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from forecaster.config_files import read_json_file, replace_fields
 from forecaster.errors import ForecasterError
 
 REPRESENTATIONS = ("expmap", "xyz")
@@ -250,17 +251,7 @@ class RunConfig:
         Raises:
             ForecasterError: an unknown section or key (named), or a bad value.
         """
-        base = base or cls()
-        if not isinstance(data, dict):
-            raise ForecasterError("a config must be a JSON object with 'model'/'train' sections")
-        unknown = sorted(set(data) - {"model", "train"})
-        if unknown:
-            raise ForecasterError(
-                f"unknown config section {unknown[0]!r}; sections are 'model' and 'train'"
-            )
-        model = _replace(base.model, data.get("model", {}), "model")
-        train = _replace(base.train, data.get("train", {}), "train")
-        return cls(model=model, train=train)
+        return replace_fields(base or cls(), data, "config")
 
 
 def preset(name: str) -> RunConfig:
@@ -293,13 +284,7 @@ def load_config(path: str | Path, base: RunConfig | None = None) -> RunConfig:
     Raises:
         ForecasterError: a missing or malformed file, or an unknown key (named).
     """
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ForecasterError(f"config file not found: {path}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ForecasterError(f"cannot read config {path}: {error}") from None
+    data = read_json_file(path, "config file")
     try:
         return RunConfig.from_dict(data, base)
     except ForecasterError as error:
@@ -346,38 +331,6 @@ def apply_overrides(config: RunConfig, assignments: list[str]) -> RunConfig:
 
 def _field_names(obj: Any) -> set[str]:
     return {f.name for f in dataclasses.fields(obj)}
-
-
-def _replace(obj: Any, values: Any, section: str) -> Any:
-    if not isinstance(values, dict):
-        raise ForecasterError(f"config section {section!r} must be an object")
-    names = _field_names(obj)
-    for key in values:
-        if key not in names:
-            raise ForecasterError(f"unknown config key {section}.{key}")
-    types = {f.name: f.type for f in dataclasses.fields(obj)}
-    coerced = {key: _coerce(f"{section}.{key}", types[key], v) for key, v in values.items()}
-    return dataclasses.replace(obj, **coerced)
-
-
-def _coerce(name: str, type_name: Any, value: Any) -> Any:
-    """Check a JSON value against a field's annotation (a string under __future__)."""
-    type_name = str(type_name)
-    ok = {
-        "bool": isinstance(value, bool),
-        "int": isinstance(value, int) and not isinstance(value, bool),
-        "float": isinstance(value, int | float) and not isinstance(value, bool),
-        "str": isinstance(value, str),
-    }.get(type_name)
-    if type_name.startswith("tuple"):
-        if isinstance(value, list | tuple) and all(
-            isinstance(v, int | float) and not isinstance(v, bool) for v in value
-        ):
-            return tuple(float(v) for v in value)
-        ok = False
-    if not ok:
-        raise ForecasterError(f"config key {name} expects {type_name}, got {value!r}")
-    return float(value) if type_name == "float" else value
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:

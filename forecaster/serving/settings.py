@@ -7,12 +7,11 @@ rejected with a message naming the key, and ``limits`` is a nested object of
 
 from __future__ import annotations
 
-import dataclasses
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from forecaster.config_files import read_json_file, replace_fields
 from forecaster.errors import ForecasterError
 from forecaster.net.endpoints import DEFAULT_ENDPOINTS, DEFAULT_SOCKET_HWM, Endpoints
 from forecaster.net.server_sockets import DEFAULT_MAX_TRANSPORT_BYTES
@@ -134,49 +133,14 @@ class StreamConfig:
         return SpinConfig(self.spin_lead_s, self.spin_late_s, self.spin_budget)
 
 
-def _replace(cls: type, base: Any, values: Any, where: str) -> Any:
-    if not isinstance(values, dict):
-        raise ForecasterError(f"{where}: expected an object, got {type(values).__name__}")
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    changes: dict[str, Any] = {}
-    for key, value in values.items():
-        if key not in known:
-            raise ForecasterError(
-                f"{where}: unknown key {key!r}; valid keys: {', '.join(sorted(known))}"
-            )
-        if key == "limits":
-            value = _replace(WireLimits, base.limits, value, f"{where}.limits")
-        else:
-            value = _check_type(getattr(base, key), value, f"{where}: {key}")
-        changes[key] = value
-    try:
-        return dataclasses.replace(base, **changes)
-    except TypeError as error:
-        raise ForecasterError(f"{where}: {error}") from None
-
-
-def _check_type(default: Any, value: Any, where: str) -> Any:
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if type(value) is not type(default):
-        raise ForecasterError(
-            f"{where} must be {type(default).__name__}, got {type(value).__name__}"
-        )
-    return value
-
-
 def stream_config_from_dict(values: dict[str, Any]) -> StreamConfig:
     """Build a config from the defaults and a (possibly nested) dict of overrides."""
-    return _replace(StreamConfig, StreamConfig(), values, "stream config")
+    return replace_fields(StreamConfig(), values, "stream config")
 
 
 def load_stream_config(path: str | Path) -> StreamConfig:
     """Read a JSON object of :class:`StreamConfig` overrides from ``path``."""
-    try:
-        values = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as error:
-        raise ForecasterError(f"cannot read stream config {path}: {error}") from None
-    return _replace(StreamConfig, StreamConfig(), values, str(path))
+    return replace_fields(StreamConfig(), read_json_file(path, "stream config"), str(path))
 
 
 def service_endpoints(config: StreamConfig) -> Endpoints:
