@@ -23,6 +23,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "listen": ("pipelines.listen", "print predictions (JSON lines) or a live rate/latency summary"),
     "control": ("pipelines.control", "send one control command to a running service"),
     "record": ("pipelines.record", "record one frame or prediction stream to .npz/.csv"),
+    "view": (
+        "forecaster.viewer.command",
+        "live viewer in the browser: streams, 3D skeletons, latency, controls",
+    ),
     "bench": (
         "forecaster.bench.command",
         "latency benchmark: model-only and end to end (--soak too)",
