@@ -16,11 +16,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import logging
 import signal
 import sys
 import threading
 
 from aiohttp import web
+from aiohttp.http_exceptions import HttpProcessingError
 
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.endpoints import (
@@ -101,6 +103,27 @@ def check_http_bind(host: str, port: int, insecure: bool) -> str | None:
     )
 
 
+class _HttpLogFormatter(logging.Formatter):
+    """aiohttp's log lines as ``forecaster view: ...``; a malformed request from a client is
+    one line (it is the client's mistake), anything else keeps its traceback (ours)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        error = record.exc_info[1] if record.exc_info else None
+        if isinstance(error, HttpProcessingError):
+            reason = " ".join(str(error.message).split())[:120]
+            return f"{PROG}: {record.getMessage()}: HTTP {error.code}: {reason}"
+        return f"{PROG}: {super().format(record)}"
+
+
+def _log_http_errors() -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_HttpLogFormatter())
+    logger = logging.getLogger("aiohttp")
+    if not logger.handlers:
+        logger.addHandler(handler)
+        logger.propagate = False
+
+
 async def _serve(viewer: Viewer, host: str, port: int) -> None:
     runner = web.AppRunner(viewer.application(), handle_signals=False, access_log=None)
     await runner.setup()  # starts the feed: a bad endpoint fails here
@@ -143,6 +166,7 @@ def _view(args: argparse.Namespace) -> int:
     config = dataclasses.replace(ViewerConfig(), fps=args.fps)
     ends = endpoints_from(args)
     viewer = Viewer(config, endpoint_list(ends.predictions), ends.control, client_keys_from(args))
+    _log_http_errors()
     asyncio.run(_serve(viewer, host, port))
     return 0
 

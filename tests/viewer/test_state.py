@@ -69,7 +69,8 @@ def test_streams_beyond_the_limit_are_ignored_and_silent_ones_forgotten() -> Non
 def test_error_reports_and_gaps_show_in_the_summary() -> None:
     table = StreamTable(ViewerConfig())
     assert table.feed_summary(0.0)["silent_s"] is None
-    table.observe(ErrorReport("cam0", "non_finite", "joint positions contain NaN", 1.0, 4), 1.0, 1.0)
+    report = ErrorReport("cam0", "non_finite", "joint positions contain NaN", 1.0, 4)
+    table.observe(report, 1.0, 1.0)
     (summary,) = table.summaries(now=4.5)
     assert summary["error"] == "non_finite: joint positions contain NaN"
     assert summary["age_s"] == 3.5 and summary["rate_hz"] == 0.0

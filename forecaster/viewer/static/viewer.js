@@ -154,19 +154,49 @@ function staleAfter() {
   return state.meta ? state.meta.config.stale_after_s : 1.0;
 }
 
+const rows = new Map();  // stream -> its <tr>, updated in place (a click never hits a stale row)
+
+function streamRow(stream) {
+  let row = rows.get(stream);
+  if (!row) {
+    row = document.createElement("tr");
+    row.dataset.stream = stream;
+    for (let k = 0; k < 7; k++) row.appendChild(document.createElement("td"));
+    row.cells[5].className = "controls";
+    rows.set(stream, row);
+  }
+  return row;
+}
+
 function renderStreams() {
-  const rows = state.streams.map((s) => {
+  const body = $("streams").querySelector("tbody");
+  const present = new Set();
+  state.streams.forEach((s, index) => {
+    present.add(s.stream);
+    const row = streamRow(s.stream);
     const stale = s.age_s > staleAfter();
-    const classes = [s.stream === state.selected ? "selected" : "", stale ? "stale" : ""].join(" ");
-    const rate = stale ? `no data ${fmt(s.age_s, 0)} s` : fmt(s.rate_hz, 1);
-    return `<tr class="${classes}" data-stream="${escapeHtml(s.stream)}">` +
-      `<td>${escapeHtml(s.stream)}</td><td>${rate}</td>` +
-      `<td>${fmt(s.service_ms.p50, 2)} / ${fmt(s.service_ms.p99, 2)}</td>` +
-      `<td>${fmt(s.end_to_end_ms.p50, 1)} / ${fmt(s.end_to_end_ms.p99, 1)}</td>` +
-      `<td>${s.skipped}</td><td class="controls">${escapeHtml(controlsText(s.controls))}</td>` +
-      `<td>${s.revision ?? "–"}</td></tr>`;
+    row.classList.toggle("selected", s.stream === state.selected);
+    row.classList.toggle("stale", stale);
+    const texts = [
+      s.stream,
+      stale ? `no data ${fmt(s.age_s, 0)} s` : fmt(s.rate_hz, 1),
+      `${fmt(s.service_ms.p50, 2)} / ${fmt(s.service_ms.p99, 2)}`,
+      `${fmt(s.end_to_end_ms.p50, 1)} / ${fmt(s.end_to_end_ms.p99, 1)}`,
+      String(s.skipped),
+      controlsText(s.controls),
+      s.revision ?? "–",
+    ];
+    texts.forEach((text, k) => {
+      if (row.cells[k].textContent !== String(text)) row.cells[k].textContent = text;
+    });
+    if (body.children[index] !== row) body.insertBefore(row, body.children[index] || null);
   });
-  $("streams").querySelector("tbody").innerHTML = rows.join("");
+  for (const [stream, row] of rows) {
+    if (!present.has(stream)) {
+      row.remove();
+      rows.delete(stream);
+    }
+  }
   $("no-streams").classList.toggle("hidden", state.streams.length > 0);
   $("stream-count").textContent = state.streams.length ? `(${state.streams.length})` : "";
   $("selected-name").textContent = state.selected || "no stream selected";
