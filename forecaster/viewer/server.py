@@ -201,9 +201,10 @@ class Viewer:
         await ws.prepare(request)
         tab = _Tab(ws)
         self._tabs.add(tab)
-        sender = asyncio.create_task(self._send_loop(tab))
+        sender: asyncio.Task | None = None
         try:
             await tab.send({"type": "hello", **self.meta})
+            sender = asyncio.create_task(self._send_loop(tab))
             async for message in ws:
                 if message.type == WSMsgType.TEXT:
                     await self._on_text(tab, message.data)
@@ -214,7 +215,8 @@ class Viewer:
         finally:
             self._tabs.discard(tab)
             for task in (sender, *tab.tasks):
-                task.cancel()
+                if task is not None:
+                    task.cancel()
         return ws
 
     async def _send_loop(self, tab: _Tab) -> None:
