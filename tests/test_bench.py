@@ -16,18 +16,10 @@ from forecaster.bench.tables import table_lines, targets
 from forecaster.data.features import Normalizer, feature_chains, used_chains
 from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import save_checkpoint
-from forecaster.model.config import ModelConfig, RunConfig
+from forecaster.model.config import RunConfig
 from forecaster.model.network import AMGAN
+from tests.tiny_model import CONFIG as TINY
 
-TINY = ModelConfig(
-    encoder_hidden=8,
-    decoder_hidden=8,
-    latent=2,
-    agg_hidden=8,
-    local_critic_hidden=4,
-    global_critic_hidden=4,
-    action_embedding=2,
-)
 E2E_KEYS = {"p50_ms", "p90_ms", "p99_ms", "max_ms", "pred_per_s", "skipped", "rss_mb", "cpu_pct"}
 
 

@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from forecaster.model import losses
-from forecaster.model.config import ModelConfig, TrainConfig
+from forecaster.model.config import TrainConfig
 from forecaster.model.network import AMGAN
+from tests.tiny_model import CONFIG as TINY
 
 
 def test_wasserstein_is_mean_real_minus_mean_fake_per_chain():
@@ -115,15 +116,7 @@ def test_kl_divergence():
 
 
 def tiny_model() -> tuple[AMGAN, torch.Tensor, torch.Tensor]:
-    config = ModelConfig(
-        encoder_hidden=8,
-        decoder_hidden=8,
-        latent=2,
-        agg_hidden=8,
-        local_critic_hidden=4,
-        global_critic_hidden=4,
-        action_embedding=2,
-    )
+    config = TINY
     chains = {"torso": [0, 3], "left_arm": [1], "right_arm": [2], "left_leg": [4], "right_leg": [5]}
     torch.manual_seed(0)
     observed, future = torch.randn(3, 25, 6), torch.randn(3, 25, 6)

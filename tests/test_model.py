@@ -13,16 +13,7 @@ from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig, preset
 from forecaster.model.network import AMGAN, WHOLE_BODY, Generator
-
-TINY = ModelConfig(
-    encoder_hidden=16,
-    decoder_hidden=16,
-    latent=4,
-    agg_hidden=16,
-    local_critic_hidden=8,
-    global_critic_hidden=8,
-    action_embedding=3,
-)
+from tests.tiny_model import CONFIG as TINY
 
 
 def fake_chains(sizes: tuple[int, ...] = (4, 3, 3, 2, 2)) -> tuple[int, dict[str, list[int]]]:

@@ -11,20 +11,11 @@ from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
 from forecaster.evaluation.baselines import Predictor, ZeroVelocity
 from forecaster.model.checkpoint import save_checkpoint
-from forecaster.model.config import ModelConfig, RunConfig
+from forecaster.model.config import RunConfig
 from forecaster.model.control_inputs import chain_action_indices
 from forecaster.model.network import AMGAN
 from forecaster.model.runtime import TorchPredictor, load_predictor
-
-CONFIG = ModelConfig(
-    encoder_hidden=16,
-    decoder_hidden=16,
-    latent=4,
-    agg_hidden=16,
-    local_critic_hidden=8,
-    global_critic_hidden=8,
-    action_embedding=3,
-)
+from tests.tiny_model import CONFIG
 
 
 def make_predictor(perturbed: bool) -> tuple[TorchPredictor, np.ndarray, AMGAN]:

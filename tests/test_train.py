@@ -29,19 +29,12 @@ from forecaster.model.config import (
 )
 from forecaster.model.train import Trainer, fit, main
 from forecaster.model.training_data import TrainingData, prepare_data
+from tests.tiny_model import CONFIG as TINY_MODEL
 
 SOURCE = Path(forecaster.__file__).resolve().parent
 
 TINY = RunConfig(
-    model=ModelConfig(
-        encoder_hidden=16,
-        decoder_hidden=16,
-        latent=4,
-        agg_hidden=16,
-        local_critic_hidden=8,
-        global_critic_hidden=8,
-        action_embedding=3,
-    ),
+    model=TINY_MODEL,
     train=TrainConfig(
         batch_size=4,
         steps=6,
