@@ -51,6 +51,20 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "forecaster.bench.soak",
         "soak test: N streams against a real service, RSS and latency",
     ),
+    "ablation": (
+        "forecaster.evaluation.ablation",
+        "the paper's Table 3: train and score AM-GAN with its parts switched off",
+    ),
+    "train-classifier": (
+        "forecaster.model.action_classifier",
+        "train an action-classifier bank (steering, judging control)",
+    ),
+    "model-card": ("forecaster.release.model_card", "write a shipped model's card from its run"),
+    "package-model": (
+        "forecaster.release.package_model",
+        "ship a trained run as a named model (weights, ONNX, manifest)",
+    ),
+    "demo-clip": ("forecaster.demo.clip", "rebuild the demo's bundled clip from Human3.6M"),
 }
 
 

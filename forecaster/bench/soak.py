@@ -33,7 +33,7 @@ from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.processes import Child, free_endpoint, start_child
 from forecaster.resources import SOURCE_ROOT
 
-PROG = "forecaster bench --soak"
+PROG = "forecaster soak"
 REPO = SOURCE_ROOT
 LAYOUT = "h36m17"
 START_TIMEOUT_S = 60.0

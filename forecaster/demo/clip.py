@@ -1,4 +1,4 @@
-"""Make the demo's bundled clip: ``python -m forecaster.demo.clip --data-dir ... --out ...``.
+"""Make the demo's bundled clip: ``forecaster demo-clip --data-dir ... --out ...``.
 
 The clip (``forecaster/assets/demo_clip.npz``) is two sequences of one Human3.6M training
 subject joined at their most similar poses: by default S1 walks for about 20 s, then sits
@@ -29,7 +29,7 @@ from forecaster.data.skeleton import POSITION_UNITS as UNITS
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.resources import DEMO_CLIP
 
-PROG = "python -m forecaster.demo.clip"
+PROG = "forecaster demo-clip"
 RATE_HZ = 25.0
 LAYOUT = "h36m17"
 DEFAULT_OUT = DEMO_CLIP

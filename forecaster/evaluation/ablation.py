@@ -1,6 +1,6 @@
 """The paper's Table 3: AM-GAN with parts switched off, on 'Walking' and 'Discussion'.
 
-    python -m forecaster.evaluation.ablation --out runs/ablation [--steps 4000] [--no-train]
+    forecaster ablation --out runs/ablation [--steps 4000] [--no-train]
 
 Trains (or resumes, or reuses) four variants of the shipped benchmark model's config
 with the same schedule, seed and data, then scores each run's ``last.pt`` (the end of
@@ -35,7 +35,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 TABLE_ACTIONS = ("walking", "discussion")  # the paper's Table 3
 DEFAULT_STEPS = 4000
 VALIDATE_EVERY = 2000
-PROG = "python -m forecaster.evaluation.ablation"
+PROG = "forecaster ablation"
 
 
 def base_config_path(out: Path) -> Path:

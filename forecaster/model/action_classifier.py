@@ -14,7 +14,7 @@ per-window statistics that ignores frame order (``mlp``: mean, std, min and max 
 of every feature), so a success judged by one family can be re-judged by models that
 share none of its architecture (``evaluate-control --cross-check``).
 
-``python -m forecaster.model.action_classifier --out checkpoints/classifier.pt`` trains and
+``forecaster train-classifier --out checkpoints/classifier.pt`` trains and
 saves all views and prints their per-action accuracy on S11.
 """
 
@@ -237,7 +237,7 @@ def accuracy_by_action(bank: ClassifierBank, seqs: dict, view: str) -> dict[str,
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m forecaster.model.action_classifier",
+        prog="forecaster train-classifier",
         description="Train the action classifiers (every view) on the training subjects "
         "and report per-action accuracy on S11.",
     )

@@ -1,6 +1,6 @@
 """Write a shipped model's card from its training run, re-measuring every number.
 
-``python -m forecaster.release.model_card --name default --run runs/default`` reads the run's
+``forecaster model-card --name default --run runs/default`` reads the run's
 ``config.json`` and ``metrics.csv``, evaluates the shipped model on the validation subject
 S11 (dense256 for xyz models, srnn8 for expmap ones, plus dense256 for both), times one
 25-to-25 forecast at batch 1 on one thread, and writes ``forecaster/assets/models/<name>.md``.
@@ -95,7 +95,7 @@ def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> li
             lines.append(f"- steering classifier `{path}` (not on this machine)")
             continue
         lines.append(
-            f"- steering classifier: `python -m forecaster.model.action_classifier --out {path} "
+            f"- steering classifier: `forecaster train-classifier --out {path} "
             f"--steps "
             f"{cfg.steps} --seed {cfg.seed} --hidden {cfg.hidden} --kernel {cfg.kernel} "
             f"--arch {cfg.arch} --layers {cfg.layers}` "
@@ -209,7 +209,7 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
         lines += _control_lines(name)
     lines += [
         "",
-        f"Measured by `python -m forecaster.release.model_card --name {name} --run {run}`.",
+        f"Measured by `forecaster model-card --name {name} --run {run}`.",
         "",
         "## Configuration",
         "```json",
@@ -224,7 +224,7 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m forecaster.release.model_card",
+        prog="forecaster model-card",
         description="Re-measure a shipped model and write its model card.",
     )
     parser.add_argument("--name", required=True, choices=("default", "benchmark"))

@@ -1,4 +1,4 @@
-"""``python -m forecaster.release.package_model --run RUN --name default``: ship a trained model.
+"""``forecaster package-model --run RUN --name default``: ship a trained model.
 
 From ``RUN_DIR/best.pt`` it writes, into ``forecaster/assets/models`` (or ``--out-dir``):
 
@@ -19,7 +19,7 @@ from typing import Any
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.model.shipped import MODELS_DIR, NAMES, write_manifest
 
-PROG = "python -m forecaster.release.package_model"
+PROG = "forecaster package-model"
 BEST = "best.pt"
 
 
