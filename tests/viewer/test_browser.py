@@ -24,9 +24,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from pipeline_harness import endpoint_args, running_service, tcp_endpoints
 
 from forecaster.resources import DEMO_CLIP
+from tests.pipeline_harness import endpoint_args, running_service, tcp_endpoints
 
 REPO = Path(__file__).resolve().parents[2]
 SCREENSHOT_ENV = "FORECASTER_VIEWER_SCREENSHOT"

@@ -11,11 +11,11 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from pipeline_harness import free_port
 
 from forecaster import cli
 from forecaster.errors import ForecasterError
 from forecaster.viewer.command import check_http_bind, parse_http
+from tests.pipeline_harness import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 

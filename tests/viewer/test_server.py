@@ -19,13 +19,13 @@ import numpy as np
 import zmq
 from aiohttp import WSMsgType
 from aiohttp.test_utils import TestClient, TestServer
-from pipeline_harness import clients, free_port, running_service, tcp_endpoints
 
 from forecaster.data.h36m import ACTIONS
 from forecaster.data.skeleton import layout_edges
 from forecaster.net.wire import Frame, Prediction, encode_frame, encode_prediction
 from forecaster.viewer.server import Viewer
 from forecaster.viewer.state import ViewerConfig
+from tests.pipeline_harness import clients, free_port, running_service, tcp_endpoints
 
 TIMEOUT_S = 15.0
 CONFIG = ViewerConfig(fps=30.0, list_interval_s=0.1, control_timeout_s=0.5)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from tiny_model import CONFIG, synthetic_frames, tiny_model, tiny_predictor
 
 from forecaster.control.forecast import build_latent_bank, forecast
 from forecaster.data.features import WindowDataset
@@ -16,6 +15,7 @@ from forecaster.model.checkpoint import load_checkpoint, save_checkpoint
 from forecaster.model.config import RunConfig
 from forecaster.model.control_inputs import control_inputs, transition_ramp
 from forecaster.model.runtime import TorchPredictor
+from tests.tiny_model import CONFIG, synthetic_frames, tiny_model, tiny_predictor
 
 MODES = {
     "none": {},

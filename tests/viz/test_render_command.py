@@ -8,7 +8,6 @@ import time
 import cv2
 import numpy as np
 import pytest
-from pipeline_harness import clients, running_service, tcp_endpoints
 
 from forecaster.data.recordings import (
     Recording,
@@ -23,6 +22,7 @@ from forecaster.net.wire import Prediction
 from forecaster.viz import render
 from forecaster.viz import render_command as render_cli
 from pipelines import listen
+from tests.pipeline_harness import clients, running_service, tcp_endpoints
 
 HORIZON = 25
 

@@ -19,7 +19,7 @@ from forecaster.net.wire import (
     decode_message,
 )
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 EXAMPLE = re.compile(r"```wire (\w+)\n(.*?)```.*?```json\n(.*?)```", re.S)
 
 

@@ -19,7 +19,7 @@ from forecaster.model.control_inputs import PAPER_TRANSITION, transition_ramp
 from forecaster.model.steering import STEER_TERMS, Steering
 from forecaster.model.steering import _accel as steering_accel
 from forecaster.model.train import Trainer, fit
-from tests.test_train import TINY, state, synthetic_data
+from tests.model.test_train import TINY, state, synthetic_data
 
 
 def save_bank(path, arch: str = "cnn"):

@@ -114,7 +114,7 @@ def test_a_spinning_service_answers_every_frame_and_reports_its_spinning(tmp_pat
     import json
 
     import numpy as np
-    from pipeline_harness import (
+    from tests.pipeline_harness import (
         clients,
         running_service,
         send_and_wait,

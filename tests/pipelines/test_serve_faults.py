@@ -18,7 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pipeline_harness import (
+
+from forecaster.bench.soak import rss_kb, synthetic_motion
+from forecaster.errors import ForecasterError
+from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.net.wire import FRAME, PRED, Frame, Prediction
+from tests.pipeline_harness import (
     REPO,
     endpoint_args,
     ipc_endpoints,
@@ -27,11 +32,6 @@ from pipeline_harness import (
     stop_service,
     tcp_endpoints,
 )
-
-from forecaster.bench.soak import rss_kb, synthetic_motion
-from forecaster.errors import ForecasterError
-from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
-from forecaster.net.wire import FRAME, PRED, Frame, Prediction
 
 pytestmark = pytest.mark.slow
 CONFIG = {"poll_interval_s": 0.02}

@@ -15,7 +15,7 @@ import pytest
 from forecaster.errors import ForecasterError
 from forecaster.net.processes import Children
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def alive(pid: int) -> bool:

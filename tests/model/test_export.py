@@ -8,7 +8,6 @@ import onnx
 import pytest
 import torch
 from onnx import TensorProto, helper
-from tiny_model import CONFIG, save_tiny_checkpoint, tiny_model
 
 from forecaster.data.features import to_features
 from forecaster.data.h36m import load_subjects
@@ -19,6 +18,7 @@ from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.control_inputs import control_inputs
 from forecaster.model.export import OPSET, check_gru_nodes, export_model, main, read_metadata
 from forecaster.model.runtime import OnnxPredictor, TorchPredictor, load_predictor
+from tests.tiny_model import CONFIG, save_tiny_checkpoint, tiny_model
 
 TOLERANCE = 1e-4  # model (normalised) units
 ACTIONS = ("walking", "eating", "sitting", "directions")

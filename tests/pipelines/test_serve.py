@@ -14,7 +14,10 @@ import msgpack
 import numpy as np
 import pytest
 import zmq
-from pipeline_harness import (
+
+from forecaster.evaluation.baselines import ConstantVelocity
+from forecaster.net.wire import ErrorReport, Frame, Prediction, encode_control, encode_frame
+from tests.pipeline_harness import (
     Clients,
     Service,
     clients,
@@ -22,9 +25,6 @@ from pipeline_harness import (
     send_and_wait,
     tcp_endpoints,
 )
-
-from forecaster.evaluation.baselines import ConstantVelocity
-from forecaster.net.wire import ErrorReport, Frame, Prediction, encode_control, encode_frame
 
 CONFIG = {"silence_timeout_s": 0.6, "poll_interval_s": 0.02}
 VELOCITY = np.linspace(-300.0, 300.0, 51).reshape(17, 3)

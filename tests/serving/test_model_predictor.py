@@ -8,8 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pipeline_harness import clients, running_service, send_and_wait, tcp_endpoints
-from tiny_model import save_tiny_checkpoint, synthetic_frames, tiny_predictor
 
 from forecaster.control.stream_controls import Controls
 from forecaster.data.canonical_frame import CanonicalFrame, Template, fit_rotation
@@ -20,6 +18,8 @@ from forecaster.model.runtime import TorchPredictor
 from forecaster.net.wire import Prediction
 from forecaster.serving.model_predictor import ModelStreamPredictor
 from forecaster.serving.predictors import make_stream_predictor
+from tests.pipeline_harness import clients, running_service, send_and_wait, tcp_endpoints
+from tests.tiny_model import save_tiny_checkpoint, synthetic_frames, tiny_predictor
 
 ROWS = [
     Controls(),

@@ -14,7 +14,7 @@ from forecaster.net.wire import Frame, encode_frame
 from forecaster.serving.batching import gather_burst
 from forecaster.serving.service import ForecastService
 from forecaster.serving.settings import StreamConfig
-from tests.test_service import SIZES, Recorder
+from tests.serving.test_service import SIZES, Recorder
 
 
 def test_a_late_frame_of_the_same_tick_joins_the_batch() -> None:

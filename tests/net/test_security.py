@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pipeline_harness import REPO, clients, endpoint_args, running_service, tcp_endpoints
 
 from forecaster.errors import ForecasterError
 from forecaster.net import keys
@@ -26,6 +25,7 @@ from forecaster.net.keys import ClientKeys, create_keys, load_client_keys, load_
 from forecaster.net.security import check_bind, is_loopback
 from forecaster.net.wire import ERROR, FRAME, PRED, Prediction
 from pipelines import control, serve
+from tests.pipeline_harness import REPO, clients, endpoint_args, running_service, tcp_endpoints
 
 CONFIG = {"poll_interval_s": 0.02}
 QUIET_S = 1.5  # how long an unauthorized client is watched for getting anything

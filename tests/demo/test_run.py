@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 MODEL = REPO / "forecaster" / "assets" / "models" / "default.onnx"
 RUN_TIMEOUT_S = 240
 

@@ -8,7 +8,6 @@ import time
 import numpy as np
 import pytest
 import zmq
-from pipeline_harness import free_port
 
 from forecaster.errors import ForecasterError
 from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
@@ -20,6 +19,7 @@ from forecaster.net.wire import (
     encode_control,
     encode_prediction,
 )
+from tests.pipeline_harness import free_port
 
 
 def test_control_client_retries_on_a_fresh_socket() -> None:

@@ -15,7 +15,12 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-from pipeline_harness import (
+
+from forecaster.data.recordings import Recording, load_frames, save_frames
+from forecaster.evaluation.baselines import ConstantVelocity
+from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
+from forecaster.net.wire import Prediction
+from tests.pipeline_harness import (
     REPO,
     endpoint_args,
     ipc_endpoints,
@@ -24,11 +29,6 @@ from pipeline_harness import (
     stop_service,
     tcp_endpoints,
 )
-
-from forecaster.data.recordings import Recording, load_frames, save_frames
-from forecaster.evaluation.baselines import ConstantVelocity
-from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
-from forecaster.net.wire import Prediction
 
 CONFIG = {"silence_timeout_s": 2.0, "poll_interval_s": 0.02}
 PROCESS_TIMEOUT_S = 30

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zmq
-from pipeline_harness import free_port
 
 from forecaster.data.recordings import Recording, save_frames
 from forecaster.errors import ForecasterError
 from forecaster.net.wire import WireLimits, decode_frame
 from pipelines import replay
+from tests.pipeline_harness import free_port
 
 
 def _recording(frames: int, step: float, value: float) -> Recording:
