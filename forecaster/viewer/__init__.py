@@ -7,6 +7,6 @@ serves the page from ``static/`` (no CDN, no build step) and pushes each browser
 latest state over a WebSocket, at most at display rate; ``command`` is ``main(argv)``.
 
 May import: net (client, wire, endpoints, security), data (skeleton layouts, chains and
-actions), control.requests (the validation ``forecaster control`` requests get) and
-aiohttp. Nothing else in the project imports this package.
+actions), control.requests (the validation ``forecaster control`` requests get),
+serving.settings (the service's defaults: horizon, default transition) and aiohttp. Nothing else in the project imports this package.
 """
