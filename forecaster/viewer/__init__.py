@@ -8,5 +8,6 @@ latest state over a WebSocket, at most at display rate; ``command`` is ``main(ar
 
 May import: net (client, wire, endpoints, security), data (skeleton layouts, chains and
 actions), control.requests (the validation ``forecaster control`` requests get),
-serving.settings (the service's defaults: horizon, default transition) and aiohttp. Nothing else in the project imports this package.
+serving.settings (the service's defaults: horizon, default transition) and aiohttp.
+Nothing else in the project imports this package.
 """
