@@ -5,7 +5,12 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup test run evaluate lint clean
+# The pose estimator (`forecaster estimate`) runs in its own virtualenv: MediaPipe's pins
+# (numpy<2, protobuf<5, non-headless OpenCV) must not touch the core environment.
+EST_VENV  := .venv-estimator
+EST_STAMP := $(EST_VENV)/.installed-$(shell sha1sum requirements-estimator.txt | cut -c1-12)
+
+.PHONY: setup test run evaluate lint clean estimator
 
 setup: $(STAMP)
 
@@ -21,7 +26,16 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-test: lint
+estimator: $(EST_STAMP)
+
+$(EST_STAMP): requirements-estimator.txt
+	test -x $(EST_VENV)/bin/python || python3 -m venv $(EST_VENV)
+	$(EST_VENV)/bin/python -m pip install -q --upgrade pip
+	$(EST_VENV)/bin/python -m pip install -q -r requirements-estimator.txt
+	rm -f $(EST_VENV)/.installed-*
+	touch $(EST_STAMP)
+
+test: lint estimator
 	$(PY) -m pytest -q
 
 run: $(STAMP)
@@ -32,4 +46,4 @@ evaluate: $(STAMP)
 	$(VENV)/bin/forecaster evaluate --protocol dense256 --predictor model --checkpoint default
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(EST_VENV) .pytest_cache .ruff_cache

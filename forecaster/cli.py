@@ -20,6 +20,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "export-onnx": ("forecaster.model.export", "export a checkpoint's generator to ONNX"),
     "serve": ("pipelines.serve", "run the streaming forecaster: frames in, predictions out"),
     "replay": ("pipelines.replay", "publish recorded motion files as live frame streams"),
+    "estimate": (
+        "pipelines.estimate",
+        "live 3D pose from a camera, video or images (offline estimator) -> frames",
+    ),
     "listen": ("pipelines.listen", "print predictions (JSON lines) or a live rate/latency summary"),
     "control": ("pipelines.control", "send one control command to a running service"),
     "record": ("pipelines.record", "record one frame or prediction stream to .npz/.csv"),

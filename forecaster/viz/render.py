@@ -198,35 +198,43 @@ def ghost_indices(horizon: int, ghost: str, count: int) -> list[int]:
 def compose_frame(
     camera: Camera,
     layout: str,
-    observed: np.ndarray,
+    observed: np.ndarray | None,
     prediction: np.ndarray | None = None,
     overlay: Overlay | None = None,
     ghost: str = "fade",
     ghost_count: int = 4,
     highlight: Mapping[str, Color] | None = None,
     background: Color = DARK,
+    canvas: np.ndarray | None = None,
 ) -> np.ndarray:
     """One frame of a live or recorded stream.
 
     Args:
         camera: the fixed view; its size is the frame's.
-        observed: (J, 3) the latest observed pose, drawn solid.
+        observed: (J, 3) the latest observed pose, drawn solid (None: none).
         prediction: (H, J, 3) the rolling forecast, drawn as ghosts fading with lead time.
         overlay: stream id, controls, latency and frame counter to print top-left.
         ghost: ``fade`` (``ghost_count`` frames), ``last`` (the last predicted frame) or ``none``.
         highlight: chain -> BGR for controlled chains in the ghosts.
+        canvas: (camera.height, camera.width, 3) uint8 BGR image to draw over (a camera's
+            frame; it is copied), instead of ``background``.
 
     Returns:
         (camera.height, camera.width, 3) uint8 BGR.
     """
-    image = np.full((camera.height, camera.width, 3), background, dtype=np.uint8)
+    if canvas is None:
+        image = np.full((camera.height, camera.width, 3), background, dtype=np.uint8)
+    else:
+        image = np.array(canvas, dtype=np.uint8)
+        background = DARK  # overlay text as over a dark background
     if prediction is not None:
         prediction = _check_poses(prediction, layout, "prediction", 3)
         shown = ghost_indices(prediction.shape[0], ghost, ghost_count)
         for rank, step in enumerate(shown):  # farthest first, so the nearest lies on top
             opacity = 0.25 + 0.45 * (rank + 1) / len(shown)
             draw_pose(image, prediction[step], layout, camera, PREDICTED, 2, highlight, opacity)
-    draw_pose(image, observed, layout, camera, OBSERVED, 3)
+    if observed is not None:
+        draw_pose(image, observed, layout, camera, OBSERVED, 3)
     text = (235, 235, 235) if sum(background) < 384 else (40, 40, 40)
     for row, line in enumerate((overlay or Overlay()).lines()):
         _put_text(image, line, (10, 22 + 20 * row), text)
