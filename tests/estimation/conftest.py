@@ -6,18 +6,13 @@ run first); tests that need it skip, saying so, only where it was not built.
 
 from __future__ import annotations
 
-import subprocess
 from pathlib import Path
 
 import pytest
 
+from forecaster.bench.estimator import write_astronaut
 from forecaster.errors import ForecasterError
 from forecaster.estimation.session import Estimate, EstimatorProcess, estimator_python
-
-WRITE_ASTRONAUT = (
-    "import sys, cv2; from skimage import data; "
-    "cv2.imwrite(sys.argv[1], cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2BGR))"
-)
 
 
 @pytest.fixture(scope="session")
@@ -32,9 +27,7 @@ def estimator() -> Path:
 @pytest.fixture(scope="session")
 def astronaut(estimator: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """scikit-image's photograph of a person (upper body, facing the camera) as a PNG."""
-    path = tmp_path_factory.mktemp("astronaut") / "astronaut.png"
-    subprocess.run([str(estimator), "-c", WRITE_ASTRONAUT, str(path)], check=True, timeout=120)
-    return path
+    return write_astronaut(tmp_path_factory.mktemp("astronaut") / "astronaut.png")
 
 
 @pytest.fixture(scope="session")

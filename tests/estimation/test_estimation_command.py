@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from estimation_helpers import shifted_sequence
 from pipeline_harness import REPO, endpoint_args, ipc_endpoints, running_service
 
+from forecaster.bench.estimator import write_sequence
 from forecaster.net.client import PredictionSubscriber
 from forecaster.net.wire import FRAME, PRED, Frame, Prediction
 
@@ -42,7 +42,7 @@ def test_image_sequence_yields_predictions_and_an_overlay_video(
 ) -> None:
     import cv2
 
-    frames = shifted_sequence(astronaut, tmp_path / "frames", FRAMES)
+    frames = write_sequence(astronaut, tmp_path / "frames", FRAMES)
     endpoints = ipc_endpoints(tmp_path)
     video = tmp_path / "overlay.mp4"
     with (
