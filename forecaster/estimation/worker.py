@@ -246,6 +246,8 @@ def _estimate(args: argparse.Namespace, sink: IO[bytes]) -> None:
             channel.write_message(sink, header, **arrays)
             if args.max_frames is not None and counts["frames"] >= args.max_frames:
                 break
+    except KeyboardInterrupt:  # Ctrl-C reaches the whole process group: end as at the end
+        pass
     finally:
         pose.close()
         source.close()
