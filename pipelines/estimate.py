@@ -15,15 +15,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 
 import numpy as np
 
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.estimation.mapping import LAYOUT, joint_visibility, to_h36m17
 from forecaster.estimation.pose import PoseMapper
-from forecaster.estimation.session import EstimatorProcess
+from forecaster.estimation.session import Estimate, EstimatorProcess
 from forecaster.estimation.visibility import VisibilityRule
 from forecaster.net.client import FramePublisher, PredictionSubscriber
 from forecaster.net.endpoints import (
@@ -103,22 +102,39 @@ def percentile_ms(seconds: list[float], q: float) -> float:
     return float(np.percentile(seconds, q)) * 1e3 if seconds else float("nan")
 
 
-@contextmanager
-def _renderer(args: argparse.Namespace, fps: float, curve, stack: ExitStack) -> Iterator:
-    """The overlay renderer and a subscriber to the stream's forecasts (Nones without
-    ``--render``)."""
-    if not args.render:
-        yield None, None
-        return
-    from forecaster.viz.overlay import OverlayRenderer  # OpenCV only when rendering
+class _Overlay:
+    """``--render``: the frames with their pose and the stream's newest forecast, drawn
+    by ``forecaster/viz/overlay.py``; the forecasts come from a subscriber of the stream."""
 
-    endpoints = endpoint_list(endpoints_from(args).predictions)
-    subscriber = stack.enter_context(
-        PredictionSubscriber(endpoints, streams=[args.stream], curve=curve)
-    )
-    with OverlayRenderer(args.render, fps, LAYOUT, args.stream) as renderer:
-        yield renderer, subscriber
-    print(f"{PROG}: rendered {renderer.frames_written} frames to {renderer.path}", file=sys.stderr)
+    def __init__(self, args: argparse.Namespace, fps: float, stack: ExitStack) -> None:
+        from forecaster.viz.overlay import OverlayRenderer  # OpenCV only when rendering
+
+        endpoints = endpoint_list(endpoints_from(args).predictions)
+        self._subscriber = stack.enter_context(
+            PredictionSubscriber(endpoints, streams=[args.stream], curve=client_keys_from(args))
+        )
+        self._renderer = stack.enter_context(OverlayRenderer(args.render, fps, LAYOUT, args.stream))
+        stack.callback(self._report)
+        self._stream, self._threshold = args.stream, args.visibility
+        self._forecast: Prediction | None = None
+
+    def add(self, estimate: Estimate, joints: np.ndarray | None) -> None:
+        """Draw one frame (with its published ``joints``, None without a person)."""
+        if estimate.image is None:
+            return
+        self._forecast = self._subscriber.latest(0.0).get(self._stream, self._forecast)
+        age_ms = None if self._forecast is None else (time.time() - self._forecast.t_capture) * 1e3
+        pixels = weights = None
+        if joints is not None and estimate.pixels is not None and estimate.world is not None:
+            pixels = to_h36m17(estimate.pixels)
+            weights = joint_visibility(estimate.world[:, 3]) >= self._threshold
+        self._renderer.add(
+            estimate.image, estimate.index, joints, pixels, weights, self._forecast, age_ms
+        )
+
+    def _report(self) -> None:
+        path, count = self._renderer.path, self._renderer.frames_written
+        print(f"{PROG}: rendered {count} frames to {path}", file=sys.stderr)
 
 
 def _estimate(args: argparse.Namespace) -> int:
@@ -134,8 +150,7 @@ def _estimate(args: argparse.Namespace) -> int:
         time.sleep(args.settle)  # let the connection settle before the source's clock starts
         worker = stack.enter_context(EstimatorProcess(worker_args, send_frames=bool(args.render)))
         print(f"{PROG}: {worker.source} -> stream {stream} at {', '.join(endpoint)}", flush=True)
-        renderer, subscriber = stack.enter_context(_renderer(args, worker.fps, curve, stack))
-        forecast: Prediction | None = None
+        overlay = _Overlay(args, worker.fps, stack) if args.render else None
         try:
             for estimate in worker:
                 times.append(estimate.estimate_s)
@@ -146,22 +161,8 @@ def _estimate(args: argparse.Namespace) -> int:
                     published += 1
                 else:
                     no_person += 1
-                if renderer is not None and estimate.image is not None:
-                    forecast = subscriber.latest(0.0).get(stream, forecast)
-                    latency = None if forecast is None else (time.time() - forecast.t_capture)
-                    pixels = weights = None
-                    if estimate.pixels is not None and estimate.world is not None:
-                        pixels = to_h36m17(estimate.pixels)
-                        weights = joint_visibility(estimate.world[:, 3]) >= args.visibility
-                    renderer.add(
-                        estimate.image,
-                        estimate.index,
-                        joints,
-                        pixels,
-                        weights,
-                        forecast,
-                        None if latency is None else latency * 1e3,
-                    )
+                if overlay is not None:
+                    overlay.add(estimate, joints)
         finally:
             if times:  # not after a source that never delivered: its error says it all
                 print(
