@@ -111,3 +111,26 @@ def test_missing_estimator_environment_ends_in_one_line(tmp_path: Path) -> None:
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 1 and len(lines) == 1, result.stderr
     assert "pose estimator's environment is missing" in lines[0]
+
+
+def test_video_is_estimated_frame_by_frame(astronaut: Path, tmp_path: Path) -> None:
+    import cv2
+
+    from forecaster.viz.video import VideoWriter
+
+    frames = write_sequence(astronaut, tmp_path / "frames", 12)
+    with VideoWriter(tmp_path / "clip.mp4", fps=50.0) as video:
+        for path in sorted(frames.iterdir()):
+            video.write(cv2.imread(str(path)))
+    # no service: the publisher drops the frames (ZMQ_IMMEDIATE), the estimate runs all the same
+    result = _estimate(
+        "--video", str(video.path), "--settle", "0", "--frames", "ipc:///nonexistent"
+    )
+    assert result.returncode == 0, result.stderr
+    assert f"video {video.path} at 50 fps" in result.stdout
+    summary = re.search(
+        r"(\d+) frames, (\d+) published, 0 without a person, (\d+) skipped", result.stderr
+    )
+    assert summary, result.stderr
+    estimated, published, skipped = (int(g) for g in summary.groups())
+    assert estimated == published and estimated + skipped == 12
