@@ -25,7 +25,7 @@ import numpy as np
 from forecaster.data.recordings import FRAMES, load_frames, load_predictions
 from forecaster.data.skeleton import layout_joint_names
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.estimation.mapping import LAYOUT, world_to_project
+from forecaster.estimation.mapping import LAYOUT, joint_visibility, world_to_project
 from forecaster.estimation.pose import PoseMapper
 from forecaster.estimation.session import EstimatorProcess, estimator_python
 
@@ -89,8 +89,6 @@ def jitter(image: Path | None, frames: int) -> dict[str, np.ndarray]:
 
     def spread(poses: list[np.ndarray]) -> np.ndarray:
         return np.linalg.norm(np.std(np.stack(poses), axis=0), axis=-1)
-
-    from forecaster.estimation.mapping import joint_visibility
 
     visibility = joint_visibility(np.stack(seen)).mean(axis=0)
     return {"retargeted": spread(published), "mapped": spread(mapped), "visibility": visibility}
