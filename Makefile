@@ -8,7 +8,12 @@ STAMP  := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 # Headless Chromium for the viewer's browser test (tests/viewer/test_browser.py), from Debian.
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup test run evaluate lint clean browser
+# The pose estimator (`forecaster estimate`) runs in its own virtualenv: MediaPipe's pins
+# (numpy<2, protobuf<5, non-headless OpenCV) must not touch the core environment.
+EST_VENV  := .venv-estimator
+EST_STAMP := $(EST_VENV)/.installed-$(shell sha1sum requirements-estimator.txt | cut -c1-12)
+
+.PHONY: setup test run evaluate lint clean browser estimator
 
 setup: $(STAMP)
 
@@ -29,7 +34,16 @@ browser:
 	  $(SUDO) apt-get update -qq && \
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver; }
 
-test: lint browser
+estimator: $(EST_STAMP)
+
+$(EST_STAMP): requirements-estimator.txt
+	test -x $(EST_VENV)/bin/python || python3 -m venv $(EST_VENV)
+	$(EST_VENV)/bin/python -m pip install -q --upgrade pip
+	$(EST_VENV)/bin/python -m pip install -q -r requirements-estimator.txt
+	rm -f $(EST_VENV)/.installed-*
+	touch $(EST_STAMP)
+
+test: lint browser estimator
 	$(PY) -m pytest -q
 
 run: $(STAMP)
@@ -40,4 +54,4 @@ evaluate: $(STAMP)
 	$(VENV)/bin/forecaster evaluate --protocol dense256 --predictor model --checkpoint default
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(EST_VENV) .pytest_cache .ruff_cache
