@@ -6,6 +6,7 @@ run first); tests that need it skip, saying so, only where it was not built.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -21,6 +22,8 @@ def estimator() -> Path:
     try:
         return estimator_python()
     except ForecasterError as error:
+        if os.environ.get("CI"):  # CI builds it (make test): absent there is a failure
+            pytest.fail(f"{error}: make test should have built it")
         pytest.skip(f"{error} (make test builds it)")
 
 

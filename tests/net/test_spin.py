@@ -114,6 +114,9 @@ def test_a_spinning_service_answers_every_frame_and_reports_its_spinning(tmp_pat
     import json
 
     import numpy as np
+
+    from forecaster.net.spin import sleep_until
+    from forecaster.net.wire import Prediction
     from tests.pipeline_harness import (
         clients,
         running_service,
@@ -121,9 +124,6 @@ def test_a_spinning_service_answers_every_frame_and_reports_its_spinning(tmp_pat
         stop_service,
         tcp_endpoints,
     )
-
-    from forecaster.net.spin import sleep_until
-    from forecaster.net.wire import Prediction
 
     endpoints = tcp_endpoints()
     config = {"spin_lead_s": 0.003, "spin_late_s": 0.005, "spin_budget": 0.5}

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pipeline_harness import REPO, endpoint_args, ipc_endpoints, running_service
 
 from forecaster.bench.estimator import write_sequence
 from forecaster.net.client import PredictionSubscriber
 from forecaster.net.wire import FRAME, PRED, Frame, Prediction
+from tests.pipeline_harness import REPO, endpoint_args, ipc_endpoints, running_service
 
 CONFIG = {"silence_timeout_s": 5.0, "poll_interval_s": 0.02}
 PROCESS_TIMEOUT_S = 120
