@@ -5,8 +5,9 @@ wait for input (blocking, or busy-polling around each stream's next frame when
 ``StreamConfig.spin_lead_s`` > 0: ``forecaster/net/spin.py``); read every waiting frame
 (``ForecastService.ingest``); run one batched inference for all streams with a new frame
 and publish it; publish the frames' echoes and error reports; answer every waiting
-control request; drop silent streams. The logic lives in ``forecaster/serving/service.py``; this
-file owns sockets.
+control request; drop silent streams; log lost input (dropped streams, skipped frames:
+``forecaster/serving/notices.py``) on stderr, at most one line per reason every few
+seconds. The logic lives in ``forecaster/serving/service.py``; this file owns sockets.
 
 Only loopback addresses are bound unless CurveZMQ (``--curve-dir``) or ``--insecure`` is
 given (``forecaster/net/security.py``). SIGINT and SIGTERM stop the loop: the sockets close,
@@ -238,6 +239,8 @@ def _loop(
             now = time.monotonic()
             if now >= next_expiry:
                 service.expire(now)
+                for line in service.notices.lines(now):
+                    print(f"{PROG}: {line}", file=sys.stderr, flush=True)
                 next_expiry = now + config.poll_interval_s
         except zmq.ZMQError:
             raise

@@ -64,7 +64,9 @@ class Command:
 
 
 def _action(value: Any, where: str) -> str:
-    if not isinstance(value, str) or value not in ACTIONS:
+    if not isinstance(value, str):
+        raise WireError("bad_type", f"{where}: an action is a string, got {value!r}", ACTIONS)
+    if value not in ACTIONS:
         raise WireError("unknown_action", f"{where}: unknown action {value!r}", ACTIONS)
     return value
 
@@ -77,11 +79,16 @@ def parse_command(request: dict[str, Any], horizon: int) -> Command:
         horizon: the service's horizon, the most ``transition_frames`` can be.
 
     Raises:
-        WireError: naming the problem (unknown command, parameter, action, chain or
-            stream id, or a wrong type) with the valid choices.
+        WireError: naming the problem (a missing ``cmd`` or parameter, an unknown
+            command, parameter, action, chain or stream id, a wrong type or value) with
+            the valid choices; the codes are those of ``docs/protocol.md`` ("Control").
     """
     name = request.get("cmd")
-    if not isinstance(name, str) or name not in COMMANDS:
+    if name is None:
+        raise WireError("missing_parameter", "a control request needs 'cmd'", tuple(COMMANDS))
+    if not isinstance(name, str):
+        raise WireError("bad_type", f"'cmd' must be a string, got {name!r}", tuple(COMMANDS))
+    if name not in COMMANDS:
         raise WireError("unknown_command", f"unknown command {name!r}", tuple(COMMANDS))
     allowed = COMMANDS[name]
     for key in request:
@@ -91,11 +98,19 @@ def parse_command(request: dict[str, Any], horizon: int) -> Command:
             )
     stream = request.get("stream")
     if stream is not None:
+        if not isinstance(stream, str):
+            raise WireError("bad_type", f"{name}: 'stream' must be a string or nil, got {stream!r}")
         check_stream_id(stream)
     if name == "set_action":
         return _parse_set_action(request, stream, horizon)
     if name == "override_chain":
-        return Command(name, stream, overrides=_parse_overrides(request.get("overrides")))
+        if "overrides" not in request:
+            raise WireError(
+                "missing_parameter",
+                "override_chain needs 'overrides' (a map chain -> action)",
+                CHAIN_NAMES,
+            )
+        return Command(name, stream, overrides=_parse_overrides(request["overrides"]))
     return Command(name, stream)
 
 
@@ -121,12 +136,14 @@ def _parse_set_action(request: dict[str, Any], stream: str | None, horizon: int)
 
 
 def _parse_overrides(raw: Any) -> tuple[tuple[str, str], ...]:
-    if not isinstance(raw, dict) or not raw:
+    if not isinstance(raw, dict):
         raise WireError(
             "bad_type",
-            f"override_chain: 'overrides' must be a non-empty map chain -> action, got {raw!r}",
+            f"override_chain: 'overrides' must be a map chain -> action, got {raw!r}",
             CHAIN_NAMES,
         )
+    if not raw:
+        raise WireError("bad_value", "override_chain: 'overrides' names no chain", CHAIN_NAMES)
     pairs = []
     for chain, action in raw.items():
         if chain not in CHAIN_NAMES:

@@ -22,8 +22,8 @@ class Controls:
         transition_frames: predicted frames over which the model moves to ``action``.
         overrides: ``(chain, action)`` pairs in ``CHAIN_NAMES`` order; a chain listed here
             follows its own action instead of ``action``.
-        revision: incremented by every change, so a prediction names the state that
-            produced it.
+        revision: incremented by every change of the other fields (and only then: a request
+            that changes nothing keeps it), so a prediction names the state that produced it.
     """
 
     action: str | None = None
@@ -37,8 +37,10 @@ class Controls:
         return {chain: overridden.get(chain, self.action) for chain in chain_names}
 
     def changed(self, **changes: Any) -> Controls:
-        """A copy with ``changes`` applied and the revision incremented."""
-        return replace(self, **changes, revision=self.revision + 1)
+        """A copy with ``changes`` applied and the revision incremented; ``self`` itself
+        when nothing changes (a repeated request keeps the revision)."""
+        updated = replace(self, **changes, revision=self.revision)
+        return self if updated == self else replace(updated, revision=self.revision + 1)
 
     def to_wire(self) -> dict[str, Any]:
         """The form carried in prediction headers and control replies."""

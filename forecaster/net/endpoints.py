@@ -18,6 +18,7 @@ service's public key and ``--curve-client NAME``'s key pair there).
 from __future__ import annotations
 
 import argparse
+import re
 from dataclasses import dataclass
 
 from forecaster.errors import ForecasterError
@@ -71,13 +72,44 @@ def add_endpoint_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+ENDPOINT_FORMS = "tcp://HOST:PORT, ipc://PATH or inproc://NAME"
+# the transports the service and its clients use; HOST may be a name, an IPv4 address, an
+# [IPv6] address or * (bind: every interface), PORT a number or * (bind: any free port)
+_ENDPOINT = re.compile(r"tcp://(\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+):(\d{1,5}|\*)|(ipc|inproc)://\S+")
+
+
+def check_endpoint(endpoint: str) -> str:
+    """Return ``endpoint`` if it has one of the forms in :data:`ENDPOINT_FORMS`.
+
+    Checked before anything binds or connects, so a mistake such as a missing
+    ``tcp://`` is named as such (ZeroMQ would say only "Invalid argument").
+
+    Raises:
+        ForecasterError: naming the endpoint and the expected forms.
+    """
+    if not _ENDPOINT.fullmatch(endpoint):
+        raise ForecasterError(f"bad endpoint {endpoint!r}: expected {ENDPOINT_FORMS}")
+    if endpoint.startswith("tcp://") and not endpoint.endswith("*"):
+        if int(endpoint.rpartition(":")[2]) > 65535:
+            raise ForecasterError(f"bad endpoint {endpoint!r}: the port must be at most 65535")
+    return endpoint
+
+
 def endpoints_from(args: argparse.Namespace, defaults: Endpoints = DEFAULT_ENDPOINTS) -> Endpoints:
-    """The endpoints given on the command line, else ``defaults``."""
-    return Endpoints(
+    """The endpoints given on the command line, else ``defaults``.
+
+    Raises:
+        ForecasterError: an endpoint (or an entry of a comma-separated list) that is not
+            of a form in :data:`ENDPOINT_FORMS`.
+    """
+    ends = Endpoints(
         frames=args.frames or defaults.frames,
         predictions=args.predictions or defaults.predictions,
         control=args.control or defaults.control,
     )
+    for value in (ends.frames, ends.predictions, ends.control):
+        endpoint_list(value)
+    return ends
 
 
 def endpoint_list(value: str) -> list[str]:
@@ -85,12 +117,13 @@ def endpoint_list(value: str) -> list[str]:
     sharded over several ``serve`` instances (``docs/protocol.md``, "Scale-out").
 
     Raises:
-        ForecasterError: an empty entry in the list.
+        ForecasterError: an empty entry in the list, or one not of a form in
+            :data:`ENDPOINT_FORMS`.
     """
     endpoints = [part.strip() for part in value.split(",")]
     if not all(endpoints):
         raise ForecasterError(f"empty endpoint in {value!r}; separate endpoints by commas")
-    return endpoints
+    return [check_endpoint(endpoint) for endpoint in endpoints]
 
 
 def add_client_security_arguments(parser: argparse.ArgumentParser) -> None:

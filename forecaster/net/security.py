@@ -24,6 +24,7 @@ import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
 from forecaster.errors import ForecasterError
+from forecaster.net.endpoints import check_endpoint
 from forecaster.net.keys import ClientKeys, ServerKeys
 
 LOCAL_TRANSPORTS = ("ipc://", "inproc://")
@@ -67,8 +68,12 @@ def check_bind(endpoints: Sequence[str], curve: bool, insecure: bool) -> str | N
         A warning to print (plaintext on a non-loopback address), or None.
 
     Raises:
-        ForecasterError: a non-loopback endpoint with neither CurveZMQ nor ``--insecure``.
+        ForecasterError: an endpoint that is not ``tcp://HOST:PORT``, ``ipc://PATH`` or
+            ``inproc://NAME`` (checked first: a malformed endpoint is not a policy
+            question), or a non-loopback one with neither CurveZMQ nor ``--insecure``.
     """
+    for endpoint in endpoints:
+        check_endpoint(endpoint)
     exposed = [end for end in endpoints if not is_loopback(end)]
     if not exposed or curve:
         return None

@@ -244,19 +244,37 @@ def _get_time(header: Mapping[str, Any], key: str) -> float:
     return value
 
 
-def _read_header(parts: Sequence[bytes], limits: WireLimits) -> tuple[str, str, dict]:
-    """Check sizes and the topic, decode the header; return (kind, stream, header)."""
+def _read_topic(topic_part: bytes, kinds: Sequence[str]) -> tuple[str, str]:
+    """The topic's (kind, stream): ``bad_topic`` unless it is ``<kind>.<stream>`` with a
+    kind of ``kinds``, ``bad_stream`` for an invalid stream id."""
+    try:
+        text = bytes(topic_part).decode()
+    except UnicodeDecodeError:
+        raise WireError("bad_topic", "topic is not UTF-8") from None
+    kind, dot, stream = text.partition(".")
+    if kind not in kinds or not dot:
+        forms = " or ".join(f"{k}.<stream>" for k in kinds)
+        raise WireError("bad_topic", f"topic must be {forms}, got {_show(text)}")
+    if stream != UNATTRIBUTED or kind != ERROR:
+        check_stream_id(stream)
+    return kind, stream
+
+
+def _read_header(
+    parts: Sequence[bytes], limits: WireLimits, kinds: Sequence[str] = (FRAME, PRED, ERROR)
+) -> tuple[str, str, dict]:
+    """Check sizes and the topic, decode the header; return (kind, stream, header).
+
+    The order of the checks is the one ``docs/protocol.md`` ("Validation") lists.
+    """
     size = sum(len(part) for part in parts)
     if size > limits.max_message_bytes:
         raise WireError("oversized", f"message of {size} bytes exceeds {limits.max_message_bytes}")
-    if len(parts) not in (2, 3):
-        raise WireError("bad_parts", f"expected 2 or 3 message parts, got {len(parts)}")
-    try:
-        kind, _, stream = bytes(parts[0]).decode().partition(".")
-    except UnicodeDecodeError:
-        raise WireError("bad_topic", "topic is not UTF-8") from None
-    if kind not in (FRAME, PRED, ERROR):
-        raise WireError("bad_topic", f"unknown topic kind {kind!r}", (FRAME, PRED, ERROR))
+    counts = (3,) if tuple(kinds) == (FRAME,) else (2, 3)
+    if len(parts) not in counts:
+        expected = " or ".join(map(str, counts))
+        raise WireError("bad_parts", f"expected {expected} message parts, got {len(parts)}")
+    kind, stream = _read_topic(parts[0], kinds)
     header = unpack(bytes(parts[1]), limits)
     if not isinstance(header, dict):
         raise WireError("bad_header", f"header must be a msgpack map, got {type(header).__name__}")
@@ -265,8 +283,6 @@ def _read_header(parts: Sequence[bytes], limits: WireLimits) -> tuple[str, str, 
         raise WireError("bad_version", f"protocol version {version} unsupported; this is {VERSION}")
     if _get(header, "kind", str) != kind:
         raise WireError("bad_header", f"header kind {header['kind']!r} != topic kind {kind!r}")
-    if stream != UNATTRIBUTED or kind != ERROR:
-        check_stream_id(stream)
     if _get(header, "stream", str) != stream:
         raise WireError(
             "bad_stream", f"header stream {_show(header['stream'])} != topic {stream!r}"
@@ -338,9 +354,7 @@ def decode_frame(
     Returns:
         The frame, ``joints`` (J, 3) float32 (a read-only view of ``parts[2]``).
     """
-    kind, stream, header = _read_header(parts, limits)
-    if kind != FRAME:
-        raise WireError("bad_topic", f"expected a frame.<stream> topic, got {kind}.")
+    _, stream, header = _read_header(parts, limits, (FRAME,))
     return _decode_frame(stream, header, parts, layout_sizes)
 
 
@@ -437,11 +451,21 @@ def encode_control(message: Mapping[str, Any]) -> bytes:
 
 
 def decode_control(data: bytes, limits: WireLimits) -> dict[str, Any]:
-    """Decode a control request or reply; it must be a map with a matching ``v``."""
+    """Decode a control request or reply; it must be a map with a matching ``v``.
+
+    Raises:
+        WireError: ``oversized``, ``bad_msgpack``, ``bad_request`` (not a map),
+            ``missing_parameter`` (no ``v``), ``bad_type`` (``v`` not an integer) or
+            ``bad_version``.
+    """
     message = unpack(data, limits)
     if not isinstance(message, dict):
         raise WireError("bad_request", f"a control message is a msgpack map, got {_show(message)}")
-    version = _get(message, "v", int)
+    if "v" not in message:
+        raise WireError("missing_parameter", f"a control message needs 'v': {VERSION}")
+    version = message["v"]
+    if type(version) is not int:
+        raise WireError("bad_type", f"'v' must be the integer {VERSION}, got {_show(version)}")
     if version != VERSION:
         raise WireError("bad_version", f"protocol version {version} unsupported; this is {VERSION}")
     return message

@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections import Counter, deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -40,6 +40,7 @@ from forecaster.net.wire import (
     encode_prediction,
 )
 from forecaster.percentiles import summarize
+from forecaster.serving.notices import Notices
 from forecaster.serving.predictors import StreamPredictor
 from forecaster.serving.settings import StreamConfig
 from forecaster.serving.sharding import Shard
@@ -115,7 +116,9 @@ class ForecastService:
         self.other_shards = 0  # frames dropped as other instances' streams
         self._layout_sizes = dict(layout_sizes)
         self.streams: dict[str, StreamState] = {}
-        self.default_controls = Controls()
+        # no action yet; a later set_action without transition_frames gets the same
+        self._initial_controls = Controls(transition_frames=config.default_transition_frames)
+        self.default_controls = self._initial_controls
         self.errors: Counter = Counter()
         self.control_errors: Counter = Counter()
         self.dropped_streams = 0
@@ -123,6 +126,10 @@ class ForecastService:
         # when each stream's next frame is due; kept only for a serve loop that spins
         self.arrivals = ArrivalClock() if config.spin.enabled else None
         self.totals: Counter = Counter()  # frames, predictions, skipped over all streams ever
+        # lost input (silent streams, streams beyond max_streams, skipped frames) for the log
+        self.notices = Notices(
+            {"timeout": config.silence_timeout_s, "max_streams": config.max_streams}
+        )
         self._started = time.monotonic()
         self._latency_ms = Percentiles(config.stats_window)
         self._inference_ms = Percentiles(config.stats_window)
@@ -167,6 +174,7 @@ class ForecastService:
         state = self.streams.get(frame.stream)
         if state is None:
             if len(self.streams) >= config.max_streams:
+                self.notices.note("too_many_streams", frame.stream)
                 raise WireError("too_many_streams", f"already serving {config.max_streams} streams")
             state = StreamState(
                 StreamBuffer(config), self.default_controls, now, Percentiles(config.stats_window)
@@ -250,6 +258,8 @@ class ForecastService:
     def _publish(
         self, name: str, state: StreamState, future: np.ndarray, t_publish: float, now: float
     ) -> list[bytes]:
+        if state.pending > 1:
+            self.notices.note("skipped", name, state.pending - 1)
         state.skipped += state.pending - 1
         self.totals["skipped"] += state.pending - 1
         self.totals["predictions"] += 1
@@ -291,6 +301,7 @@ class ForecastService:
         silent = [name for name, state in self.streams.items() if state.last_seen < limit]
         for name in silent:
             del self.streams[name]
+            self.notices.note("silent", name)
             if self.arrivals is not None:
                 self.arrivals.forget(name)
         self.dropped_streams += len(silent)
@@ -344,14 +355,12 @@ class ForecastService:
                 state.controls = command.apply(state.controls, transition)
         else:  # reset: empty buffers, controls back to the defaults
             if command.stream is None:
-                self.default_controls = Controls(revision=self.default_controls.revision + 1)
+                self.default_controls = _reset(self.default_controls, self._initial_controls)
             for name in targets:
                 state = self.streams[name]
                 state.buffer.clear()
                 state.pending = 0
-                state.controls = replace(
-                    self.default_controls, revision=state.controls.revision + 1
-                )
+                state.controls = _reset(state.controls, self.default_controls)
         return self._controls_state(command.stream)
 
     def _controls_state(self, stream: str | None) -> dict[str, Any]:
@@ -410,6 +419,12 @@ class ForecastService:
             "batch_size": self._batch_size.summary(),
             "streams": {name: self.streams[name].latency_ms.summary() for name in names},
         }
+
+
+def _reset(controls: Controls, target: Controls) -> Controls:
+    """``controls`` set to ``target``'s fields, its revision incremented only if they change."""
+    wanted = {f.name: getattr(target, f.name) for f in fields(target) if f.name != "revision"}
+    return controls.changed(**wanted)
 
 
 def _rate(times: deque, now: float) -> float:

@@ -43,7 +43,7 @@ def test_only_loopback_is_served_without_insecure() -> None:
         (["--http", "0.0.0.0:0"], "refusing to serve the viewer on 0.0.0.0:0"),
         (["--http", "nowhere"], "--http must be HOST:PORT"),
         (["--fps", "0"], "--fps must be > 0"),
-        (["--http", "127.0.0.1:0", "--predictions", "nonsense"], "cannot subscribe to nonsense"),
+        (["--http", "127.0.0.1:0", "--predictions", "nonsense"], "bad endpoint 'nonsense'"),
     ],
 )
 def test_bad_input_is_one_line(argv: list[str], message: str, capsys) -> None:
