@@ -31,10 +31,11 @@ def test_every_command_parses() -> None:
     ("request_", "code", "choices"),
     [
         ({"cmd": "fly"}, "unknown_command", tuple(COMMANDS)),
-        ({"cmd": 7}, "unknown_command", tuple(COMMANDS)),
-        ({}, "unknown_command", tuple(COMMANDS)),
+        ({"cmd": 7}, "bad_type", tuple(COMMANDS)),
+        ({}, "missing_parameter", tuple(COMMANDS)),
+        ({"cmd": None}, "missing_parameter", tuple(COMMANDS)),
         ({"cmd": "set_action", "action": "flying"}, "unknown_action", ACTIONS),
-        ({"cmd": "set_action", "action": 3}, "unknown_action", ACTIONS),
+        ({"cmd": "set_action", "action": 3}, "bad_type", ACTIONS),
         ({"cmd": "set_action"}, "missing_parameter", ACTIONS),
         ({"cmd": "set_action", "action": "walking", "transition_frames": "5"}, "bad_type", ()),
         ({"cmd": "set_action", "action": "walking", "transition_frames": True}, "bad_type", ()),
@@ -42,10 +43,12 @@ def test_every_command_parses() -> None:
         ({"cmd": "set_action", "action": "walking", "speed": 2}, "unknown_parameter", None),
         ({"cmd": "override_chain", "overrides": {"tail": "walking"}}, "unknown_chain", CHAIN_NAMES),
         ({"cmd": "override_chain", "overrides": {"torso": "x"}}, "unknown_action", ACTIONS),
+        ({"cmd": "override_chain", "overrides": {"torso": 1}}, "bad_type", ACTIONS),
         ({"cmd": "override_chain", "overrides": ["torso"]}, "bad_type", CHAIN_NAMES),
-        ({"cmd": "override_chain", "overrides": {}}, "bad_type", CHAIN_NAMES),
+        ({"cmd": "override_chain", "overrides": {}}, "bad_value", CHAIN_NAMES),
+        ({"cmd": "override_chain"}, "missing_parameter", CHAIN_NAMES),
         ({"cmd": "status", "stream": "a b"}, "bad_stream", ()),
-        ({"cmd": "status", "stream": 5}, "bad_stream", ()),
+        ({"cmd": "status", "stream": 5}, "bad_type", ()),
     ],
 )
 def test_errors_name_problem_and_choices(request_: dict, code: str, choices: tuple | None) -> None:
@@ -87,3 +90,17 @@ def test_effects_on_controls() -> None:
     }
     with pytest.raises(ValueError):
         Command("status").apply(controls, 10)
+
+
+def test_revision_changes_only_with_the_controls() -> None:
+    controls = Controls(transition_frames=10)
+    walk = Command("set_action", action="walking", transition_frames=None)
+    once = walk.apply(controls, default_transition=10)
+    assert once.revision == 1 and walk.apply(once, 10) == once  # repeated: same revision
+    assert Command("set_action", action=None).apply(controls, 10) == controls
+    assert Command("clear_overrides").apply(once, 10) == once
+    arm = Command("override_chain", overrides=(("left_arm", "eating"),))
+    armed = arm.apply(once, 10)
+    assert armed.revision == 2 and arm.apply(armed, 10) == armed
+    slower = Command("set_action", action="walking", transition_frames=4).apply(armed, 10)
+    assert slower.revision == 3 and slower.transition_frames == 4

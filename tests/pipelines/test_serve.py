@@ -85,11 +85,11 @@ def test_controls_take_effect_on_the_next_prediction(service: Service) -> None:
             assert answer.controls == state
             seq += 1
         assert state == {"action": None, "transition_frames": 10, "overrides": {}, "revision": 4}
-        reply = bundle.control.request("reset", "ctl")
-        assert reply["state"]["controls"]["ctl"]["revision"] == 5
+        reply = bundle.control.request("reset", "ctl")  # the controls are the initial ones
+        assert reply["state"]["controls"]["ctl"]["revision"] == 4
         _fill(bundle, "ctl", t0=seq * 0.04)  # the buffer refills before predicting again
         status = bundle.control.request("status", "ctl")["state"]["streams"]["ctl"]
-        assert status["buffer_fill"] == 25 and status["controls"]["revision"] == 5
+        assert status["buffer_fill"] == 25 and status["controls"]["revision"] == 4
 
 
 def test_streams_are_isolated(service: Service) -> None:

@@ -136,10 +136,12 @@ def test_reset_empties_the_buffer_and_restores_default_controls() -> None:
     reply = _control(service, cmd="reset", stream="a")
     assert reply["state"]["controls"]["a"] == {
         "action": None,
-        "transition_frames": 0,
+        "transition_frames": 10,  # the initial controls: no action, the default transition
         "overrides": {},
         "revision": 2,
     }
+    again = _control(service, cmd="reset", stream="a")  # nothing left to change
+    assert again["state"]["controls"]["a"]["revision"] == 2
     assert service.predict(0.0) == []
     for seq in range(25, 49):
         _push(service, "a", seq)
@@ -192,7 +194,7 @@ def test_control_errors_are_answered_and_counted() -> None:
         (b"\xc1", "bad_msgpack"),
         (encode_control({"cmd": "fly"}), "unknown_command"),
         (encode_control({"cmd": "status", "stream": "zz"}), "unknown_stream"),
-        (msgpack.packb({"cmd": "status"}), "bad_header"),
+        (msgpack.packb({"cmd": "status"}), "missing_parameter"),
     ]:
         reply = decode_control(service.control([request], 0.0), REPLY_LIMITS)
         assert not reply["ok"] and reply["code"] == code, reply
