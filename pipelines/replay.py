@@ -107,9 +107,9 @@ def schedule(
 def _replay(args: argparse.Namespace) -> int:
     if not args.speed > 0:
         raise ForecasterError("--speed must be > 0")
+    endpoint = endpoint_list(endpoints_from(args).frames)  # before any file is read
     names = stream_ids(args.files, args.stream)
     recordings = [load_frames(file, args.layout) for file in args.files]
-    endpoint = endpoint_list(endpoints_from(args).frames)
     total = sum(len(rec.t) for rec in recordings)
     targets = ", ".join(endpoint)
     print(f"{PROG}: {len(names)} streams ({', '.join(names)}), {total} frames -> {targets}")

@@ -22,9 +22,10 @@ from forecaster.errors import ForecasterError
 from forecaster.net import keys
 from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
 from forecaster.net.keys import ClientKeys, create_keys, load_client_keys, load_server_keys
+from forecaster.net.endpoints import check_endpoint
 from forecaster.net.security import check_bind, is_loopback
 from forecaster.net.wire import ERROR, FRAME, PRED, Prediction
-from pipelines import control, serve
+from pipelines import control, listen, replay, serve
 from tests.pipeline_harness import REPO, clients, endpoint_args, running_service, tcp_endpoints
 
 CONFIG = {"poll_interval_s": 0.02}
@@ -64,6 +65,52 @@ def test_bind_policy() -> None:
         check_bind(exposed, curve=False, insecure=False)
     warning = check_bind(exposed, curve=False, insecure=True)
     assert warning is not None and "WARNING" in warning and "tcp://*:5571" in warning
+
+
+@pytest.mark.parametrize(
+    "endpoint",
+    [
+        "tcp://127.0.0.1:5570",
+        "tcp://127.3.2.1:*",
+        "tcp://localhost:5570",
+        "tcp://[::1]:5570",
+        "tcp://*:5570",
+        "tcp://eth0:5570",
+        "ipc:///tmp/forecaster.sock",
+        "inproc://frames",
+    ],
+)
+def test_endpoint_forms(endpoint: str) -> None:
+    assert check_endpoint(endpoint) == endpoint
+
+
+@pytest.mark.parametrize(
+    "endpoint",
+    ["127.0.0.1:35590", "tcp://127.0.0.1", "tcp://:5570", "tcp://127.0.0.1:x", "ipc://",
+     "udp://127.0.0.1:5570", "tcp://a b:1", "tcp://127.0.0.1:70000"],
+)  # fmt: skip
+def test_malformed_endpoints_are_named_first(endpoint: str) -> None:
+    with pytest.raises(ForecasterError, match=f"bad endpoint '{re.escape(endpoint)}'"):
+        check_endpoint(endpoint)
+    with pytest.raises(ForecasterError, match="bad endpoint") as caught:
+        check_bind([endpoint], curve=False, insecure=False)  # not "not a loopback address"
+    assert "loopback" not in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    ("main", "argv"),
+    [
+        (serve.main, ["--frames", "127.0.0.1:35590", "--predictor", "zero-velocity"]),
+        (listen.main, ["--predictions", "tcp://127.0.0.1:5571,127.0.0.1:5572"]),
+        (replay.main, ["--frames", "localhost:5570", "not-read.npz"]),
+        (control.main, ["status", "--control", "127.0.0.1:5572"]),
+    ],
+)
+def test_every_command_names_a_malformed_endpoint(main, argv, capsys) -> None:
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "bad endpoint" in err, err
+    assert "tcp://HOST:PORT, ipc://PATH or inproc://NAME" in err and "loopback" not in err
 
 
 def _serve_args(frames: str, *extra: str) -> list[str]:

@@ -171,3 +171,37 @@ def test_the_wire_units_are_the_skeletons():
     from forecaster.net.wire import UNITS
 
     assert UNITS == POSITION_UNITS
+
+
+@pytest.mark.parametrize(
+    ("topic", "code"),
+    [
+        (b"pred.cam0", "bad_topic"),  # a prediction's topic on the frame socket
+        (b"error.cam0", "bad_topic"),
+        (b"frame", "bad_topic"),  # no ".<stream>"
+        (b"frames.cam0", "bad_topic"),
+        (b"frame.", "bad_stream"),
+        (b"frame.a b", "bad_stream"),
+        (b"frame.*", "bad_stream"),
+    ],
+)
+def test_frame_topics(topic: bytes, code: str) -> None:
+    assert _code([topic, *_frame()[1:]]) == code
+
+
+def test_control_envelope_codes() -> None:
+    for message, code in [
+        ({"cmd": "status"}, "missing_parameter"),
+        ({"v": "1", "cmd": "status"}, "bad_type"),
+        ({"v": True, "cmd": "status"}, "bad_type"),
+        ({"v": 1.0, "cmd": "status"}, "bad_type"),
+    ]:
+        with pytest.raises(WireError) as caught:
+            decode_control(msgpack.packb(message), LIMITS)
+        assert caught.value.code == code, message
+
+
+def test_integer_capture_times_are_accepted() -> None:
+    # JavaScript's msgpack packs whole-numbered doubles as integers (docs/protocol.md)
+    frame = decode_frame(_frame(t_capture=1718000000), LIMITS, SIZES)
+    assert frame.t_capture == 1718000000.0 and isinstance(frame.t_capture, float)
