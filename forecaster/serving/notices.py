@@ -17,14 +17,14 @@ from collections import Counter
 NOTICE_INTERVAL_S = 5.0  # at most one line per reason this often
 MAX_NAMED = 8  # streams named per line; the rest are counted
 
-# reason -> its line: what was lost, why, and what to do; {count} events, {streams} named
+# reason -> its line: what was lost, why, and what to do ({frames}: the count of events)
 REASONS: dict[str, str] = {
     "silent": "dropped {streams} (no accepted frame for {timeout:g} s; "
     "the next frame starts a stream afresh)",
-    "too_many_streams": "rejected {count} frames of {streams} beyond max_streams "
+    "too_many_streams": "rejected {frames} of {streams} beyond max_streams "
     "({max_streams}): too_many_streams",
-    "skipped": "skipped {count} frames of {streams} that arrived while inference was busy "
-    "(frames faster than capture pace, or a burst: send frames at capture pace)",
+    "skipped": "skipped {frames} of {streams}: they arrived while inference was busy "
+    "(frames sent faster than capture pace, or more than the predictor keeps up with)",
 }
 
 
@@ -71,4 +71,6 @@ class Notices:
             shown.append(f"more ({pending['...']})")
         noun = "stream" if len(shown) == 1 and "..." not in pending else "streams"
         streams = f"{noun} {', '.join(shown)}"
-        return REASONS[reason].format(count=sum(pending.values()), streams=streams, **self._values)
+        count = sum(pending.values())
+        frames = f"{count} frame" + ("" if count == 1 else "s")
+        return REASONS[reason].format(frames=frames, streams=streams, **self._values)

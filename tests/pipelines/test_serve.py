@@ -266,3 +266,32 @@ def _check_control_errors(bundle: Clients, context: zmq.Context, endpoint: str) 
     finally:
         req.close()
     assert bundle.control.request("status")["ok"]
+
+
+def test_lost_input_is_logged_once_per_reason(tmp_path) -> None:
+    config = {**CONFIG, "silence_timeout_s": 1.0, "max_streams": 1}
+    with running_service(tmp_path, tcp_endpoints(), config) as running:
+        with clients(running.endpoints, ["flood", "extra"]) as bundle:
+            running.child.wait_for("dropped stream 'probe", 10.0)  # the handshake's stream
+            seq, skipped = 0, 0
+            for _ in range(5):  # frames as fast as a file is read: most are skipped
+                for _ in range(500):
+                    bundle.publisher.publish("flood", linear(seq * 0.04), seq * 0.04, seq=seq)
+                    seq += 1
+                for index in range(50):  # streams beyond max_streams while flood lives
+                    bundle.publisher.publish("extra", linear(0.0), 1.0 + index, seq=index)
+                status = bundle.control.request("status")["state"]
+                skipped = status["totals"]["skipped"]
+                if skipped > 1 and status["errors"].get("too_many_streams"):
+                    break
+            assert skipped > 1, status
+            running.child.wait_for("skipped ", 10.0)
+            running.child.wait_for("rejected ", 10.0)
+            rejected = status["errors"]["too_many_streams"]
+        log = running.output().splitlines()
+    skips = [line for line in log if "skipped " in line]
+    rejections = [line for line in log if "rejected " in line]
+    assert skips[0].startswith("forecaster serve: skipped ") and "of stream 'flood'" in skips[0]
+    assert rejections[0].startswith("forecaster serve: rejected ")
+    assert "of stream 'extra' beyond max_streams (1): too_many_streams" in rejections[0]
+    assert len(rejections) < rejected and len(skips) < skipped  # rate-limited: counts, not lines

@@ -212,6 +212,20 @@ def test_silent_streams_are_dropped() -> None:
     assert list(service.streams) == ["b"] and service.dropped_streams == 1
 
 
+def test_lost_input_is_noted_for_the_log() -> None:
+    service, _ = _service(silence_timeout_s=1.0, max_streams=1)
+    for seq in range(30):  # five frames beyond a full buffer, then one prediction
+        _push(service, "a", seq)
+    service.predict(0.0)
+    assert isinstance(_push(service, "b", 0), ErrorReport)  # too_many_streams
+    service.expire(5.0)
+    lines = service.notices.lines(5.0)
+    assert [line.split(" ", 1)[0] for line in lines] == ["dropped", "rejected", "skipped"]
+    assert "stream 'a'" in lines[0] and "1 frame of stream 'b'" in lines[1]
+    assert lines[2].startswith("skipped 5 frames of stream 'a':")
+    assert service.notices.lines(100.0) == []
+
+
 def test_stream_limit() -> None:
     service, _ = _service(max_streams=2)
     _push(service, "a", 0)
