@@ -21,8 +21,8 @@ import pytest
 from forecaster.errors import ForecasterError
 from forecaster.net import keys
 from forecaster.net.client import ControlClient, FramePublisher, PredictionSubscriber
-from forecaster.net.keys import ClientKeys, create_keys, load_client_keys, load_server_keys
 from forecaster.net.endpoints import check_endpoint
+from forecaster.net.keys import ClientKeys, create_keys, load_client_keys, load_server_keys
 from forecaster.net.security import check_bind, is_loopback
 from forecaster.net.wire import ERROR, FRAME, PRED, Prediction
 from pipelines import control, listen, replay, serve
