@@ -136,10 +136,12 @@ def test_reset_empties_the_buffer_and_restores_default_controls() -> None:
     reply = _control(service, cmd="reset", stream="a")
     assert reply["state"]["controls"]["a"] == {
         "action": None,
-        "transition_frames": 0,
+        "transition_frames": 10,  # the initial controls: no action, the default transition
         "overrides": {},
         "revision": 2,
     }
+    again = _control(service, cmd="reset", stream="a")  # nothing left to change
+    assert again["state"]["controls"]["a"]["revision"] == 2
     assert service.predict(0.0) == []
     for seq in range(25, 49):
         _push(service, "a", seq)
@@ -192,7 +194,7 @@ def test_control_errors_are_answered_and_counted() -> None:
         (b"\xc1", "bad_msgpack"),
         (encode_control({"cmd": "fly"}), "unknown_command"),
         (encode_control({"cmd": "status", "stream": "zz"}), "unknown_stream"),
-        (msgpack.packb({"cmd": "status"}), "bad_header"),
+        (msgpack.packb({"cmd": "status"}), "missing_parameter"),
     ]:
         reply = decode_control(service.control([request], 0.0), REPLY_LIMITS)
         assert not reply["ok"] and reply["code"] == code, reply
@@ -208,6 +210,20 @@ def test_silent_streams_are_dropped() -> None:
     _push(service, "b", 0, now=0.8)
     assert service.expire(1.5) == ["a"]
     assert list(service.streams) == ["b"] and service.dropped_streams == 1
+
+
+def test_lost_input_is_noted_for_the_log() -> None:
+    service, _ = _service(silence_timeout_s=1.0, max_streams=1)
+    for seq in range(30):  # five frames beyond a full buffer, then one prediction
+        _push(service, "a", seq)
+    service.predict(0.0)
+    assert isinstance(_push(service, "b", 0), ErrorReport)  # too_many_streams
+    service.expire(5.0)
+    lines = service.notices.lines(5.0)
+    assert [line.split(" ", 1)[0] for line in lines] == ["dropped", "rejected", "skipped"]
+    assert "stream 'a'" in lines[0] and "1 frame of stream 'b'" in lines[1]
+    assert lines[2].startswith("skipped 5 frames of stream 'a':")
+    assert service.notices.lines(100.0) == []
 
 
 def test_stream_limit() -> None:
