@@ -17,6 +17,7 @@ import json
 import sys
 from typing import Any
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.client import ControlClient
 from forecaster.net.endpoints import (
@@ -31,11 +32,10 @@ PROG = "forecaster control"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster control``."""
-    parser = argparse.ArgumentParser(
-        prog=PROG,
-        description=__doc__.split("\n")[0],
+    parser = command_parser(
+        PROG,
+        __doc__.split("\n")[0],
         epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("cmd", metavar="CMD", help="the command (the service lists them)")
     parser.add_argument("args", nargs="*", metavar="ARG", help="ACTION, or CHAIN=ACTION pairs")

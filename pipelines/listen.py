@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.client import PredictionSubscriber
 from forecaster.net.endpoints import (
@@ -39,7 +40,7 @@ JSON_DECIMALS = 3
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster listen``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="one JSON object per line")
     parser.add_argument("--count", type=int, metavar="N", help="stop after N predictions")
     parser.add_argument("--stream", action="append", metavar="ID", help="only these streams")

@@ -19,6 +19,7 @@ from types import FrameType
 
 import numpy as np
 
+from forecaster.arguments import command_parser
 from forecaster.data.recordings import Recording, save_frames, save_predictions
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.client import PredictionSubscriber
@@ -37,7 +38,7 @@ POLL_S = 0.1  # how often a waiting recorder checks for SIGTERM and the duration
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster record``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument("out", metavar="OUT", help="output file, .npz or .csv")
     parser.add_argument("--stream", metavar="ID", help="stream to record (default: the first)")
     parser.add_argument(

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from forecaster.arguments import command_parser
 from forecaster.data.recordings import Recording, load_frames
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.client import FramePublisher
@@ -39,7 +40,7 @@ PROG = "forecaster replay"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster replay``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument("files", nargs="+", metavar="FILE", help=".npz, .csv, .txt, .txt.gz")
     parser.add_argument(
         "--stream", action="append", metavar="ID", help="stream id, once per file, in order"

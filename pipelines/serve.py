@@ -33,6 +33,7 @@ from types import FrameType
 
 import zmq
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.endpoints import (
     Endpoints,
@@ -56,7 +57,7 @@ PROG = "forecaster serve"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster serve``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument(
         "--predictor",
         choices=PREDICTORS,

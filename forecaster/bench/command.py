@@ -34,6 +34,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from forecaster.arguments import at_least, command_parser, more_than
 from forecaster.bench.end_to_end import E2EConfig, E2EResult, run_e2e
 from forecaster.bench.model_latency import ModelBenchConfig, run_model_bench
 from forecaster.bench.transport import TransportConfig, run_transport
@@ -47,7 +48,7 @@ PROFILE_MAX_S = 10.0  # the profiled run is capped: cProfile slows the loop anyw
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster bench``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument(
         "--checkpoint",
         nargs="+",
@@ -57,28 +58,59 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--skip", action="append", choices=PARTS, default=[], help="skip a part")
     model = parser.add_argument_group("model only")
-    model.add_argument("--runtimes", nargs="+", choices=RUNTIMES, default=["torch", "onnx"])
-    model.add_argument("--batches", nargs="+", type=int, default=[1, 8, 32], metavar="B")
-    model.add_argument("--threads", nargs="+", type=int, default=[1, 2], metavar="N")
-    model.add_argument("--iterations", type=int, default=200, help="timed calls per setting")
-    model.add_argument("--warmup", type=int, default=20, help="untimed calls first")
+    model.add_argument(
+        "--runtimes",
+        nargs="+",
+        choices=RUNTIMES,
+        default=["torch", "onnx"],
+        help="runtimes to time the bare model call on",
+    )
+    model.add_argument(
+        "--batches",
+        nargs="+",
+        type=at_least(1),
+        default=[1, 8, 32],
+        metavar="B",
+        help="batch sizes (streams forecast in one call)",
+    )
+    model.add_argument(
+        "--threads",
+        nargs="+",
+        type=at_least(1),
+        default=[1, 2],
+        metavar="N",
+        help="intra-op thread counts",
+    )
+    model.add_argument(
+        "--iterations", type=at_least(1), default=200, help="timed calls per setting"
+    )
+    model.add_argument("--warmup", type=at_least(0), default=20, help="untimed calls first")
     model.add_argument(
         "--paced-calls",
-        type=int,
+        type=at_least(0),
         default=50,
         metavar="N",
         help="calls one frame period (40 ms) apart, per runtime (0 = none)",
     )
     parser.add_argument(
         "--transport-messages",
-        type=int,
+        type=at_least(1),
         default=TransportConfig.messages,
         metavar="N",
         help="messages through the bare two-hop transport floor (25 Hz)",
     )
     e2e = parser.add_argument_group("end to end")
-    e2e.add_argument("--streams", nargs="+", type=int, default=[1, 8, 32], metavar="N")
-    e2e.add_argument("--duration", type=float, default=20.0, metavar="S", help="per stream count")
+    e2e.add_argument(
+        "--streams",
+        nargs="+",
+        type=at_least(1),
+        default=[1, 8, 32],
+        metavar="N",
+        help="stream counts, one end-to-end run each",
+    )
+    e2e.add_argument(
+        "--duration", type=more_than(0), default=20.0, metavar="S", help="per stream count"
+    )
     e2e.add_argument("--predictor", choices=PREDICTORS, default="model", help="service predictor")
     e2e.add_argument("--runtime", choices=RUNTIMES, default="onnx", help="service runtime")
     e2e.add_argument("--motion", nargs="+", default=[], metavar="FILE", help="replayed files")
@@ -145,7 +177,23 @@ def machine() -> dict[str, Any]:
     }
 
 
+def check_inputs(args: argparse.Namespace) -> None:
+    """Refuse missing input files before any work (numbers are checked while parsing).
+
+    Raises:
+        ForecasterError: naming the first file that cannot be used.
+    """
+    for path in args.motion:
+        if not Path(path).is_file():
+            raise ForecasterError(f"--motion file not found: {path}")
+    if args.serve_config:
+        from forecaster.serving.settings import load_stream_config
+
+        load_stream_config(args.serve_config)
+
+
 def _bench(args: argparse.Namespace) -> int:
+    check_inputs(args)
     report: dict[str, Any] = {"model": None, "e2e": {}, "machine": machine()}
     checkpoint = None
     if "model" not in args.skip or args.predictor == "model":

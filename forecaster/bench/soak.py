@@ -1,6 +1,8 @@
-"""``forecaster bench --soak``: hold many streams against a real service and watch it.
+"""``forecaster soak``: hold many streams against a real service and watch it.
 
-Starts ``forecaster serve`` as a subprocess on free ``tcp://127.0.0.1`` ports, drives
+Also run as ``forecaster bench --soak``. Starts ``forecaster serve`` (by default the
+shipped model on onnxruntime, as ``forecaster bench`` does) as a subprocess on free
+``tcp://127.0.0.1`` ports, drives
 ``--streams`` streams at ``--rate`` Hz from one publisher thread (h36m17 positions: real
 recordings or Human3.6M sequences given with ``--motion``, else synthetic motion made by
 forward kinematics of smooth joint rotations), subscribes to every prediction and error,
@@ -27,11 +29,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from forecaster.arguments import at_least, command_parser, more_than
 from forecaster.bench.soak_config import SoakConfig
 from forecaster.bench.soak_report import Samples, build_report, summary_lines, write_plot
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.processes import Child, free_endpoint, start_child
 from forecaster.resources import SOURCE_ROOT
+from forecaster.serving.predictors import PREDICTORS, RUNTIMES
 
 PROG = "forecaster soak"
 REPO = SOURCE_ROOT
@@ -138,7 +142,7 @@ def start_serve(config: SoakConfig, log: Path) -> tuple[Child, dict[str, str]]:
     """Start ``forecaster serve`` on free loopback ports; wait until it is ready."""
     ends = {role: free_endpoint() for role in ("frames", "predictions", "control")}
     args = ["--predictor", config.predictor, "--runtime", config.runtime]
-    if config.checkpoint:
+    if config.predictor == "model" and config.checkpoint:
         args += ["--checkpoint", config.checkpoint]
     args += [arg for role, end in ends.items() for arg in (f"--{role}", end)]
     serve = start_child("the service", "pipelines.serve", args, log, grace_s=STOP_TIMEOUT_S)
@@ -233,25 +237,69 @@ def run_soak(config: SoakConfig) -> dict[str, Any]:
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of the soak run."""
     d = SoakConfig()
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
-    parser.add_argument("--streams", type=int, default=d.streams)
-    parser.add_argument("--rate", type=float, default=d.rate_hz, help="Hz per stream")
-    parser.add_argument("--duration", type=float, default=d.duration_s, help="seconds")
-    parser.add_argument("--sample-every", type=float, default=d.sample_every_s, metavar="S")
-    parser.add_argument("--window", type=float, default=d.window_s, metavar="S")
-    parser.add_argument("--warmup", type=float, default=d.warmup_s, metavar="S")
-    parser.add_argument("--max-rss-growth-mb", type=float, default=d.max_rss_growth_mb)
+    parser = command_parser(PROG, __doc__.split("\n")[0])
+    parser.add_argument(
+        "--streams", type=at_least(1), default=d.streams, help="streams driven at once"
+    )
+    parser.add_argument("--rate", type=more_than(0), default=d.rate_hz, help="Hz per stream")
+    parser.add_argument("--duration", type=more_than(0), default=d.duration_s, help="seconds")
+    parser.add_argument(
+        "--sample-every",
+        type=more_than(0),
+        default=d.sample_every_s,
+        metavar="S",
+        help="seconds between RSS samples",
+    )
+    parser.add_argument(
+        "--window",
+        type=more_than(0),
+        default=d.window_s,
+        metavar="S",
+        help="seconds per latency window of the report",
+    )
+    parser.add_argument(
+        "--warmup",
+        type=at_least(0, float),
+        default=d.warmup_s,
+        metavar="S",
+        help="seconds before the RSS baseline and the rate check",
+    )
+    parser.add_argument(
+        "--max-rss-growth-mb",
+        type=at_least(0, float),
+        default=d.max_rss_growth_mb,
+        metavar="MB",
+        help="most growth of the service's RSS after warm-up that passes",
+    )
     parser.add_argument(
         "--min-rate",
-        type=float,
+        type=at_least(0, float),
         default=d.min_rate_fraction,
         metavar="FRACTION",
         help="least predictions/s, as a share of streams x rate, that passes",
     )
-    parser.add_argument("--predictor", default=d.predictor)
-    parser.add_argument("--checkpoint", metavar="NAME_OR_PATH")
-    parser.add_argument("--runtime", default=d.runtime)
-    parser.add_argument("--motion", nargs="+", default=[], metavar="FILE")
+    parser.add_argument(
+        "--predictor",
+        choices=PREDICTORS,
+        default=d.predictor,
+        help="the service's predictor (a baseline is quicker to start, but no real soak)",
+    )
+    parser.add_argument(
+        "--checkpoint",
+        default=d.checkpoint,
+        metavar="NAME_OR_PATH",
+        help="for --predictor model: a shipped name or a checkpoint",
+    )
+    parser.add_argument(
+        "--runtime", choices=RUNTIMES, default=d.runtime, help="for --predictor model"
+    )
+    parser.add_argument(
+        "--motion",
+        nargs="+",
+        default=[],
+        metavar="FILE",
+        help="recordings or Human3.6M .txt files the streams replay (default: synthetic)",
+    )
     parser.add_argument("--png", default="soak.png", help="plot file ('' for none)")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--soak", action="store_true", help=argparse.SUPPRESS)  # bench's flag

@@ -36,9 +36,9 @@ class SoakConfig:
     warmup_s: float = 10.0
     max_rss_growth_mb: float = 20.0
     min_rate_fraction: float = 0.95
-    predictor: str = "zero-velocity"
-    checkpoint: str | None = None
-    runtime: str = "torch"
+    predictor: str = "model"  # the real service, as forecaster bench runs it
+    checkpoint: str | None = "default"
+    runtime: str = "onnx"
     motion: tuple[str, ...] = ()
     png: str | None = None
 

@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import gzip
 import os
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from forecaster.errors import ForecasterError
+from forecaster.errors import ForecasterError, note
 from forecaster.resources import SOURCE_ROOT
 
 ACTIONS: tuple[str, ...] = (
@@ -56,6 +55,15 @@ def check_action(name: str) -> str:
     if name not in ACTIONS:
         raise ForecasterError(f"unknown action {name!r}; choose one of: {', '.join(ACTIONS)}")
     return name
+
+
+def note_test_subject(subject: str) -> None:
+    """A note (never a refusal) when a command scores the held-out test subject."""
+    if subject in TEST_SUBJECTS:
+        note(
+            f"{subject} is the held-out test subject: report these as test-set figures, "
+            "never tune on them"
+        )
 
 
 def action_index(name: str) -> int:
@@ -125,7 +133,8 @@ def load_subjects(
 ) -> dict[tuple[str, str, int], np.ndarray]:
     """Load sequences at 25 Hz, keyed ``(subject, action, subaction)``.
 
-    Missing files are reported once, by name, in one warning, and skipped.
+    Missing files are skipped and summed up in one :func:`~forecaster.errors.note`
+    (a ``note:`` line under the command line).
 
     Returns:
         key -> (T, 99) float64 at 25 Hz.
@@ -147,11 +156,16 @@ def load_subjects(
                     missing.append(f"{subject}/{action}_{sub}")
                     continue
                 out[(subject, action, sub)] = downsample(read_sequence(path))
-    if missing:
-        warnings.warn(
-            f"{len(missing)} sequence file(s) missing under {root}, skipped: " + ", ".join(missing),
-            stacklevel=2,
-        )
     if not out:
         raise ForecasterError(f"no sequences found under {root} for subjects {list(subjects)}")
+    if missing:
+        listed = summarize(missing)
+        note(f"{len(missing)} sequence file(s) missing under {root} ({listed}): skipped")
     return out
+
+
+def summarize(names: list[str], shown: int = 4) -> str:
+    """``a, b, c, d and 26 more``: a list short enough for one line."""
+    if len(names) <= shown:
+        return ", ".join(names)
+    return f"{', '.join(names[:shown])} and {len(names) - shown} more"

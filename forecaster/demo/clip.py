@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from forecaster.arguments import command_parser
 from forecaster.data.features import to_features
 from forecaster.data.h36m import TRAIN_SUBJECTS, default_data_dir, downsample, read_sequence
 from forecaster.data.h36m import sequence_path as _sequence_path
@@ -205,14 +206,18 @@ def save_clip(path: str | Path, joints: np.ndarray, segments: dict) -> Path:
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     defaults = ClipSpec()
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument("--data-dir", help="Human3.6M expmap release (default: "
                         "$FORECASTER_DATA_DIR or ../shared/data/h3.6m)")  # fmt: skip
     parser.add_argument("--out", default=str(DEFAULT_OUT), help="the .npz to write")
-    parser.add_argument("--subject", default=defaults.subject, choices=TRAIN_SUBJECTS)
+    parser.add_argument(
+        "--subject", default=defaults.subject, choices=TRAIN_SUBJECTS, help="a training subject"
+    )
     parser.add_argument("--first", default=defaults.first, help="e.g. walking_1")
     parser.add_argument("--second", default=defaults.second, help="e.g. sittingdown_1")
-    parser.add_argument("--seconds", type=float, default=defaults.seconds)
+    parser.add_argument(
+        "--seconds", type=float, default=defaults.seconds, help="length of the clip"
+    )
     parser.add_argument("--cut", type=float, default=defaults.cut_s, help="cut near (s)")
     return parser
 

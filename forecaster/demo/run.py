@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from forecaster.arguments import command_parser
 from forecaster.data.recordings import Recording, load_frames, save_frames, save_predictions
 from forecaster.demo.report import clip_segments, format_summary, render_outputs
 from forecaster.demo.scenario import Scenario, Session
@@ -218,7 +219,7 @@ def _summarise(
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster demo``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument("--out", default="demo_out", metavar="DIR", help="output folder")
     parser.add_argument("--duration", type=float, default=30.0, metavar="S",
                         help="seconds of streaming (default 30: the clip once)")  # fmt: skip

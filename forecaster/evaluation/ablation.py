@@ -24,6 +24,7 @@ import json
 import sys
 from pathlib import Path
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 
 VARIANTS: dict[str, tuple[str, ...]] = {
@@ -129,7 +130,7 @@ def format_markdown(table: dict[str, dict]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser = command_parser(PROG, __doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/ablation"), help="runs folder")
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="steps per variant")
     parser.add_argument("--no-train", action="store_true", help="score the finished runs only")

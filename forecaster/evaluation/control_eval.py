@@ -31,7 +31,6 @@ shares that steering's taste; a family it never met judges the action, not the t
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from dataclasses import dataclass, field
@@ -39,9 +38,16 @@ from pathlib import Path
 
 import numpy as np
 
+from forecaster.arguments import at_least, command_parser
 from forecaster.control.forecast import forecast
 from forecaster.data.features import to_features
-from forecaster.data.h36m import ACTIONS, VALIDATION_SUBJECTS, default_data_dir, load_subjects
+from forecaster.data.h36m import (
+    ACTIONS,
+    VALIDATION_SUBJECTS,
+    default_data_dir,
+    load_subjects,
+    note_test_subject,
+)
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation import control_metrics as cm
@@ -249,14 +255,20 @@ def write_examples(predictor, seqs: dict, subject: str, transition: int, out: Pa
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="forecaster evaluate-control",
-        description="Measure action transfer and chain control on S11 with the shipped "
+    parser = command_parser(
+        "forecaster evaluate-control",
+        "Measure action transfer and chain control on S11 with the shipped "
         "action classifiers (success rates, smoothness, diversity).",
     )
     parser.add_argument("--checkpoint", default="default", help="an xyz model (name or path)")
-    parser.add_argument("--runtime", default="torch", choices=("torch", "onnx"))
-    parser.add_argument("--classifier", default=str(CLASSIFIER))
+    parser.add_argument(
+        "--runtime", default="torch", choices=("torch", "onnx"), help="run the model in"
+    )
+    parser.add_argument(
+        "--classifier",
+        default=str(CLASSIFIER),
+        help="the action-classifier bank that judges the forecasts (forecaster train-classifier)",
+    )
     parser.add_argument(
         "--cross-check",
         nargs="+",
@@ -265,9 +277,15 @@ def main(argv: list[str] | None = None) -> int:
         help="classifier banks of other families judging the same forecasts ('none': skip)",
     )
     parser.add_argument("--data-dir", help="Human3.6M expmap release")
-    parser.add_argument("--subject", default=VALIDATION_SUBJECTS[0])
-    parser.add_argument("--transition", type=int, default=PAPER_TRANSITION)
-    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--subject", default=VALIDATION_SUBJECTS[0], help="subject to score")
+    parser.add_argument(
+        "--transition",
+        type=at_least(0),
+        default=PAPER_TRANSITION,
+        metavar="FRAMES",
+        help="action transfer: frames over which it ramps in (0 = at once)",
+    )
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
         "--examples",
         type=Path,
@@ -280,8 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         from forecaster.model.runtime import load_predictor
 
-        if args.subject == "S5":
-            raise ForecasterError("S5 is the held-out test subject; validate on S11")
+        note_test_subject(args.subject)
         predictor = load_predictor(args.checkpoint, args.runtime)
         if predictor.representation != "xyz":
             raise ForecasterError("evaluate-control needs an xyz model (e.g. 'default')")

@@ -71,6 +71,12 @@ def _representation(predictor: Predictor, protocol: str) -> tuple[str, str]:
     return rep, layout
 
 
+def protocol_for(predictor: Predictor) -> str:
+    """The protocol that fits a predictor: srnn8 (Euler) for expmap models and baselines,
+    dense256 (MPJPE) for models that predict joint positions."""
+    return "dense256" if getattr(predictor, "representation", None) == "xyz" else "srnn8"
+
+
 def _positions(frames: np.ndarray, rep: str, layout: str) -> np.ndarray:
     """(N, T, D) frames in a representation -> (N, T, 32, 3) mm (NaN where not predicted)."""
     if rep == "expmap":

@@ -20,7 +20,6 @@ saves all views and prints their per-action accuracy on S11.
 
 from __future__ import annotations
 
-import argparse
 import json
 import pickle
 import sys
@@ -32,6 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from forecaster.arguments import at_least, command_parser
 from forecaster.data.features import WindowDataset, to_features
 from forecaster.data.h36m import ACTIONS, TRAIN_SUBJECTS, VALIDATION_SUBJECTS, load_subjects
 from forecaster.data.skeleton import CHAIN_NAMES, chains
@@ -236,20 +236,36 @@ def accuracy_by_action(bank: ClassifierBank, seqs: dict, view: str) -> dict[str,
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="forecaster train-classifier",
-        description="Train the action classifiers (every view) on the training subjects "
+    parser = command_parser(
+        "forecaster train-classifier",
+        "Train the action classifiers (every view) on the training subjects "
         "and report per-action accuracy on S11.",
     )
     parser.add_argument("--data-dir", help="Human3.6M expmap release")
     parser.add_argument("--out", required=True, help="output .pt")
-    parser.add_argument("--steps", type=int, default=ClassifierConfig.steps)
-    parser.add_argument("--seed", type=int, default=ClassifierConfig.seed)
-    parser.add_argument("--hidden", type=int, default=ClassifierConfig.hidden)
-    parser.add_argument("--kernel", type=int, default=ClassifierConfig.kernel)
-    parser.add_argument("--arch", default=ClassifierConfig.arch, choices=ARCHS)
-    parser.add_argument("--layers", type=int, default=ClassifierConfig.layers)
-    parser.add_argument("--views", nargs="+", default=list(VIEWS), choices=VIEWS)
+    parser.add_argument(
+        "--steps", type=at_least(1), default=ClassifierConfig.steps, help="training steps"
+    )
+    parser.add_argument("--seed", type=int, default=ClassifierConfig.seed, help="random seed")
+    parser.add_argument(
+        "--hidden", type=at_least(1), default=ClassifierConfig.hidden, help="hidden units"
+    )
+    parser.add_argument(
+        "--kernel", type=at_least(1), default=ClassifierConfig.kernel, help="cnn: kernel size"
+    )
+    parser.add_argument(
+        "--arch", default=ClassifierConfig.arch, choices=ARCHS, help="classifier family"
+    )
+    parser.add_argument(
+        "--layers", type=at_least(1), default=ClassifierConfig.layers, help="layers"
+    )
+    parser.add_argument(
+        "--views",
+        nargs="+",
+        default=list(VIEWS),
+        choices=VIEWS,
+        help="one classifier per view: the whole body or one chain",
+    )
     args = parser.parse_args(argv)
 
     def body() -> int:

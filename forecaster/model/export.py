@@ -33,6 +33,7 @@ import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 
 if TYPE_CHECKING:
@@ -201,8 +202,13 @@ def read_metadata(model: str | Path | bytes) -> dict[str, Any]:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster export-onnx``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
-    parser.add_argument("--checkpoint", required=True, metavar="NAME_OR_PATH")
+    parser = command_parser(PROG, __doc__.split("\n")[0])
+    parser.add_argument(
+        "--checkpoint",
+        required=True,
+        metavar="NAME_OR_PATH",
+        help="a shipped model ('default', 'benchmark') or a checkpoint file (RUN/best.pt)",
+    )
     parser.add_argument("--out", required=True, metavar="MODEL.onnx", help="file to write")
     return parser
 

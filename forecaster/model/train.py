@@ -38,6 +38,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.model import losses
 from forecaster.model.checkpoint import read_checkpoint, save_checkpoint
@@ -326,7 +327,7 @@ def fit(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="forecaster train", description=__doc__.splitlines()[0])
+    parser = command_parser("forecaster train", __doc__.splitlines()[0])
     parser.add_argument("--out", required=True, type=Path, help="run directory")
     parser.add_argument("--preset", choices=PRESETS, help="base config (default: realtime)")
     parser.add_argument("--config", type=Path, help="JSON {'model': {...}, 'train': {...}}")

@@ -28,6 +28,7 @@ from forecaster.data.h36m import (
     default_data_dir,
     load_subjects,
 )
+from forecaster.errors import ForecasterError
 from forecaster.model.config import RunConfig
 
 TRAIN_WINDOWS = 1 << 20  # windows of one pass; the training stream wraps around after it
@@ -109,10 +110,15 @@ def load_data(config: RunConfig, data_dir: str | Path | None = None) -> Training
     root = Path(data_dir) if data_dir else default_data_dir()
     model = config.model
 
+    # one load for both splits, so missing files make one note, not one per split
+    raw = load_subjects(root, TRAIN_SUBJECTS + VALIDATION_SUBJECTS)
+
     def features(subjects: tuple[str, ...]) -> tuple[list[np.ndarray], list[int], dict]:
-        raw = load_subjects(root, subjects)
-        feats = [to_features(seq, model.representation, model.layout) for seq in raw.values()]
-        return feats, [action_index(action) for _, action, _ in raw], raw
+        chosen = {key: seq for key, seq in raw.items() if key[0] in subjects}
+        if not chosen:
+            raise ForecasterError(f"no sequences found under {root} for subjects {list(subjects)}")
+        feats = [to_features(seq, model.representation, model.layout) for seq in chosen.values()]
+        return feats, [action_index(action) for _, action, _ in chosen], chosen
 
     train_features, train_labels, _ = features(TRAIN_SUBJECTS)
     val_features, val_labels, val_raw = features(VALIDATION_SUBJECTS)

@@ -27,6 +27,7 @@ from pathlib import Path
 import zmq
 import zmq.auth
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 
 PROG = "forecaster keys"
@@ -170,11 +171,10 @@ def load_client_keys(curve_dir: str | Path, name: str = DEFAULT_CLIENT) -> Clien
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster keys``."""
-    parser = argparse.ArgumentParser(
-        prog=PROG,
-        description=__doc__.split("\n")[0],
+    parser = command_parser(
+        PROG,
+        __doc__.split("\n")[0],
         epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="key folder")
     parser.add_argument(

@@ -9,11 +9,11 @@ Every figure in the card is produced by this command; S5 is never read.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 from pathlib import Path
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation.evaluate import load_predictor
 from forecaster.evaluation.protocols import HORIZONS_MS
@@ -223,13 +223,17 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="forecaster model-card",
-        description="Re-measure a shipped model and write its model card.",
+    parser = command_parser(
+        "forecaster model-card",
+        "Re-measure a shipped model and write its model card.",
     )
-    parser.add_argument("--name", required=True, choices=("default", "benchmark"))
+    parser.add_argument(
+        "--name", required=True, choices=("default", "benchmark"), help="the shipped model"
+    )
     parser.add_argument("--run", required=True, type=Path, help="the training run folder")
-    parser.add_argument("--runtimes", nargs="+", default=["torch", "onnx"])
+    parser.add_argument(
+        "--runtimes", nargs="+", default=["torch", "onnx"], help="runtimes to time it on"
+    )
     args = parser.parse_args(argv)
 
     def body() -> int:

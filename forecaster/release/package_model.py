@@ -16,6 +16,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.model.shipped import MODELS_DIR, NAMES, write_manifest
 
@@ -25,7 +26,7 @@ BEST = "best.pt"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument("--run", required=True, metavar="RUN_DIR", help=f"holds {BEST}")
     parser.add_argument("--name", required=True, choices=NAMES, help="shipped model name")
     parser.add_argument("--out-dir", default=str(MODELS_DIR), help=f"default {MODELS_DIR}")

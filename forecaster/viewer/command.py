@@ -24,6 +24,7 @@ import threading
 from aiohttp import web
 from aiohttp.http_exceptions import HttpProcessingError
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.endpoints import (
     add_client_security_arguments,
@@ -42,7 +43,7 @@ DEFAULT_HTTP = "127.0.0.1:8765"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster view``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument(
         "--http",
         default=DEFAULT_HTTP,

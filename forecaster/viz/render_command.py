@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from forecaster.arguments import command_parser
 from forecaster.data.recordings import FRAMES, PREDICTIONS, load_frames, load_predictions
 from forecaster.data.skeleton import CHAIN_NAMES, LAYOUTS
 from forecaster.errors import ForecasterError, run_guarded
@@ -231,7 +232,7 @@ RENDERERS = {
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster render``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument("input", metavar="FILE", help="recording, saved predictions or arrays")
     parser.add_argument("--out", required=True, help="OUT.mp4 (video) or OUT.png (strip)")
     parser.add_argument("--layout", choices=LAYOUTS, help="(default: the file's; h36m17)")

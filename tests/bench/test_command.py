@@ -151,3 +151,24 @@ def test_targets_are_reported_not_asserted():
     assert met["32 streams RSS <= 500 MB"] is None
     report["model"] = None
     assert "targets" in "\n".join(table_lines(report))
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--streams", "0"], "argument --streams: must be >= 1, got 0"),
+        (["--batches", "8", "-1"], "argument --batches: must be >= 1, got -1"),
+        (["--duration", "0"], "argument --duration: must be > 0, got 0"),
+        (["--iterations", "many"], "argument --iterations: expected int, got 'many'"),
+    ],
+)
+def test_bad_numbers_are_refused_while_parsing(argv, message, capsys):
+    with pytest.raises(SystemExit) as info:
+        bench.main(argv)
+    assert info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_missing_input_files_are_refused_before_any_work(tmp_path, capsys):
+    assert bench.main(["--motion", str(tmp_path / "nope.npz")]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"forecaster bench: error: --motion file not found: {tmp_path / 'nope.npz'}"]

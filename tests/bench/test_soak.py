@@ -27,6 +27,7 @@ def test_short_soak(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     argv = ["--streams", "16", "--rate", "25", "--duration", "15", "--window", "5"]
     argv += ["--sample-every", "1", "--warmup", "5", "--png", str(png), "--json"]
     argv += ["--min-rate", "0"]  # throughput is the benchmark's business, not a test's
+    argv += ["--predictor", "zero-velocity"]  # the service's loop, without the model's start-up
     code = soak.main(argv)
     report = json.loads(capsys.readouterr().out)
     assert code == 0, report["checks"]
@@ -39,3 +40,24 @@ def test_short_soak(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     for window in report["windows"]:
         assert window["end_to_end_ms"]["p50"] > 0 and window["service_ms"]["p99"] is not None
     assert png.stat().st_size > 10_000
+
+
+def test_the_soak_holds_the_shipped_model_on_onnxruntime_by_default() -> None:
+    config = soak.config_from(soak.build_parser().parse_args([]))
+    assert (config.predictor, config.checkpoint, config.runtime) == ("model", "default", "onnx")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--streams", "0"], "argument --streams: must be >= 1, got 0"),
+        (["--rate", "-1"], "argument --rate: must be > 0, got -1"),
+        (["--predictor", "oracle"], "argument --predictor: invalid choice"),
+    ],
+)
+def test_bad_arguments_are_refused_before_any_work(argv, message, capsys) -> None:
+    with pytest.raises(SystemExit) as info:
+        soak.main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

@@ -7,7 +7,7 @@ import pytest
 
 from forecaster.data import h36m
 from forecaster.data.features import Normalizer, WindowDataset, to_features
-from forecaster.errors import ForecasterError
+from forecaster.errors import ForecasterError, ForecasterNote, run_guarded
 
 
 def _write(path, rows):
@@ -29,8 +29,32 @@ def test_reads_txt_and_gz_and_downsamples(tmp_path):
         out = h36m.load_subjects(tmp_path, ["S1"], ["walking", "eating"])
     assert set(out) == {("S1", "walking", 1), ("S1", "walking", 2)}
     assert np.array_equal(out[("S1", "walking", 1)], rows[::2])
-    assert len(caught) == 1 and "S1/eating_1" in str(caught[0].message)
-    assert "S1/eating_2" in str(caught[0].message)
+    assert len(caught) == 1 and caught[0].category is ForecasterNote
+    assert "S1/eating_1, S1/eating_2" in str(caught[0].message)
+
+
+def test_missing_files_are_one_note_line_under_a_command(tmp_path, capsys):
+    rows = np.zeros((4, 99))
+    for action in h36m.ACTIONS[:2]:
+        _write(tmp_path / "S1" / f"{action}_1.txt", rows)
+
+    def body() -> int:
+        h36m.load_subjects(tmp_path, ["S1"])
+        return 0
+
+    assert run_guarded("forecaster x", body) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == [
+        f"forecaster x: note: 28 sequence file(s) missing under {tmp_path} (S1/walking_2, "
+        "S1/eating_2, S1/smoking_1, S1/smoking_2 and 24 more): skipped"
+    ]
+
+
+def test_the_test_subject_gets_a_note_not_a_refusal(capsys):
+    assert run_guarded("forecaster x", lambda: h36m.note_test_subject("S5") or 0) == 0
+    assert run_guarded("forecaster x", lambda: h36m.note_test_subject("S11") or 0) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("forecaster x: note: S5 is the held-out test")
 
 
 @pytest.mark.parametrize(

@@ -159,10 +159,12 @@ def test_examples_render_as_control_strips(tmp_path, s11):
         assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_evaluate_control_refuses_the_test_subject(capsys):
-    assert evaluate_control.main(["--subject", "S5"]) != 0
+def test_evaluate_control_notes_the_test_subject_and_goes_on(tmp_path, capsys):
+    # no S5 data here: the run gets past the note and stops at the data, not at a refusal
+    assert evaluate_control.main(["--subject", "S5", "--data-dir", str(tmp_path)]) != 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "held-out" in err[0]
+    assert len(err) == 2 and "note: S5 is the held-out test subject" in err[0]
+    assert "error: no sequences found" in err[1]
 
 
 def test_cross_check_banks_need_distinct_names_and_every_view(tmp_path, capsys):

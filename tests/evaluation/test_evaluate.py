@@ -1,0 +1,35 @@
+"""``forecaster evaluate``: the protocol follows the predictor, and --help shows defaults."""
+
+import json
+
+import pytest
+
+from forecaster.evaluation import evaluate
+from forecaster.evaluation.baselines import make_baseline
+from forecaster.evaluation.scoring import protocol_for
+
+
+class _XyzModel:
+    name = "xyz model"
+    representation = "xyz"
+    layout = "h36m17"
+
+
+def test_protocol_fits_the_predictor():
+    assert protocol_for(make_baseline("zero-velocity")) == "srnn8"
+    assert protocol_for(_XyzModel()) == "dense256"
+
+
+def test_the_shipped_default_model_is_scored_with_dense256_without_being_told(capsys, data_dir):
+    argv = ["--data-dir", str(data_dir), "--predictor", "model", "--checkpoint", "default"]
+    assert evaluate.main([*argv, "--actions", "walking", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["protocol"] == "dense256" and result["metric"] == "mpjpe"
+
+
+def test_help_shows_the_defaults(capsys):
+    with pytest.raises(SystemExit):
+        evaluate.main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(default: zero-velocity)" in text and "(default: torch)" in text
+    assert "(default: 25)" in text and "srnn8 for baselines" in text
