@@ -22,6 +22,7 @@ import numpy as np
 
 from forecaster.arguments import command_parser
 from forecaster.data.recordings import Recording, load_frames
+from forecaster.data.skeleton import LAYOUTS
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.client import FramePublisher
 from forecaster.net.endpoints import (
@@ -47,7 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
     parser.add_argument("--loop", action="store_true", help="start again at the end, forever")
-    parser.add_argument("--layout", default=StreamConfig().layout, help="skeleton layout")
+    parser.add_argument(
+        "--layout", default=StreamConfig().layout, choices=LAYOUTS, help="skeleton layout"
+    )
     parser.add_argument(
         "--settle", type=float, default=0.3, metavar="S", help="wait after connecting (s)"
     )

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import json
+import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -142,6 +143,17 @@ def _load_h36m(path: Path, layout: str) -> Recording:
     return Recording(t, joints, layout)
 
 
+def _npz_problem(error: Exception) -> str:
+    """What is wrong with an ``.npz``, in our words (numpy's would suggest allow_pickle)."""
+    if isinstance(error, KeyError):
+        return f"it has no {str(error.args[0]).split()[0]!r} array"
+    if "allow_pickle" in str(error):  # numpy's hint to load it unsafely: never taken
+        return "it holds pickled Python objects, which are never loaded (they could run code)"
+    if isinstance(error, zipfile.BadZipFile):
+        return "not a readable .npz (truncated or not a zip archive)"
+    return str(error)
+
+
 def _load_npz(path: Path) -> Recording:
     try:
         with np.load(path, allow_pickle=False) as data:
@@ -153,8 +165,8 @@ def _load_npz(path: Path) -> Recording:
             t = np.asarray(data["t"], dtype=np.float64)
             joints = np.asarray(data["joints"], dtype=np.float32)
             layout = str(data["layout"])
-    except (OSError, ValueError, KeyError) as error:
-        raise ForecasterError(f"{path}: not a frame recording: {error}") from None
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as error:
+        raise ForecasterError(f"{path}: not a frame recording: {_npz_problem(error)}") from None
     if joints.ndim != 3 or joints.shape[2] != 3 or t.shape != joints.shape[:1]:
         raise ForecasterError(f"{path}: joints must be (T, J, 3) with t (T,)")
     return Recording(t, joints, layout)
@@ -214,8 +226,9 @@ def load_predictions(path: str | Path) -> PredictionRecording:
                     rate_hz=float(data["rate_hz"]),
                     controls=tuple(json.loads(str(c)) for c in data["controls"]),
                 )
-        except (OSError, ValueError, KeyError) as error:
-            raise ForecasterError(f"{path}: not a prediction recording: {error}") from None
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as error:
+            problem = _npz_problem(error)
+            raise ForecasterError(f"{path}: not a prediction recording: {problem}") from None
     elif suffix == ".csv":
         out = _load_prediction_csv(path)
     else:

@@ -15,15 +15,26 @@ loads with ``torch.load(..., weights_only=True)``:
                   (forecaster.control.forecast)
     torso_template  optional: the canonical-frame template, mean pose and joint weights
                   (forecaster.data.canonical_frame.Template)
+    content_sha256  SHA-256 of every other entry (:func:`content_digest`): loading
+                  recomputes it, so a checkpoint copied on its own still fails, in one line,
+                  when what it loads has changed since it was saved
+
+Beside each file ``save_checkpoint`` writes ``<file>.sha256`` (``sha256sum -c`` format),
+the SHA-256 of the file's bytes: where it is present, loading checks every byte. Files
+without either (the shipped models) are checked by their folder's manifest
+(:mod:`forecaster.model.shipped`).
 
 Files are written to a temporary name and renamed, so a run killed mid-write leaves the
-previous checkpoint intact.
+previous checkpoint intact. A file that holds pickled objects other than tensors and plain
+containers (which could run code when loaded) is refused, never loaded.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import pickle
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -33,9 +44,43 @@ import torch
 from forecaster.errors import ForecasterError
 from forecaster.model.config import RunConfig
 from forecaster.model.network import AMGAN
+from forecaster.model.shipped import sha256
 
 FORMAT = "forecaster-amgan/1"
 REQUIRED = ("format", "config", "step", "n_features", "chain_dims", "normalizer", "model")
+DIGEST = "content_sha256"
+
+
+def content_digest(payload: dict[str, Any]) -> str:
+    """Hex SHA-256 of a checkpoint's entries (all but :data:`DIGEST`), in a fixed order.
+
+    Tensors contribute their dtype, shape and bytes; containers their items in key order;
+    other values their ``repr``. So the digest depends on what loads, not on how torch
+    laid the file out.
+    """
+    digest = hashlib.sha256()
+
+    def feed(value: Any) -> None:
+        if isinstance(value, torch.Tensor):
+            flat = value.detach().cpu().contiguous().reshape(-1)
+            digest.update(f"T{value.dtype}{tuple(value.shape)}".encode())
+            digest.update(flat.view(torch.uint8).numpy().tobytes())
+        elif isinstance(value, dict):
+            digest.update(b"{")
+            for key in sorted(value, key=repr):
+                digest.update(repr(key).encode())
+                feed(value[key])
+            digest.update(b"}")
+        elif isinstance(value, list | tuple):
+            digest.update(b"[")
+            for item in value:
+                feed(item)
+            digest.update(b"]")
+        else:
+            digest.update(repr(value).encode())
+
+    feed({key: value for key, value in payload.items() if key != DIGEST})
+    return digest.hexdigest()
 
 
 def save_checkpoint(
@@ -72,35 +117,75 @@ def save_checkpoint(
     if training is not None:
         payload["training"] = training
     payload.update(extra or {})
+    payload[DIGEST] = content_digest(payload)
     tmp = path.with_name(path.name + ".tmp")
+    sidecar = sidecar_path(path)
     try:
         torch.save(payload, tmp)
+        sidecar_tmp = sidecar.with_name(sidecar.name + ".tmp")
+        sidecar_tmp.write_text(f"{sha256(tmp)}  {path.name}\n")
         os.replace(tmp, path)
-    except OSError as error:
+        os.replace(sidecar_tmp, sidecar)
+    except (OSError, RuntimeError) as error:  # torch reports a missing folder as RuntimeError
         raise ForecasterError(f"cannot write checkpoint {path}: {error}") from None
 
 
+def sidecar_path(path: Path) -> Path:
+    """``RUN/best.pt`` -> ``RUN/best.pt.sha256``."""
+    return path.with_name(path.name + ".sha256")
+
+
+def _check_file_digest(path: Path) -> None:
+    sidecar = sidecar_path(path)
+    if not sidecar.is_file():
+        return
+    try:
+        expected = sidecar.read_text().split()[0]
+    except (OSError, UnicodeDecodeError, IndexError):
+        raise ForecasterError(f"{sidecar}: unreadable (expected '<sha256>  {path.name}')") from None
+    if sha256(path) != expected:
+        raise ForecasterError(
+            f"{path}: SHA-256 does not match {sidecar.name} (file corrupted or altered)"
+        )
+
+
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load a checkpoint's dict (``weights_only=True``) and check its keys.
+    """Load a checkpoint's dict (``weights_only=True``), check its keys and its digest.
 
     Raises:
-        ForecasterError: naming the file, when it is missing, truncated or not a checkpoint.
+        ForecasterError: naming the file, when it is missing, truncated, not a checkpoint,
+            holds objects that loading would have to run code for, or its content differs
+            from what was saved.
     """
     path = Path(path)
     if not path.is_file():
         raise ForecasterError(f"checkpoint not found: {path}")
+    _check_file_digest(path)
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError, OSError) as error:
-        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error)
+        with warnings.catch_warnings():
+            # a plain pickle makes torch warn about its protocol before it is refused below
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        if "weights only load failed" in str(error).lower():
+            raise ForecasterError(
+                f"{path}: refused: it holds Python objects other than tensors and plain data, "
+                "and loading them could run code (a forecaster checkpoint never does)"
+            ) from None
+        raise ForecasterError(f"{path}: not a readable checkpoint (truncated or corrupt)") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError):
         raise ForecasterError(
-            f"{path}: not a readable checkpoint (truncated or not a torch file): {first_line}"
+            f"{path}: not a readable checkpoint (truncated or not a torch file)"
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ForecasterError(f"{path}: not a forecaster checkpoint (expected format {FORMAT})")
     missing = [key for key in REQUIRED if key not in payload]
     if missing:
         raise ForecasterError(f"{path}: checkpoint lacks {', '.join(missing)}")
+    if DIGEST in payload and payload[DIGEST] != content_digest(payload):
+        raise ForecasterError(
+            f"{path}: content does not match its SHA-256 (corrupted or altered since it was saved)"
+        )
     return payload
 
 

@@ -38,7 +38,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from forecaster.arguments import command_parser
+from forecaster.arguments import at_least, command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.model import losses
 from forecaster.model.checkpoint import read_checkpoint, save_checkpoint
@@ -326,6 +326,11 @@ def fit(
     return trainer
 
 
+# the shipped default model's card: 5000 realtime steps in 20.4 min on one core of the
+# 2-core machine (forecaster/assets/models/default.md)
+REALTIME_STEPS_PER_S = 4.0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = command_parser("forecaster train", __doc__.splitlines()[0])
     parser.add_argument("--out", required=True, type=Path, help="run directory")
@@ -338,7 +343,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override one field, e.g. train.lr=3e-4 (repeatable)",
     )
-    parser.add_argument("--steps", type=int, help="total generator steps (train.steps)")
+    steps = preset("realtime").train.steps
+    minutes = steps / REALTIME_STEPS_PER_S / 60
+    parser.add_argument(
+        "--steps",
+        type=at_least(1),
+        help=f"total generator steps (train.steps; default: the preset's, {steps}); the "
+        f"realtime preset trains at about {REALTIME_STEPS_PER_S:g} steps/s on one CPU core, "
+        f"so {steps} steps take about {minutes:.0f} min",
+    )
     parser.add_argument(
         "--data-dir",
         type=Path,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -92,3 +93,28 @@ def test_bad_files_are_named(tmp_path: Path) -> None:
     ]:
         with pytest.raises(ForecasterError, match=message):
             load_frames(tmp_path / name, "h36m17")
+
+
+@pytest.mark.parametrize("loader", ["frames", "predictions"])
+def test_npz_files_that_are_not_recordings_are_refused_in_our_words(tmp_path, loader):
+    from forecaster.data.recordings import load_predictions
+
+    load = (lambda p: load_frames(p, "h36m17")) if loader == "frames" else load_predictions
+    objects = tmp_path / "objects.npz"
+    np.savez(objects, kind=np.array(["frames"], dtype=object))
+    pickled = tmp_path / "pickled.npz"
+    pickled.write_bytes(pickle.dumps({"kind": "frames"}))
+    other = tmp_path / "other.npz"
+    np.savez(other, a=np.zeros(3))
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(other.read_bytes()[:100])
+    expected = {
+        objects: "pickled Python objects, which are never loaded",
+        pickled: "pickled Python objects, which are never loaded",
+        other: "it has no 'kind' array",
+        truncated: "not a readable .npz",
+    }
+    for path, message in expected.items():
+        with pytest.raises(ForecasterError, match=message) as info:
+            load(path)
+        assert "allow_pickle" not in str(info.value) and str(info.value).startswith(str(path))
