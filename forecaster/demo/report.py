@@ -60,6 +60,21 @@ def _segment(segments: list[tuple[int, str]], frame: int) -> str:
     return f"  |  clip: {current[-1]}" if current else ""
 
 
+def control_caption(controls: list[dict[str, Any]], elapsed_s: float) -> str:
+    """The last control step sent by ``elapsed_s`` and when, for a video frame's caption.
+
+    Args:
+        controls: the session's step records (``t_s``, ``label``, ``ok``), in time order.
+        elapsed_s: seconds since the first frame.
+    """
+    sent = [step for step in controls if step["t_s"] <= elapsed_s]
+    if not sent:
+        return "no control yet"
+    last = sent[-1]
+    state = "" if last.get("ok", True) else " (FAILED)"
+    return f"{last['label']} at {last['t_s']:.1f} s{state}"
+
+
 def _captioned(image: np.ndarray, caption: str) -> np.ndarray:
     band = np.full((CAPTION_PX, image.shape[1], 3), render.PAPER, np.uint8)
     cv2.putText(band, caption, (8, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (40, 40, 40), 1,
@@ -91,7 +106,8 @@ def render_outputs(
     camera = render.Camera(VIDEO_SIZE[0], VIDEO_SIZE[1]).fit(clip, margin=0.1)
     with StreamRenderer(out / "demo.mp4", stream="demo", camera=camera) as renderer:
         for arrival, message in session.messages:
-            image = renderer.feed(message, arrival)
+            caption = control_caption(session.controls, arrival - t0)
+            image = renderer.feed(message, arrival, caption)
             if image is None or len(shots) == len(moments):
                 continue
             at, caption = moments[len(shots)]

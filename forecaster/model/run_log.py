@@ -2,7 +2,8 @@
 
 ``metrics.csv`` has one row per logging interval (training losses averaged over the
 interval, the step rate and learning rate) and one row per validation (validation
-metrics); columns a row does not have are empty. On resume, rows past the checkpoint's
+metrics), one row for both when they fall on the same step; columns a row does not have
+are empty. On resume, rows past the checkpoint's
 step are dropped, so the file matches the run as if it had never been interrupted
 (exactly so when ``checkpoint_every`` is a multiple of ``log_every``: the losses of an
 interval cut by a kill are otherwise averaged over its resumed part only).
@@ -16,12 +17,47 @@ import json
 import math
 from collections import defaultdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
 from forecaster.model.config import RunConfig
 
+if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn
+    from matplotlib.figure import Figure
+
 BASE_COLUMNS = ("step", "wall_s", "steps_per_s", "lr")
+FEW_POINTS = 20  # curves with this many points or fewer get markers (one point is no line)
+
+
+def format_validation(step: int, metrics: dict[str, float], unit: str) -> str:
+    """One line per validation: errors by horizon with their units, then the protocol's.
+
+    Args:
+        step: the generator step.
+        metrics: as :func:`forecaster.model.validation.validation_error`.
+        unit: of the model-space errors: ``mm`` (xyz) or ``rad`` (expmap).
+    """
+
+    def horizons(prefix: str) -> str:
+        return " ".join(
+            f"{name[len(prefix) :]}ms {value:.4g}"
+            for name, value in metrics.items()
+            if name.startswith(prefix) and name[len(prefix) :].isdigit()
+        )
+
+    parts = [f"step {step} val S11 ({unit}, model space): {horizons('val_err_')}"]
+    if "val_err_mean" in metrics:
+        mean = f"mean {metrics['val_err_mean']:.4g}"
+        if "val_err_mean_nolabel" in metrics:
+            mean += f" (no action label {metrics['val_err_mean_nolabel']:.4g})"
+        parts[0] += f", {mean}"
+    for protocol, protocol_unit in (("dense256", "mm"), ("srnn8", "rad")):
+        if any(name.startswith(f"{protocol}_") for name in metrics):
+            parts.append(f"{protocol} ({protocol_unit}): {horizons(f'{protocol}_')}")
+    if "val_gt" in metrics:
+        parts.append(f"gt loss {metrics['val_gt']:.4g}")
+    return " | ".join(parts)
 
 
 class RunLog:
@@ -50,6 +86,8 @@ class RunLog:
         self._sums: dict[str, float] = defaultdict(float)
         self._count = 0
         self._last: tuple[int, float] | None = None
+        self._held: dict | None = None  # a training row waiting for its step's validation
+        self.unit = "mm" if config.model.representation == "xyz" else "rad"
         if not enabled:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -73,8 +111,14 @@ class RunLog:
             self._sums[name] += value
         self._count += 1
 
-    def flush_train(self, step: int, wall_s: float, lr: float) -> dict[str, str]:
-        """Write the interval's averaged losses; returns them formatted for the progress bar."""
+    def flush_train(
+        self, step: int, wall_s: float, lr: float, hold: bool = False
+    ) -> dict[str, str]:
+        """Write the interval's averaged losses; returns them formatted for the progress bar.
+
+        Args:
+            hold: a validation of this step follows: its row takes these losses too.
+        """
         means = {name: total / max(self._count, 1) for name, total in self._sums.items()}
         self._sums.clear()
         self._count = 0
@@ -83,7 +127,11 @@ class RunLog:
             rate = (step - self._last[0]) / (wall_s - self._last[1])
         self._last = (step, wall_s)
         row = {"step": step, "wall_s": round(wall_s, 2), "steps_per_s": round(rate, 3), "lr": lr}
-        self._write(row | {name: f"{value:.6g}" for name, value in means.items()})
+        row |= {name: f"{value:.6g}" for name, value in means.items()}
+        if hold:
+            self._held = row
+        else:
+            self._write(row)
         shown = ("loss", "gt_pose", "critic_w_pose", "critic_w_chain")
         return {name: f"{means[name]:.4g}" for name in shown if name in means}
 
@@ -93,45 +141,24 @@ class RunLog:
             return
         if self.columns is None:
             self.columns = [*BASE_COLUMNS, *self.train_names, *metrics]
-        self._write(
-            {"step": step, "wall_s": round(wall_s, 2)}
-            | {name: f"{value:.6g}" for name, value in metrics.items()}
-        )
-        shown = ", ".join(f"{name} {value:.4g}" for name, value in metrics.items())
-        bar.write(f"step {step}: {shown}")
+        row = {"step": step, "wall_s": round(wall_s, 2)}
+        if self._held is not None:
+            if self._held["step"] == step:
+                row = self._held
+            else:
+                self._write(self._held)
+            self._held = None
+        self._write(row | {name: f"{value:.6g}" for name, value in metrics.items()})
+        bar.write(format_validation(step, metrics, self.unit))
         self.plot()
 
     def plot(self) -> None:
-        """Draw ``curves.png`` from ``metrics.csv``: losses, critics, validation, benchmark."""
+        """Draw ``curves.png`` from ``metrics.csv`` (:func:`curves_figure`)."""
         if not self.enabled or not self.metrics_path.is_file():
             return
-        from matplotlib.figure import Figure  # the Agg canvas; no pyplot, no display
-
         with open(self.metrics_path, newline="") as handle:
             rows = list(csv.DictReader(handle))
-        figure = Figure(figsize=(16, 4), layout="constrained")
-        losses, critics, validation, protocol = figure.subplots(1, 4)
-        columns = self.columns or []
-        for axis, names, title in (
-            (losses, ("loss", "gt_pose", "gt_chain"), "training losses"),
-            (critics, ("critic_w_chain", "critic_w_pose"), "critics' Wasserstein estimates"),
-            (validation, [c for c in columns if c.startswith("val_err_")], "validation"),
-            (
-                protocol,
-                [c for c in columns if c.split("_")[0] in ("srnn8", "dense256")],
-                "benchmark protocol (S11)",
-            ),
-        ):
-            for name in names:
-                points = [(int(r["step"]), float(r[name])) for r in rows if r.get(name)]
-                if points:
-                    axis.plot(*zip(*points, strict=True), label=name)
-            axis.set_title(title)
-            axis.set_xlabel("step")
-            if axis.lines:
-                axis.legend(fontsize="small")
-        losses.set_yscale("log")
-        figure.savefig(self.out_dir / "curves.png", dpi=80)
+        curves_figure(rows, self.columns or []).savefig(self.out_dir / "curves.png", dpi=80)
 
     def _write(self, row: dict) -> None:
         if self.enabled and self.columns is not None:
@@ -144,3 +171,32 @@ class RunLog:
             if new:
                 writer.writeheader()
             writer.writerows(rows)
+
+
+def curves_figure(rows: list[dict[str, str]], columns: list[str]) -> Figure:
+    """Losses, critics, validation and benchmark panels of ``metrics.csv`` rows."""
+    from matplotlib.figure import Figure  # the Agg canvas; no pyplot, no display
+
+    figure = Figure(figsize=(16, 4), layout="constrained")
+    losses, critics, validation, protocol = figure.subplots(1, 4)
+    for axis, names, title in (
+        (losses, ("loss", "gt_pose", "gt_chain"), "training losses"),
+        (critics, ("critic_w_chain", "critic_w_pose"), "critics' Wasserstein estimates"),
+        (validation, [c for c in columns if c.startswith("val_err_")], "validation"),
+        (
+            protocol,
+            [c for c in columns if c.split("_")[0] in ("srnn8", "dense256")],
+            "benchmark protocol (S11)",
+        ),
+    ):
+        for name in names:
+            points = [(int(r["step"]), float(r[name])) for r in rows if r.get(name)]
+            if points:
+                marker = "o" if len(points) <= FEW_POINTS else None
+                axis.plot(*zip(*points, strict=True), label=name, marker=marker)
+        axis.set_title(title)
+        axis.set_xlabel("step")
+        if axis.lines:
+            axis.legend(fontsize="small")
+    losses.set_yscale("log")
+    return figure

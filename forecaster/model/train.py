@@ -311,9 +311,11 @@ def fit(
         step = trainer.step
         bar.update(1)
         log.add(logs)
+        validating = rank == 0 and (step % train.validate_every == 0 or step == train.steps)
         if step % train.log_every == 0 or step == train.steps:
-            bar.set_postfix(log.flush_train(step, trainer.wall_s, trainer.learning_rate(step)))
-        if rank == 0 and (step % train.validate_every == 0 or step == train.steps):
+            lr = trainer.learning_rate(step)
+            bar.set_postfix(log.flush_train(step, trainer.wall_s, lr, hold=validating))
+        if validating:
             metrics = trainer.validate()
             log.validation(step, trainer.wall_s, metrics, bar)
             if metrics["val_err_mean"] < trainer.best:

@@ -1,10 +1,12 @@
 """Render one prediction stream as it arrives: ``forecaster listen --render`` and the demo.
 
 Every echoed input frame (``frame.<stream>``, see ``docs/protocol.md``) becomes one video
-frame: that observed pose, solid, under the newest forecast received so far as fading
-ghosts (its overridden chains in green), with the stream, the model, the active controls
-and the latency written top-left and a legend underneath. Predictions only update what is
-shown. The drawing is :mod:`forecaster.viz.render`'s.
+frame: that observed pose, solid, under the newest forecast received so far as ghosts
+that fade and turn from amber (+0.2 s) to purple (+1.0 s) with lead time (its overridden
+chains in green), with the stream, the seconds since its first frame, the model, the
+active controls and the latency written top-left, an optional caption (the demo's control
+steps) and a legend underneath giving each ghost's lead time. Predictions only update what
+is shown. The drawing is :mod:`forecaster.viz.render`'s.
 
 Live (``keep_up=True``) a renderer slower than the stream would fall ever further behind;
 instead it leaves out the frames that arrive while it is still busy (they come in a burst,
@@ -27,6 +29,8 @@ from forecaster.viz import render
 from forecaster.viz.video import VideoWriter
 
 LEGEND_SCALE = 0.45
+GHOST_COUNT = 4  # forecast frames drawn as ghosts
+CAPTION_COLOR: render.Color = (80, 220, 255)  # yellow, apart from every pose colour
 
 
 def describe_controls(controls: Mapping[str, Any]) -> dict[str, str]:
@@ -43,10 +47,15 @@ def describe_controls(controls: Mapping[str, Any]) -> dict[str, str]:
     return lines
 
 
-def _legend(image: np.ndarray, horizon_s: float | None) -> None:
+def _legend(image: np.ndarray, prediction: Prediction | None) -> None:
     items = [("observed", render.OBSERVED)]
-    if horizon_s is not None:
-        items.append((f"forecast, ghosts up to +{horizon_s:.1f} s", render.PREDICTED))
+    if prediction is not None:
+        shown = render.ghost_indices(prediction.horizon, "fade", GHOST_COUNT)
+        ghosts = [  # nearest first, as one reads the lead times
+            (f"+{(step + 1) / prediction.rate_hz:.1f} s", render.ghost_color(rank, len(shown)))
+            for rank, step in reversed(list(enumerate(shown)))
+        ]
+        items += [(f"forecast {ghosts[0][0]}", ghosts[0][1]), *ghosts[1:]]
         items.append(("overridden chain", render.HIGHLIGHT))
     x, y = 10, image.shape[0] - 12
     for label, color in items:
@@ -99,6 +108,7 @@ class StreamRenderer:
         self.left_out = 0  # frames not drawn to keep up
         self._min_gap_s = 0.5 / fps if keep_up else 0.0
         self._last_written = -float("inf")
+        self._t0: float | None = None  # arrival of the first frame shown
 
     @property
     def path(self) -> Path | None:
@@ -110,8 +120,12 @@ class StreamRenderer:
         """Video frames written so far."""
         return 0 if self._video is None else self._video.frames_written
 
-    def feed(self, message: Message, arrival: float) -> np.ndarray | None:
+    def feed(self, message: Message, arrival: float, caption: str = "") -> np.ndarray | None:
         """Take one message (with its arrival time, ``time.time()``).
+
+        Args:
+            caption: a line to print above the legend of this frame (e.g. the last control
+                step and when it was sent); none when empty.
 
         Returns:
             The (H, W, 3) uint8 BGR image of a new video frame when ``message`` is an
@@ -130,30 +144,47 @@ class StreamRenderer:
         if time.monotonic() - self._last_written < self._min_gap_s:
             self.left_out += 1
             return None
-        image = self.compose(message)
+        if self._t0 is None:
+            self._t0 = arrival
+        image = self.compose(message, arrival - self._t0, caption)
         if self._video is not None:
             self._video.write(image)
         self.last_image = image
         self._last_written = time.monotonic()
         return image
 
-    def compose(self, frame: Frame) -> np.ndarray:
-        """The image for one observed frame, with the newest forecast."""
+    def compose(self, frame: Frame, time_s: float | None = None, caption: str = "") -> np.ndarray:
+        """The image for one observed frame, with the newest forecast.
+
+        Args:
+            time_s: seconds since the stream's first frame, printed top-left.
+            caption: a line printed above the legend; none when empty.
+        """
         pred = self._prediction
         controls: dict[str, str] = {}
         highlight: dict[str, render.Color] = {}
         if pred is not None:
             controls = {"model": pred.model, **describe_controls(pred.controls)}
             highlight = {chain: render.HIGHLIGHT for chain in pred.controls.get("overrides", {})}
-        overlay = render.Overlay(frame.stream, controls, self._latency_ms, frame.seq)
+        overlay = render.Overlay(frame.stream, controls, self._latency_ms, time_s=time_s)
         joints = None if pred is None else pred.joints
         image = render.compose_frame(
-            self.camera, self.layout, frame.joints, joints, overlay, highlight=highlight
+            self.camera,
+            self.layout,
+            frame.joints,
+            joints,
+            overlay,
+            ghost_count=GHOST_COUNT,
+            highlight=highlight,
         )
         if pred is not None:
             for chain in highlight:  # on top: the observed pose would hide it
                 _draw_chain(image, pred.joints[-1], self.layout, self.camera, chain)
-        _legend(image, None if pred is None else pred.horizon / pred.rate_hz)
+        if caption:
+            at = (10, image.shape[0] - 40)
+            cv2.putText(image, caption, at, cv2.FONT_HERSHEY_SIMPLEX, 0.65, CAPTION_COLOR, 2,
+                        cv2.LINE_AA)  # fmt: skip
+        _legend(image, pred)
         return image
 
     def close(self) -> None:

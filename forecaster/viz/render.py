@@ -29,6 +29,7 @@ Color = tuple[int, int, int]
 
 OBSERVED: Color = (190, 120, 30)  # blue
 PREDICTED: Color = (170, 60, 150)  # purple
+NEAR_GHOST: Color = (60, 200, 250)  # amber: the forecast's first ghost; later ones turn PREDICTED
 TRANSITION: Color = (40, 40, 220)  # red
 HIGHLIGHT: Color = (40, 165, 30)  # green: the controlled chain
 PAPER: Color = (255, 255, 255)
@@ -167,11 +168,14 @@ class Overlay:
     controls: Mapping[str, object] = field(default_factory=dict)
     latency_ms: float | None = None
     frame_index: int | None = None
+    time_s: float | None = None  # seconds since the stream's first frame
 
     def lines(self) -> list[str]:
         out = [f"stream {self.stream_id}"] if self.stream_id else []
         if self.frame_index is not None:
             out.append(f"frame {self.frame_index}")
+        if self.time_s is not None:
+            out.append(f"t = {self.time_s:.1f} s")
         if self.latency_ms is not None:
             out.append(f"latency {self.latency_ms:.1f} ms")
         out += [f"{key}: {value}" for key, value in self.controls.items()]
@@ -195,6 +199,14 @@ def ghost_indices(horizon: int, ghost: str, count: int) -> list[int]:
     return sorted({int(np.ceil(s)) - 1 for s in steps}, reverse=True)
 
 
+def ghost_color(rank: int, count: int) -> Color:
+    """The colour of ghost ``rank`` of ``count`` (farthest first, as :func:`ghost_indices`):
+    the nearest is :data:`NEAR_GHOST`, the farthest :data:`PREDICTED`, so lead times differ."""
+    share = 0.0 if count <= 1 else rank / (count - 1)  # 0 farthest .. 1 nearest
+    mixed = (p + share * (n - p) for p, n in zip(PREDICTED, NEAR_GHOST, strict=True))
+    return tuple(int(round(v)) for v in mixed)
+
+
 def compose_frame(
     camera: Camera,
     layout: str,
@@ -211,7 +223,8 @@ def compose_frame(
     Args:
         camera: the fixed view; its size is the frame's.
         observed: (J, 3) the latest observed pose, drawn solid.
-        prediction: (H, J, 3) the rolling forecast, drawn as ghosts fading with lead time.
+        prediction: (H, J, 3) the rolling forecast, drawn as ghosts that fade and change
+            colour with lead time (:func:`ghost_color`).
         overlay: stream id, controls, latency and frame counter to print top-left.
         ghost: ``fade`` (``ghost_count`` frames), ``last`` (the last predicted frame) or ``none``.
         highlight: chain -> BGR for controlled chains in the ghosts.
@@ -225,7 +238,8 @@ def compose_frame(
         shown = ghost_indices(prediction.shape[0], ghost, ghost_count)
         for rank, step in enumerate(shown):  # farthest first, so the nearest lies on top
             opacity = 0.25 + 0.45 * (rank + 1) / len(shown)
-            draw_pose(image, prediction[step], layout, camera, PREDICTED, 2, highlight, opacity)
+            color = ghost_color(rank, len(shown))
+            draw_pose(image, prediction[step], layout, camera, color, 2, highlight, opacity)
     draw_pose(image, observed, layout, camera, OBSERVED, 3)
     text = (235, 235, 235) if sum(background) < 384 else (40, 40, 40)
     for row, line in enumerate((overlay or Overlay()).lines()):

@@ -221,6 +221,9 @@ def test_run_directory_and_checkpoint_round_trip(tmp_path):
     validated = [int(r["step"]) for r in rows if r["val_err_mean"]]
     assert validated == [0, 3, 6]
     assert [int(r["step"]) for r in rows if r["loss"]] == [2, 4, 6]
+    steps = [int(r["step"]) for r in rows]
+    assert steps == sorted(set(steps))  # one row per step: the last step's losses and scores
+    assert rows[-1]["loss"] and rows[-1]["val_err_mean"]
 
 
 def test_checkpoint_errors_name_the_file(tmp_path):
