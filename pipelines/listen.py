@@ -36,6 +36,7 @@ from forecaster.net.wire import ERROR, FRAME, PRED, ErrorReport, Frame, Message,
 
 PROG = "forecaster listen"
 JSON_DECIMALS = 3
+HINT_AFTER_S = 5.0  # silence this long at the start gets one hint line on stderr
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,7 +118,8 @@ def _listen(args: argparse.Namespace) -> int:
     deadline = None if args.duration is None else time.monotonic() + args.duration
     received = 0
     summaries: dict[str, _Summary] = {}
-    last_summary = time.monotonic()
+    last_summary = started = time.monotonic()
+    heard = hinted = False
     curve = client_keys_from(args)
     with (
         PredictionSubscriber(endpoint, streams=args.stream, kinds=kinds, curve=curve) as subscriber,
@@ -131,6 +133,11 @@ def _listen(args: argparse.Namespace) -> int:
             wait = args.interval if deadline is None else min(args.interval, deadline - now)
             message = subscriber.receive(max(0.0, wait))
             arrival = time.time()
+            heard = heard or message is not None
+            if not (heard or hinted) and time.monotonic() - started >= HINT_AFTER_S:
+                hinted = True
+                print(f"{PROG}: {_silence_hint(endpoint, time.monotonic() - started)}",
+                      file=sys.stderr, flush=True)  # fmt: skip
             if message is not None and renderer is not None:
                 renderer.feed(message, arrival)
             if message is not None and not isinstance(message, Frame):
@@ -147,6 +154,14 @@ def _listen(args: argparse.Namespace) -> int:
     if args.count is not None and received < args.count:
         raise ForecasterError(f"received {received} of {args.count} predictions in time")
     return 0
+
+
+def _silence_hint(endpoint: list[str], waited_s: float) -> str:
+    return (
+        f"no predictions yet from {', '.join(endpoint)} after {waited_s:.0f} s: is "
+        "'forecaster serve' running there, and is a stream publishing to it "
+        "(e.g. 'forecaster replay FILE')?"
+    )
 
 
 def _count(summary: _Summary, message: Message, arrival: float) -> None:

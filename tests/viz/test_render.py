@@ -167,3 +167,14 @@ def test_real_walking_is_upright_and_framed(data_dir):
     assert np.all(head[:, 1] < ankle[:, 1] - 200)  # head well above the feet in the image
     assert pixels[..., 1].min() >= 0.07 * 480 and pixels[..., 1].max() <= 0.93 * 480
     assert np.ptp(pixels[..., 1]) > 0.8 * 480  # fills the frame's height
+
+
+def test_ghost_colours_run_from_near_to_far_and_differ():
+    colours = [render.ghost_color(rank, 4) for rank in range(4)]  # farthest first
+    assert colours[0] == render.PREDICTED and colours[-1] == render.NEAR_GHOST
+    assert len(set(colours)) == 4
+    assert render.ghost_color(0, 1) == render.PREDICTED
+
+
+def test_overlay_speaks_in_seconds():
+    assert render.Overlay("s1", time_s=6.04).lines() == ["stream s1", "t = 6.0 s"]
