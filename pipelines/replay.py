@@ -20,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from forecaster.arguments import command_parser
 from forecaster.data.recordings import Recording, load_frames
+from forecaster.data.skeleton import LAYOUTS
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.client import FramePublisher
 from forecaster.net.endpoints import (
@@ -39,14 +41,16 @@ PROG = "forecaster replay"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster replay``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     parser.add_argument("files", nargs="+", metavar="FILE", help=".npz, .csv, .txt, .txt.gz")
     parser.add_argument(
         "--stream", action="append", metavar="ID", help="stream id, once per file, in order"
     )
     parser.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
     parser.add_argument("--loop", action="store_true", help="start again at the end, forever")
-    parser.add_argument("--layout", default=StreamConfig().layout, help="skeleton layout")
+    parser.add_argument(
+        "--layout", default=StreamConfig().layout, choices=LAYOUTS, help="skeleton layout"
+    )
     parser.add_argument(
         "--settle", type=float, default=0.3, metavar="S", help="wait after connecting (s)"
     )

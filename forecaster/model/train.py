@@ -38,6 +38,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
+from forecaster.arguments import at_least, command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.model import losses
 from forecaster.model.checkpoint import read_checkpoint, save_checkpoint
@@ -310,9 +311,11 @@ def fit(
         step = trainer.step
         bar.update(1)
         log.add(logs)
+        validating = rank == 0 and (step % train.validate_every == 0 or step == train.steps)
         if step % train.log_every == 0 or step == train.steps:
-            bar.set_postfix(log.flush_train(step, trainer.wall_s, trainer.learning_rate(step)))
-        if rank == 0 and (step % train.validate_every == 0 or step == train.steps):
+            lr = trainer.learning_rate(step)
+            bar.set_postfix(log.flush_train(step, trainer.wall_s, lr, hold=validating))
+        if validating:
             metrics = trainer.validate()
             log.validation(step, trainer.wall_s, metrics, bar)
             if metrics["val_err_mean"] < trainer.best:
@@ -325,8 +328,13 @@ def fit(
     return trainer
 
 
+# the shipped default model's card: 5000 realtime steps in 20.4 min on one core of the
+# 2-core machine (forecaster/assets/models/default.md)
+REALTIME_STEPS_PER_S = 4.0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="forecaster train", description=__doc__.splitlines()[0])
+    parser = command_parser("forecaster train", __doc__.splitlines()[0])
     parser.add_argument("--out", required=True, type=Path, help="run directory")
     parser.add_argument("--preset", choices=PRESETS, help="base config (default: realtime)")
     parser.add_argument("--config", type=Path, help="JSON {'model': {...}, 'train': {...}}")
@@ -337,7 +345,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override one field, e.g. train.lr=3e-4 (repeatable)",
     )
-    parser.add_argument("--steps", type=int, help="total generator steps (train.steps)")
+    steps = preset("realtime").train.steps
+    minutes = steps / REALTIME_STEPS_PER_S / 60
+    parser.add_argument(
+        "--steps",
+        type=at_least(1),
+        help=f"total generator steps (train.steps; default: the preset's, {steps}); the "
+        f"realtime preset trains at about {REALTIME_STEPS_PER_S:g} steps/s on one CPU core, "
+        f"so {steps} steps take about {minutes:.0f} min",
+    )
     parser.add_argument(
         "--data-dir",
         type=Path,
