@@ -17,9 +17,12 @@ from forecaster.net.client import PredictionSubscriber
 from forecaster.net.wire import FRAME, PRED, Frame, Prediction
 from tests.pipeline_harness import REPO, endpoint_args, ipc_endpoints, running_service
 
-CONFIG = {"silence_timeout_s": 5.0, "poll_interval_s": 0.02}
+CONFIG = {"silence_timeout_s": 5.0, "poll_interval_s": 0.02, "interpolate_gap_s": 0.25}
 PROCESS_TIMEOUT_S = 120
-FRAMES = 40  # over the 25 the service needs before its first prediction
+FRAMES = 40  # 8 s at FPS: well over the 1 s the service needs before its first prediction
+# slow enough that a busy machine still estimates every frame in time (late ones are dropped
+# to stay live, by design); the service resamples the stream to its 25 Hz
+FPS = "5"
 
 
 def _estimate(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -62,7 +65,7 @@ def test_image_sequence_yields_predictions_and_an_overlay_video(
     )
     assert summary, result.stderr
     published = int(summary.group(2))
-    assert published >= 26 and len(echoed) == published  # every published frame accepted
+    assert published >= FRAMES // 2 and len(echoed) == published  # every one accepted
     assert predictions, f"no predictions; estimate said: {result.stderr}"
     assert all(p.stream == "cam7" and p.layout == "h36m17" for p in predictions)
     joints = np.stack([f.joints for f in echoed])
