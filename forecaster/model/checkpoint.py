@@ -20,8 +20,8 @@ loads with ``torch.load(..., weights_only=True)``:
                   when what it loads has changed since it was saved
 
 Beside each file ``save_checkpoint`` writes ``<file>.sha256`` (``sha256sum -c`` format),
-the SHA-256 of the file's bytes: where it is present, loading checks every byte. Files
-without either (the shipped models) are checked by their folder's manifest
+the SHA-256 of the file's bytes: where it is present, loading checks every byte. The
+shipped models carry the inner digest and are also checked by their folder's manifest
 (:mod:`forecaster.model.shipped`).
 
 Files are written to a temporary name and renamed, so a run killed mid-write leaves the

@@ -87,3 +87,14 @@ def test_the_shipped_checkpoints_still_load():
     for name in ("default", "benchmark"):
         model, _ = load_checkpoint(MODELS_DIR / f"{name}.pt")
         assert model.n_features > 0
+
+
+@pytest.mark.parametrize("name", ["default", "benchmark"])
+def test_a_copied_shipped_model_with_a_flipped_byte_fails_in_one_line(tmp_path, name):
+    copy = tmp_path / f"{name}.pt"  # away from its manifest, without a sidecar
+    data = bytearray((MODELS_DIR / f"{name}.pt").read_bytes())
+    load_checkpoint(MODELS_DIR / f"{name}.pt")  # the shipped file itself loads
+    data[len(data) // 2] ^= 0x01  # inside the weights
+    copy.write_bytes(bytes(data))
+    with pytest.raises(ForecasterError, match=r"does not match its SHA-256|not a readable"):
+        load_checkpoint(copy)
