@@ -19,6 +19,7 @@ from contextlib import ExitStack
 
 import numpy as np
 
+from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.estimation.mapping import LAYOUT, joint_visibility, to_h36m17
 from forecaster.estimation.pose import PoseMapper
@@ -40,7 +41,7 @@ DEFAULT_STREAM = "camera"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface of ``forecaster estimate``."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     source = parser.add_argument_group("source (one of)").add_mutually_exclusive_group(
         required=True
     )

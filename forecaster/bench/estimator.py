@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from forecaster.arguments import command_parser
 from forecaster.data.recordings import FRAMES, load_frames, load_predictions
 from forecaster.data.skeleton import layout_joint_names
 from forecaster.errors import ForecasterError, run_guarded
@@ -149,7 +150,7 @@ def _main(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one measurement; returns the exit code."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser = command_parser(PROG, __doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     seq = sub.add_parser("sequence", help="write the test image sequence")
     seq.add_argument("out", type=Path, metavar="DIR")
