@@ -1,7 +1,10 @@
 """``forecaster evaluate``: score a baseline or a trained model with a pinned protocol.
 
 The scoring is :mod:`forecaster.evaluation.scoring`; this module loads the predictor and
-prints the table or its JSON.
+prints the table or its JSON. ``--input-noise-mm``, ``--bone-scale`` and ``--drop-frames``
+perturb the observed frames (:mod:`forecaster.evaluation.perturbation`); frames that
+arrive are then replayed through the service's stream buffer
+(:func:`forecaster.serving.stream_buffer.replay`), which fills the dropped ones.
 """
 
 from __future__ import annotations
@@ -9,12 +12,19 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
 
 from forecaster.data.h36m import ACTIONS
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation import protocols
 from forecaster.evaluation.baselines import BASELINES, Predictor, make_baseline
+from forecaster.evaluation.perturbation import Perturbation, perturb_observed
 from forecaster.evaluation.scoring import evaluate_predictor, format_table, save_predictions
+from forecaster.serving.settings import StreamConfig
+from forecaster.serving.stream_buffer import replay
 
 
 def load_predictor(name: str, checkpoint: str | None, runtime: str = "torch") -> Predictor:
@@ -26,6 +36,29 @@ def load_predictor(name: str, checkpoint: str | None, runtime: str = "torch") ->
     from forecaster.model.runtime import load_predictor as load_model
 
     return load_model(checkpoint, runtime=runtime)
+
+
+def service_input(
+    perturbation: Perturbation, layout: str, config: StreamConfig
+) -> Callable[[str, np.ndarray], np.ndarray]:
+    """The observed-frame transform of ``forecaster evaluate``: perturb, then replay.
+
+    Args:
+        perturbation: what happens to the frames before they reach the service.
+        layout: the xyz layout of the observed features.
+        config: the service settings the arrived frames are replayed with
+            (``buffer_frames`` = observed frames, ``rate_hz`` = the data's 25 Hz).
+    """
+
+    def transform(action: str, observed: np.ndarray) -> np.ndarray:
+        frames, kept = perturb_observed(observed, layout, perturbation, action)
+        n, t = observed.shape[:2]
+        frames = frames.reshape(n, t, -1, 3)
+        times = np.arange(t) * config.frame_period_s
+        windows = [replay(frames[i][kept[i]], times[kept[i]], config) for i in range(n)]
+        return np.stack(windows).astype(np.float64).reshape(observed.shape)
+
+    return transform
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,9 +84,34 @@ def build_parser() -> argparse.ArgumentParser:
         help="euler (srnn8), mpjpe or mpjpe-literature (dense256; only to compare with "
         "published tables)",
     )  # fmt: skip
+    parser.add_argument(
+        "--layout", choices=("h36m32", "h36m17"),
+        help="for a baseline with dense256: the xyz layout it is fed and scored on "
+        "(default h36m32; h36m17 scores the default model's 14 joints)",
+    )  # fmt: skip
+    robust = parser.add_argument_group(
+        "input perturbation (dense256, xyz; observed frames only, see docs/robustness.md)"
+    )
+    robust.add_argument("--input-noise-mm", type=float, default=0.0, metavar="S",
+                        help="Gaussian jitter, std S mm per coordinate")  # fmt: skip
+    robust.add_argument("--bone-scale", type=float, default=0.0, metavar="F",
+                        help="one scale per chain and window, uniform in [1-F, 1+F]")  # fmt: skip
+    robust.add_argument("--drop-frames", type=float, default=0.0, metavar="P",
+                        help="each observed frame missing with probability P")  # fmt: skip
+    robust.add_argument("--perturb-seed", type=int, default=0, help="seeds the perturbation")
     parser.add_argument("--json", action="store_true", help="print JSON on stdout")
     parser.add_argument("--save-predictions", metavar="FILE.npz", help="srnn8 predictions")
     return parser
+
+
+def _xyz_layout(predictor: Predictor, protocol: str) -> str:
+    """The layout of an xyz predictor's input; the perturbation needs xyz dense256."""
+    if protocol != "dense256":
+        raise ForecasterError("input perturbation is for --protocol dense256")
+    rep = getattr(predictor, "representation", None) or "xyz"
+    if rep != "xyz":
+        raise ForecasterError(f"input perturbation needs an xyz predictor, not {rep}")
+    return getattr(predictor, "layout", None) or "h36m32"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,10 +123,23 @@ def main(argv: list[str] | None = None) -> int:
         if args.subject == "S5":
             print("forecaster evaluate: note: S5 is the held-out test subject", file=sys.stderr)
         predictor = load_predictor(args.predictor, args.checkpoint, args.runtime)
+        if args.layout:
+            if args.predictor == "model" or args.protocol != "dense256":
+                raise ForecasterError("--layout is for a baseline with --protocol dense256")
+            predictor.representation, predictor.layout = "xyz", args.layout
+        perturbation = Perturbation(
+            args.input_noise_mm, args.bone_scale, args.drop_frames, args.perturb_seed
+        )
+        transform = None
+        if perturbation.active:
+            layout = _xyz_layout(predictor, args.protocol)
+            config = replace(StreamConfig(), layout=layout, buffer_frames=args.observed)
+            transform = service_input(perturbation, layout, config)
         ev = evaluate_predictor(
             predictor, args.protocol, args.data_dir, args.subject, args.actions,
             observed=args.observed, metric=args.metric,
             keep_predictions=bool(args.save_predictions), progress=not args.json,
+            observed_transform=transform,
         )  # fmt: skip
         if args.save_predictions:
             save_predictions(ev, args.save_predictions)

@@ -10,6 +10,7 @@ so training validates with the same code that ``forecaster evaluate`` runs.
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -91,6 +92,7 @@ def evaluate_predictor(
     keep_predictions: bool = False,
     sequences: dict[tuple[str, str, int], np.ndarray] | None = None,
     progress: bool = False,
+    observed_transform: Callable[[str, np.ndarray], np.ndarray] | None = None,
 ) -> Evaluation:
     """Run one protocol on one subject.
 
@@ -102,6 +104,9 @@ def evaluate_predictor(
         metric: ``euler`` (srnn8), ``mpjpe`` or ``mpjpe-literature`` (dense256).
         keep_predictions: keep (N, 25, D) predictions per action (srnn8: expmap 99).
         sequences: preloaded 25 Hz sequences (as :func:`forecaster.data.h36m.load_subjects`).
+        observed_transform: ``(action, observed (N, T, D)) -> observed`` applied to the
+            observed features only (the future is scored clean), e.g. the input
+            perturbation of :mod:`forecaster.evaluation.perturbation`.
     """
     if protocol not in protocols.PROTOCOLS:
         raise ForecasterError(
@@ -137,7 +142,10 @@ def evaluate_predictor(
         ev.indices[action] = [[s, f] for s, f in windows]
         raw = np.stack([seqs[s][f - observed : f + FUTURE] for s, f in windows])  # (N, T, 99)
         feats = to_features(raw, rep, layout)
-        pred = np.asarray(predictor.predict(feats[:, :observed], FUTURE), dtype=np.float64)
+        seen = feats[:, :observed]
+        if observed_transform is not None:
+            seen = observed_transform(action, seen)
+        pred = np.asarray(predictor.predict(seen, FUTURE), dtype=np.float64)
         if pred.shape != feats[:, observed:].shape:
             raise ForecasterError(
                 f"predictor {predictor.name} returned shape {pred.shape}, "

@@ -217,3 +217,25 @@ class StreamBuffer:
         weight = weight[:, None, None]
         out = frames[lower] * (1.0 - weight) + frames[lower + 1] * weight
         return out.astype(np.float32)
+
+
+def replay(frames: np.ndarray, times: np.ndarray, config: StreamConfig) -> np.ndarray:
+    """The window the service observes after receiving ``frames`` at capture ``times``.
+
+    The frames go through a fresh :class:`StreamBuffer` exactly as the service pushes
+    them, so gaps are filled (and, where enabled, the input filtered) as in live use.
+
+    Args:
+        frames: (T, J, 3) the frames that arrived, oldest first.
+        times: (T,) their capture times in seconds, increasing.
+
+    Returns:
+        (buffer_frames, J, 3) float32, the resampled window ending at the last frame.
+
+    Raises:
+        ValueError: if the frames do not span ``buffer_frames`` model periods.
+    """
+    buffer = StreamBuffer(config)
+    for seq, (t_capture, frame) in enumerate(zip(times, frames, strict=True)):
+        buffer.push(seq, float(t_capture), np.asarray(frame, np.float32))
+    return buffer.window()

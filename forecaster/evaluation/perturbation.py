@@ -1,0 +1,152 @@
+"""A seeded perturbation of observed poses, as a live pose estimator delivers them.
+
+Mocap is clean; a 3D pose estimator is not. ``forecaster evaluate`` can perturb the
+OBSERVED frames of every window (never the future it is scored against) in three ways,
+applied in this order to xyz frames ``(N, T, J, 3)`` in mm:
+
+1. **Bone scale** ``F``: per window, one factor per kinematic chain (torso, left/right
+   arm, left/right leg; :func:`forecaster.data.skeleton.chains`) drawn uniformly from
+   ``[1 - F, 1 + F]``. Every bone vector (child minus parent, along
+   :func:`forecaster.data.skeleton.layout_edges`) is multiplied by its child joint's
+   chain factor and the skeleton is rebuilt from the root outwards, so children move
+   with their parents and the root stays where it is. The same factors hold for all
+   frames of a window (a person's proportions do not change mid-window).
+2. **Noise** ``S``: i.i.d. Gaussian, standard deviation ``S`` mm, added to every
+   coordinate of every joint of every observed frame.
+3. **Dropped frames** ``P``: each observed frame except the first and the last is missing
+   with probability ``P``. The last is kept because the service predicts when a frame
+   arrives; the first so that the window still spans the model's history. The missing
+   frames are filled as the service fills them: the frames that did arrive are pushed,
+   with their capture times, through the service's own
+   :class:`~forecaster.serving.stream_buffer.StreamBuffer` (``forecaster evaluate`` does
+   that part, since this module imports nothing above ``forecaster.data``).
+
+Randomness: one :class:`numpy.random.Generator` per action, seeded by
+``(seed, crc32(action))``, so a table row does not depend on which other actions ran. The
+same seed gives the same perturbation.
+
+Training reuses :func:`scale_bones` and :func:`add_noise` as augmentations, so there is
+one implementation of each.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from forecaster.data.skeleton import chains, layout_edges, layout_size
+from forecaster.errors import ForecasterError
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """What to do to the observed frames.
+
+    Attributes:
+        noise_mm: standard deviation of the Gaussian jitter per coordinate (mm); 0 = none.
+        bone_scale: half-width ``F`` of the uniform bone-scale range ``[1 - F, 1 + F]``.
+        drop_frames: probability that an observed frame (not the first or last) is missing.
+        seed: seeds every draw.
+    """
+
+    noise_mm: float = 0.0
+    bone_scale: float = 0.0
+    drop_frames: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.noise_mm < 0:
+            raise ForecasterError(f"input noise must be >= 0 mm, got {self.noise_mm}")
+        if not 0 <= self.bone_scale < 1:
+            raise ForecasterError(f"bone scale must be in [0, 1), got {self.bone_scale}")
+        if not 0 <= self.drop_frames < 1:
+            raise ForecasterError(f"drop probability must be in [0, 1), got {self.drop_frames}")
+
+    @property
+    def active(self) -> bool:
+        """Whether it changes anything."""
+        return bool(self.noise_mm or self.bone_scale or self.drop_frames)
+
+    def rng(self, key: str) -> np.random.Generator:
+        """The generator for one action (or any other named batch)."""
+        return np.random.default_rng([self.seed, zlib.crc32(key.encode())])
+
+
+def _tree_order(layout: str) -> list[tuple[int, int]]:
+    """``layout_edges`` ordered so that every parent is placed before its children."""
+    edges = layout_edges(layout)
+    children = {child for _, child in edges}
+    placed = set(range(layout_size(layout))) - children  # the root
+    ordered: list[tuple[int, int]] = []
+    while len(ordered) < len(edges):
+        ready = [(p, c) for p, c in edges if p in placed and c not in placed]
+        ordered += ready
+        placed |= {c for _, c in ready}
+    return ordered
+
+
+def scale_bones(
+    frames: np.ndarray, layout: str, half_width: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Scale each window's bones by one random factor per kinematic chain.
+
+    Args:
+        frames: (N, T, J, 3) positions of ``layout``'s joints.
+        half_width: factors are uniform in ``[1 - half_width, 1 + half_width]``.
+
+    Returns:
+        A new (N, T, J, 3) array; the root joint is unchanged.
+    """
+    out = np.array(frames, dtype=np.float64)
+    if half_width == 0:
+        return out
+    chain_of = np.empty(layout_size(layout), dtype=np.int64)
+    for index, joints in enumerate(chains(layout).values()):
+        chain_of[list(joints)] = index
+    factors = rng.uniform(1 - half_width, 1 + half_width, (len(out), len(set(chain_of))))
+    per_joint = factors[:, chain_of][:, None, :, None]  # (N, 1, J, 1)
+    for parent, child in _tree_order(layout):
+        bone = frames[:, :, child] - frames[:, :, parent]
+        out[:, :, child] = out[:, :, parent] + per_joint[:, :, child] * bone
+    return out
+
+
+def add_noise(frames: np.ndarray, sigma_mm: float, rng: np.random.Generator) -> np.ndarray:
+    """``frames`` plus i.i.d. Gaussian noise of standard deviation ``sigma_mm`` (a new array)."""
+    frames = np.asarray(frames, dtype=np.float64)
+    if sigma_mm == 0:
+        return frames.copy()
+    return frames + rng.normal(0.0, sigma_mm, frames.shape)
+
+
+def drop_mask(n: int, t: int, probability: float, rng: np.random.Generator) -> np.ndarray:
+    """(n, t) bool: which observed frames arrive (the first and the last always do)."""
+    kept = rng.random((n, t)) >= probability
+    kept[:, 0] = kept[:, -1] = True
+    return kept
+
+
+def perturb_observed(
+    observed: np.ndarray, layout: str, perturbation: Perturbation, key: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bone-scale and jitter observed xyz frames, and draw which of them arrive.
+
+    Args:
+        observed: (N, T, J * 3) or (N, T, J, 3) xyz frames of ``layout`` in mm.
+        key: names the batch (the action) for the seed.
+
+    Returns:
+        ``(frames, kept)``: the perturbed frames in ``observed``'s shape and the (N, T)
+        arrival mask (all True without ``drop_frames``). Dropped frames keep their
+        perturbed values in ``frames``; the caller fills them.
+    """
+    shape = observed.shape
+    n, t = shape[:2]
+    xyz = np.asarray(observed, dtype=np.float64).reshape(n, t, layout_size(layout), 3)
+    rng = perturbation.rng(key)
+    xyz = scale_bones(xyz, layout, perturbation.bone_scale, rng)
+    xyz = add_noise(xyz, perturbation.noise_mm, rng)
+    kept = drop_mask(n, t, perturbation.drop_frames, rng)
+    return xyz.reshape(shape), kept
