@@ -43,6 +43,10 @@ def service_input(
 ) -> Callable[[str, np.ndarray], np.ndarray]:
     """The observed-frame transform of ``forecaster evaluate``: perturb, then replay.
 
+    The replay drops the missing frames, filters the rest where ``config`` enables the
+    input filter (here on root-relative features; the service filters what arrives) and
+    resamples, all by the service's own :class:`~forecaster.serving.stream_buffer.StreamBuffer`.
+
     Args:
         perturbation: what happens to the frames before they reach the service.
         layout: the xyz layout of the observed features.
@@ -99,6 +103,15 @@ def build_parser() -> argparse.ArgumentParser:
     robust.add_argument("--drop-frames", type=float, default=0.0, metavar="P",
                         help="each observed frame missing with probability P")  # fmt: skip
     robust.add_argument("--perturb-seed", type=int, default=0, help="seeds the perturbation")
+    service = StreamConfig()
+    robust.add_argument("--input-filter", choices=("none", "one-euro"), default="none",
+                        help="filter the observed frames as the service does "
+                        "(StreamConfig.input_filter_*)")  # fmt: skip
+    robust.add_argument("--filter-min-cutoff", type=float, metavar="HZ",
+                        default=service.input_filter_min_cutoff_hz)  # fmt: skip
+    robust.add_argument("--filter-beta", type=float, default=service.input_filter_beta)
+    robust.add_argument("--filter-d-cutoff", type=float, metavar="HZ",
+                        default=service.input_filter_d_cutoff_hz)  # fmt: skip
     parser.add_argument("--json", action="store_true", help="print JSON on stdout")
     parser.add_argument("--save-predictions", metavar="FILE.npz", help="srnn8 predictions")
     return parser
@@ -107,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _xyz_layout(predictor: Predictor, protocol: str) -> str:
     """The layout of an xyz predictor's input; the perturbation needs xyz dense256."""
     if protocol != "dense256":
-        raise ForecasterError("input perturbation is for --protocol dense256")
+        raise ForecasterError("input perturbation and filtering are for --protocol dense256")
     rep = getattr(predictor, "representation", None) or "xyz"
     if rep != "xyz":
         raise ForecasterError(f"input perturbation needs an xyz predictor, not {rep}")
@@ -131,9 +144,15 @@ def main(argv: list[str] | None = None) -> int:
             args.input_noise_mm, args.bone_scale, args.drop_frames, args.perturb_seed
         )
         transform = None
-        if perturbation.active:
+        if perturbation.active or args.input_filter != "none":
             layout = _xyz_layout(predictor, args.protocol)
-            config = replace(StreamConfig(), layout=layout, buffer_frames=args.observed)
+            config = replace(
+                StreamConfig(), layout=layout, buffer_frames=args.observed,
+                input_filter_enabled=args.input_filter == "one-euro",
+                input_filter_min_cutoff_hz=args.filter_min_cutoff,
+                input_filter_beta=args.filter_beta,
+                input_filter_d_cutoff_hz=args.filter_d_cutoff,
+            )  # fmt: skip
             transform = service_input(perturbation, layout, config)
         ev = evaluate_predictor(
             predictor, args.protocol, args.data_dir, args.subject, args.actions,

@@ -16,6 +16,7 @@ from typing import Any
 from forecaster.errors import ForecasterError
 from forecaster.net.spin import SpinConfig
 from forecaster.net.wire import WireLimits
+from forecaster.serving.input_filter import OneEuroConfig
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,12 @@ class StreamConfig:
         spin_late_s: how long after a frame was due the loop keeps spinning for it.
         spin_budget: most spinning as a share of wall-clock time (per second); beyond it
             the loop blocks as if ``spin_lead_s`` were 0.
+        input_filter_enabled: filter every stream's incoming joints with the 1€ filter
+            (``forecaster.serving.input_filter``; per coordinate, by capture time) before
+            buffering them. Measured on jittered input in docs/robustness.md.
+        input_filter_min_cutoff_hz: the filter's cutoff at rest (Hz).
+        input_filter_beta: cutoff gained per mm/s of joint speed.
+        input_filter_d_cutoff_hz: cutoff of the filter's speed estimate (Hz).
         stats_window: latencies kept for the percentiles of ``stats``.
         default_transition_frames: ``set_action``'s transition when a request gives none.
         limits: decoder limits for frames and control requests.
@@ -86,6 +93,10 @@ class StreamConfig:
     spin_lead_s: float = 0.0
     spin_late_s: float = 0.002
     spin_budget: float = 0.1
+    input_filter_enabled: bool = False
+    input_filter_min_cutoff_hz: float = 1.0
+    input_filter_beta: float = 0.0
+    input_filter_d_cutoff_hz: float = 1.0
     stats_window: int = 2000
     default_transition_frames: int = 10
     limits: WireLimits = field(default_factory=WireLimits)
@@ -101,10 +112,23 @@ class StreamConfig:
         ):
             if getattr(self, name) < 1:
                 raise ForecasterError(f"StreamConfig.{name} must be >= 1")
-        for name in ("batch_gap_s", "batch_max_wait_s", "spin_lead_s", "spin_late_s"):
+        for name in (
+            "batch_gap_s",
+            "batch_max_wait_s",
+            "spin_lead_s",
+            "spin_late_s",
+            "input_filter_beta",
+        ):
             if getattr(self, name) < 0:
                 raise ForecasterError(f"StreamConfig.{name} must be >= 0")
-        for name in ("rate_hz", "interpolate_gap_s", "silence_timeout_s", "poll_interval_s"):
+        for name in (
+            "rate_hz",
+            "interpolate_gap_s",
+            "silence_timeout_s",
+            "poll_interval_s",
+            "input_filter_min_cutoff_hz",
+            "input_filter_d_cutoff_hz",
+        ):
             if not getattr(self, name) > 0:
                 raise ForecasterError(f"StreamConfig.{name} must be > 0")
         if not 0 <= self.spin_budget <= 1:
@@ -130,6 +154,16 @@ class StreamConfig:
     def spin(self) -> SpinConfig:
         """The serve loop's busy-polling settings."""
         return SpinConfig(self.spin_lead_s, self.spin_late_s, self.spin_budget)
+
+    @property
+    def input_filter(self) -> OneEuroConfig:
+        """The input filter's settings."""
+        return OneEuroConfig(
+            self.input_filter_enabled,
+            self.input_filter_min_cutoff_hz,
+            self.input_filter_beta,
+            self.input_filter_d_cutoff_hz,
+        )
 
 
 def _replace(cls: type, base: Any, values: Any, where: str) -> Any:

@@ -14,6 +14,9 @@ Gaps (capture time since the previous frame): up to ``interpolate_gap_s`` they a
 bridged by that interpolation; up to ``reset_gap_s`` the last pose is held until one
 period before the new frame (interpolating that long would invent motion); longer gaps
 restart the buffer from the new frame.
+
+With ``StreamConfig.input_filter_enabled`` every pushed frame first goes through the
+stream's 1€ filter (``forecaster.serving.input_filter``), which restarts with the buffer.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from enum import Enum
 import numpy as np
 
 from forecaster.net.wire import WireError
+from forecaster.serving.input_filter import OneEuroFilter
 from forecaster.serving.settings import StreamConfig
 
 
@@ -99,6 +103,7 @@ class StreamBuffer:
         # model frames before the newest, oldest first: buffer_frames - 1 .. 0
         self._steps = np.arange(config.buffer_frames - 1, -1, -1, dtype=np.float64)
         self.last_seq: int | None = None
+        self._filter = OneEuroFilter(config.input_filter) if config.input_filter.enabled else None
 
     @property
     def last_time(self) -> float | None:
@@ -109,6 +114,8 @@ class StreamBuffer:
         """Forget all frames (the next frame starts a new buffer)."""
         self._history.clear()
         self.last_seq = None
+        if self._filter is not None:
+            self._filter.reset()
 
     def check(self, seq: int, t_capture: float) -> None:
         """Reject a frame that would break the stream, changing nothing.
@@ -156,6 +163,10 @@ class StreamBuffer:
                 gap = Gap.HELD
             elif elapsed > 1.5 * config.frame_period_s:
                 gap = Gap.INTERPOLATED
+        if self._filter is not None:
+            if gap is Gap.RESET:
+                self._filter.reset()
+            joints = self._filter(t_capture, joints)
         self._history.append(t_capture, joints)
         self.last_seq = seq
         start = t_capture - self._span
