@@ -25,8 +25,9 @@ Randomness: one :class:`numpy.random.Generator` per action, seeded by
 ``(seed, crc32(action))``, so a table row does not depend on which other actions ran. The
 same seed gives the same perturbation.
 
-Training reuses :func:`scale_bones` and :func:`add_noise` as augmentations, so there is
-one implementation of each.
+Bone scaling and noise are :func:`forecaster.data.augmentation.scale_bones` and
+:func:`~forecaster.data.augmentation.add_noise`, which training uses as augmentations, so
+there is one implementation of each.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from forecaster.data.skeleton import chains, layout_edges, layout_size
+from forecaster.data.augmentation import add_noise, scale_bones
+from forecaster.data.skeleton import layout_size
 from forecaster.errors import ForecasterError
 
 
@@ -72,53 +74,6 @@ class Perturbation:
     def rng(self, key: str) -> np.random.Generator:
         """The generator for one action (or any other named batch)."""
         return np.random.default_rng([self.seed, zlib.crc32(key.encode())])
-
-
-def _tree_order(layout: str) -> list[tuple[int, int]]:
-    """``layout_edges`` ordered so that every parent is placed before its children."""
-    edges = layout_edges(layout)
-    children = {child for _, child in edges}
-    placed = set(range(layout_size(layout))) - children  # the root
-    ordered: list[tuple[int, int]] = []
-    while len(ordered) < len(edges):
-        ready = [(p, c) for p, c in edges if p in placed and c not in placed]
-        ordered += ready
-        placed |= {c for _, c in ready}
-    return ordered
-
-
-def scale_bones(
-    frames: np.ndarray, layout: str, half_width: float, rng: np.random.Generator
-) -> np.ndarray:
-    """Scale each window's bones by one random factor per kinematic chain.
-
-    Args:
-        frames: (N, T, J, 3) positions of ``layout``'s joints.
-        half_width: factors are uniform in ``[1 - half_width, 1 + half_width]``.
-
-    Returns:
-        A new (N, T, J, 3) array; the root joint is unchanged.
-    """
-    out = np.array(frames, dtype=np.float64)
-    if half_width == 0:
-        return out
-    chain_of = np.empty(layout_size(layout), dtype=np.int64)
-    for index, joints in enumerate(chains(layout).values()):
-        chain_of[list(joints)] = index
-    factors = rng.uniform(1 - half_width, 1 + half_width, (len(out), len(set(chain_of))))
-    per_joint = factors[:, chain_of][:, None, :, None]  # (N, 1, J, 1)
-    for parent, child in _tree_order(layout):
-        bone = frames[:, :, child] - frames[:, :, parent]
-        out[:, :, child] = out[:, :, parent] + per_joint[:, :, child] * bone
-    return out
-
-
-def add_noise(frames: np.ndarray, sigma_mm: float, rng: np.random.Generator) -> np.ndarray:
-    """``frames`` plus i.i.d. Gaussian noise of standard deviation ``sigma_mm`` (a new array)."""
-    frames = np.asarray(frames, dtype=np.float64)
-    if sigma_mm == 0:
-        return frames.copy()
-    return frames + rng.normal(0.0, sigma_mm, frames.shape)
 
 
 def drop_mask(n: int, t: int, probability: float, rng: np.random.Generator) -> np.ndarray:

@@ -46,6 +46,7 @@ def save_checkpoint(
     normalizer: dict[str, list],
     training: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
+    weights: dict[str, Any] | None = None,
 ) -> None:
     """Write a checkpoint atomically.
 
@@ -58,6 +59,8 @@ def save_checkpoint(
         training: resume state (optimiser state dicts, RNG state, ...), tensors and
             plain containers only.
         extra: further optional entries (``latent_bank``, ``torso_template``).
+        weights: the state dict stored as the model's (default ``model.state_dict()``;
+            training passes the moving average of the weights).
     """
     path = Path(path)
     payload: dict[str, Any] = {
@@ -67,7 +70,7 @@ def save_checkpoint(
         "n_features": model.n_features,
         "chain_dims": model.chain_dims,
         "normalizer": normalizer,
-        "model": model.state_dict(),
+        "model": model.state_dict() if weights is None else weights,
     }
     if training is not None:
         payload["training"] = training

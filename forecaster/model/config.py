@@ -157,6 +157,20 @@ class TrainConfig:
         steer_accel: weight of the acceleration hinge (per mm/frame^2) on them.
         steer_chain_share: fraction of the controlled rows that are chain control (the
             rest is action transfer).
+        augment_mirror: probability of mirroring a training window left/right
+            (``forecaster.data.augmentation``; xyz only; 0 = off).
+        augment_rotation_deg: training windows are rotated about the vertical axis by an
+            angle uniform in +-this many degrees (xyz only; 0 = off).
+        augment_speed: training windows are played at a speed uniform in
+            ``[1 - augment_speed, 1 + augment_speed]`` (0 = off; the issue's 0.9-1.1x is 0.1).
+        augment_noise_mm: Gaussian jitter (std, mm) on the observed frames of training
+            windows, as ``forecaster evaluate --input-noise-mm`` (xyz only; 0 = off).
+        augment_bone_scale: one bone scale per chain and window, uniform in ``[1 - F,
+            1 + F]``, on the observed frames, as ``forecaster evaluate --bone-scale``
+            (xyz only; 0 = off).
+        ema_decay: exponential moving average of the generator's weights (0 = off);
+            validation scores the average and checkpoints store it as the model's weights
+            (``last.pt`` also keeps the raw weights, for resuming).
     """
 
     alpha: float = 0.003
@@ -191,6 +205,12 @@ class TrainConfig:
     steer_bone: float = 0.01
     steer_accel: float = 0.0
     steer_chain_share: float = 0.5
+    augment_mirror: float = 0.0
+    augment_rotation_deg: float = 0.0
+    augment_speed: float = 0.0
+    augment_noise_mm: float = 0.0
+    augment_bone_scale: float = 0.0
+    ema_decay: float = 0.0
 
     def __post_init__(self) -> None:
         _check_choice("train.ground_truth_loss", self.ground_truth_loss, GROUND_TRUTH_LOSSES)
@@ -227,6 +247,13 @@ class TrainConfig:
         if not 0 < self.steer_fraction <= 1:
             raise ForecasterError(
                 f"train.steer_fraction must be in (0, 1], got {self.steer_fraction}"
+            )
+        for name in ("augment_mirror", "augment_speed", "augment_bone_scale", "ema_decay"):
+            if not 0 <= getattr(self, name) < 1:
+                raise ForecasterError(f"train.{name} must be in [0, 1), got {getattr(self, name)}")
+        if self.augment_noise_mm < 0 or self.augment_rotation_deg < 0:
+            raise ForecasterError(
+                "train.augment_noise_mm and train.augment_rotation_deg must be >= 0"
             )
 
 

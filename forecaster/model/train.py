@@ -10,6 +10,11 @@ protocol (srnn8 for expmap, dense256 for xyz). RUN_DIR receives ``config.json``,
 ``metrics.csv``, ``curves.png``, ``last.pt`` (every ``checkpoint_every`` steps, with the
 optimiser state, for ``--resume``) and ``best.pt`` (lowest validation error).
 
+With ``train.ema_decay`` > 0 an exponential moving average of the generator's weights
+(``torch.optim.swa_utils``) is what validation scores and what the checkpoints store as
+the model's weights; ``last.pt`` keeps the raw weights too (``training.raw_model``), for
+resuming. ``train.augment_*`` augment each batch (``training_data.augment_batch``).
+
 ``--resume`` continues RUN_DIR/last.pt with its stored config; ``--steps`` may raise the
 total (the cosine learning-rate schedule then stretches to the new total).
 
@@ -36,6 +41,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
 from forecaster.errors import ForecasterError, run_guarded
@@ -45,7 +51,12 @@ from forecaster.model.config import PRESETS, RunConfig, apply_overrides, load_co
 from forecaster.model.network import AMGAN, GeneratorOutput
 from forecaster.model.run_log import RunLog
 from forecaster.model.steering import STEER_TERMS, Steering
-from forecaster.model.training_data import TrainingData, load_data
+from forecaster.model.training_data import (
+    TrainingData,
+    augment_batch,
+    augments,
+    load_data,
+)
 from forecaster.model.validation import validation_error
 
 
@@ -83,6 +94,25 @@ class Trainer:
         if world > 1:
             for tensor in self.model.state_dict().values():
                 dist.broadcast(tensor, src=0)
+        self.ema = (
+            AveragedModel(
+                self.model.generator,
+                multi_avg_fn=get_ema_multi_avg_fn(train.ema_decay),
+                use_buffers=True,
+            )
+            if train.ema_decay > 0
+            else None
+        )
+        self._augment = augments(train)
+
+    def weights(self) -> dict[str, torch.Tensor]:
+        """The model's weights as checkpoints store them: the generator's moving average
+        in place of its raw weights when ``ema_decay`` > 0."""
+        state = self.model.state_dict()
+        if self.ema is not None:
+            for name, tensor in self.ema.module.state_dict().items():
+                state[f"generator.{name}"] = tensor
+        return state
 
     # -- state -------------------------------------------------------------------------
 
@@ -96,6 +126,9 @@ class Trainer:
         }
         if self.critic_optimizer is not None:
             state["critic_optimizer"] = self.critic_optimizer.state_dict()
+        if self.ema is not None:
+            state["raw_model"] = self.model.state_dict()
+            state["ema_averaged"] = int(self.ema.n_averaged)
         return state
 
     def resume(self, path: Path) -> None:
@@ -103,8 +136,11 @@ class Trainer:
         payload = read_checkpoint(path)
         if "training" not in payload:
             raise ForecasterError(f"{path}: holds no training state (written by best.pt?)")
-        self.model.load_state_dict(payload["model"])
         state = payload["training"]
+        self.model.load_state_dict(state.get("raw_model", payload["model"]))
+        if self.ema is not None:
+            self.ema.module.load_state_dict(_generator_part(payload["model"]))
+            self.ema.n_averaged.fill_(state.get("ema_averaged", 1))
         self.generator_optimizer.load_state_dict(state["generator_optimizer"])
         if self.critic_optimizer is not None:
             self.critic_optimizer.load_state_dict(state["critic_optimizer"])
@@ -120,6 +156,7 @@ class Trainer:
             self.step,
             self.data.normalizer.to_dict(),
             self.training_state() if with_training else None,
+            weights=self.weights(),
         )
 
     # -- one step ----------------------------------------------------------------------
@@ -144,6 +181,11 @@ class Trainer:
             start = ((self.step * count + j) * self.world + self.rank) * train.batch_size
             items = [dataset[(start + i) % len(dataset)] for i in range(train.batch_size)]
             observed, future, action = (torch.stack(column) for column in zip(*items, strict=True))
+            if self._augment:
+                seed = np.random.SeedSequence([train.seed, self.step, self.rank, j])
+                observed, future = augment_batch(
+                    observed, future, self.config, self.data.normalizer, np.random.default_rng(seed)
+                )
             n_chains = len(self.model.chain_names)
             actions = action[:, None].repeat(1, n_chains)  # (B, C)
             drop = torch.rand(actions.shape, generator=rng) < train.action_dropout
@@ -176,6 +218,8 @@ class Trainer:
         if self.steering is not None:
             steer = self.steering.loss(self.model, observed, future, actions, labels, out.mu, rng)
         logs.update(self._generator_update(observed, future, out, steer))
+        if self.ema is not None:
+            self.ema.update_parameters(self.model.generator)
         self.step += 1
         return logs
 
@@ -231,11 +275,19 @@ class Trainer:
 
     def validate(self) -> dict[str, float]:
         """Validation metrics on the fixed S11 windows (and the benchmark protocol)."""
+        generator = self.model.generator if self.ema is None else self.ema.module
         self.model.eval()
+        generator.eval()
         try:
-            return validation_error(self.model.generator, self.config, self.data)
+            return validation_error(generator, self.config, self.data)
         finally:
             self.model.train()
+
+
+def _generator_part(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The generator's entries of an AMGAN state dict, without the ``generator.`` prefix."""
+    prefix = "generator."
+    return {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
 
 
 def _detached(out: GeneratorOutput) -> GeneratorOutput:

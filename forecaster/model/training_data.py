@@ -3,7 +3,8 @@
 :func:`load_data` loads the training subjects (S1, S6, S7, S8, S9) and the validation
 subject (S11), converts them to the run's representation, fits the normaliser on the
 training subjects only and draws the windows. Scoring a generator on them is
-:mod:`forecaster.model.validation`.
+:mod:`forecaster.model.validation`. :func:`augment_batch` applies the run's training
+augmentations (``TrainConfig.augment_*``, :mod:`forecaster.data.augmentation`) to a batch.
 """
 
 from __future__ import annotations
@@ -14,6 +15,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from forecaster.data.augmentation import (
+    add_noise,
+    mirror,
+    resample_speed,
+    rotate_vertical,
+    scale_bones,
+    speed_frames,
+)
 from forecaster.data.features import (
     Normalizer,
     WindowDataset,
@@ -28,7 +37,8 @@ from forecaster.data.h36m import (
     default_data_dir,
     load_subjects,
 )
-from forecaster.model.config import RunConfig
+from forecaster.errors import ForecasterError
+from forecaster.model.config import RunConfig, TrainConfig
 
 TRAIN_WINDOWS = 1 << 20  # windows of one pass; the training stream wraps around after it
 VALIDATION_SEED = 0  # the S11 windows are the same for every run
@@ -84,7 +94,7 @@ def prepare_data(
         normalized,
         train_labels,
         model.observed,
-        model.predicted,
+        training_span(config) - model.observed,  # longer with speed augmentation
         TRAIN_WINDOWS,
         train.seed,
     )
@@ -118,3 +128,72 @@ def load_data(config: RunConfig, data_dir: str | Path | None = None) -> Training
     val_features, val_labels, val_raw = features(VALIDATION_SUBJECTS)
     protocol = val_raw if config.train.protocol_validation else None
     return prepare_data(config, train_features, train_labels, val_features, val_labels, protocol)
+
+
+def training_span(config: RunConfig) -> int:
+    """Frames of one training window as drawn: ``observed + predicted``, more with speed
+    augmentation (which resamples them to ``observed + predicted``)."""
+    span = config.model.observed + config.model.predicted
+    speed = config.train.augment_speed
+    return speed_frames(span, 1 + speed) if speed > 0 else span
+
+
+def augments(train: TrainConfig) -> bool:
+    """Whether a run augments its training batches at all."""
+    return bool(train.augment_speed) or _augments_positions(train)
+
+
+def _augments_positions(train: TrainConfig) -> bool:
+    return bool(
+        train.augment_mirror
+        or train.augment_rotation_deg
+        or train.augment_noise_mm
+        or train.augment_bone_scale
+    )
+
+
+def augment_batch(
+    observed: torch.Tensor,
+    future: torch.Tensor,
+    config: RunConfig,
+    normalizer: Normalizer,
+    rng: np.random.Generator,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Apply the run's augmentations to a batch of normalised training windows.
+
+    Speed first (on the normalised features: linear in time), then, on xyz positions in
+    mm, mirroring and rotation (whole window), then bone scale and noise on the observed
+    frames only (the perturbation ``forecaster evaluate`` measures: the forecast is scored
+    against clean motion).
+
+    Args:
+        observed: (B, T_obs, D) normalised.
+        future: (B, T, D) normalised; T = ``training_span - T_obs`` frames.
+        rng: this step's generator.
+
+    Returns:
+        ``(observed, future)``, (B, T_obs, D) and (B, predicted, D) float32.
+    """
+    model, train = config.model, config.train
+    n_obs, n_fut = model.observed, model.predicted
+    batch = observed.shape[0]
+    window = torch.cat([observed, future], 1).numpy()
+    if train.augment_speed > 0:
+        speed = rng.uniform(1 - train.augment_speed, 1 + train.augment_speed, batch)
+        window = resample_speed(window, speed, n_obs + n_fut)
+    if _augments_positions(train):
+        if model.representation != "xyz":
+            raise ForecasterError("train.augment_* on positions needs the xyz representation")
+        raw = normalizer.denormalize(window)
+        xyz = raw.reshape(raw.shape[:2] + (-1, 3))
+        flip = rng.random(batch) < train.augment_mirror
+        if flip.any():
+            xyz[flip] = mirror(xyz[flip], model.layout)
+        if train.augment_rotation_deg > 0:
+            limit = np.deg2rad(train.augment_rotation_deg)
+            xyz = rotate_vertical(xyz, rng.uniform(-limit, limit, batch))
+        seen = scale_bones(xyz[:, :n_obs], model.layout, train.augment_bone_scale, rng)
+        xyz[:, :n_obs] = add_noise(seen, train.augment_noise_mm, rng)
+        window = normalizer.normalize(xyz.reshape(raw.shape))
+    window = torch.from_numpy(np.ascontiguousarray(window, dtype=np.float32))
+    return window[:, :n_obs], window[:, n_obs : n_obs + n_fut]

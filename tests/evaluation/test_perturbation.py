@@ -8,12 +8,13 @@ import dataclasses
 import numpy as np
 import pytest
 
+from forecaster.data.augmentation import scale_bones
 from forecaster.data.h36m import load_subjects
 from forecaster.data.skeleton import chains, layout_edges
 from forecaster.errors import ForecasterError
 from forecaster.evaluation.baselines import ZeroVelocity
 from forecaster.evaluation.evaluate import service_input
-from forecaster.evaluation.perturbation import Perturbation, perturb_observed, scale_bones
+from forecaster.evaluation.perturbation import Perturbation, perturb_observed
 from forecaster.evaluation.scoring import evaluate_predictor
 from forecaster.serving.settings import StreamConfig
 from forecaster.serving.stream_buffer import StreamBuffer

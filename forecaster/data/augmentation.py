@@ -1,0 +1,156 @@
+"""Pose augmentations that keep a motion physically plausible; pure numpy.
+
+All of them work on xyz frames ``(..., T, J, 3)`` in mm of one layout (root-relative, as
+:func:`forecaster.data.features.to_features` makes them), except :func:`resample_speed`,
+which works on any per-frame features (linear in time, so it commutes with the
+per-dimension normalisation).
+
+- :func:`mirror`: left/right mirroring. Joints named ``Left*`` and ``Right*`` on the
+  32-joint tree swap places and the lateral coordinate changes sign; a reflection that
+  maps every bone onto its mirror bone, so bone lengths are kept exactly.
+- :func:`rotate_vertical`: rotation about the vertical axis through the root.
+- :func:`resample_speed`: the same motion played 0.9-1.1x as fast.
+- :func:`scale_bones` and :func:`add_noise`: what a pose estimator does to proportions
+  and positions; ``forecaster evaluate``'s input perturbation
+  (:mod:`forecaster.evaluation.perturbation`) uses these same functions.
+
+The axes come from the skeleton's bone offsets: lateral is the direction of the hip
+bone (``LeftUpLeg``), vertical that of the thigh (``LeftLeg``).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+
+from forecaster.data.skeleton import chains, layout_edges, layout_joints, layout_size, load_skeleton
+from forecaster.errors import ForecasterError
+
+
+def _axis(joint_name: str) -> int:
+    skel = load_skeleton()
+    return int(np.argmax(np.abs(skel.offsets[skel.joint_names.index(joint_name)])))
+
+
+@cache
+def axes() -> tuple[int, int]:
+    """(lateral, vertical) coordinate indices of xyz frames."""
+    return _axis("LeftUpLeg"), _axis("LeftLeg")
+
+
+@cache
+def mirror_order(layout: str) -> tuple[int, ...]:
+    """For each position of ``layout``, the position of its mirror joint (itself if central)."""
+    names = load_skeleton().joint_names
+    joints = layout_joints(layout)
+    position = {names[j]: p for p, j in enumerate(joints)}
+    order = []
+    for j in joints:
+        name = names[j]
+        if name.startswith("Left"):
+            name = "Right" + name[4:]
+        elif name.startswith("Right"):
+            name = "Left" + name[5:]
+        if name not in position:
+            raise ForecasterError(f"layout {layout} has no mirror joint for {names[j]}")
+        order.append(position[name])
+    return tuple(order)
+
+
+def mirror(frames: np.ndarray, layout: str) -> np.ndarray:
+    """Left/right mirror image of (..., J, 3) frames (a new array)."""
+    out = np.array(frames, dtype=np.float64)[..., list(mirror_order(layout)), :]
+    out[..., axes()[0]] *= -1.0
+    return out
+
+
+def rotate_vertical(frames: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
+    """Rotate (N, T, J, 3) frames about the vertical axis by ``angle`` (N,) radians."""
+    frames = np.asarray(frames, dtype=np.float64)
+    angle = np.broadcast_to(np.asarray(angle, dtype=np.float64), frames.shape[:1])
+    vertical = axes()[1]
+    a, b = [axis for axis in range(3) if axis != vertical]
+    cos, sin = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
+    out = frames.copy()
+    out[..., a] = cos * frames[..., a] - sin * frames[..., b]
+    out[..., b] = sin * frames[..., a] + cos * frames[..., b]
+    return out
+
+
+def resample_speed(frames: np.ndarray, speed: np.ndarray, length: int) -> np.ndarray:
+    """Play each window ``speed`` times as fast: frame k is the input at time ``k * speed``.
+
+    Args:
+        frames: (N, T_in, D) features, any unit.
+        speed: (N,) factors; ``(length - 1) * speed`` must stay within ``T_in - 1``.
+        length: output frames.
+
+    Returns:
+        (N, length, D) by linear interpolation between input frames.
+    """
+    frames = np.asarray(frames)
+    n, t_in = frames.shape[:2]
+    at = np.arange(length)[None, :] * np.asarray(speed, dtype=np.float64)[:, None]  # (N, L)
+    if at.max() > t_in - 1 + 1e-9:
+        raise ForecasterError(f"speed x{float(np.max(speed))} needs more than {t_in} frames")
+    lower = np.minimum(np.floor(at).astype(np.int64), t_in - 2)
+    weight = (at - lower)[..., None]
+    rows = np.arange(n)[:, None]
+    return frames[rows, lower] * (1.0 - weight) + frames[rows, lower + 1] * weight
+
+
+def speed_frames(length: int, max_speed: float) -> int:
+    """Input frames that :func:`resample_speed` needs for ``length`` output frames."""
+    return int(np.ceil((length - 1) * max_speed)) + 1
+
+
+@cache
+def tree_order(layout: str) -> tuple[tuple[int, int], ...]:
+    """:func:`~forecaster.data.skeleton.layout_edges` with every parent before its children."""
+    edges = layout_edges(layout)
+    placed = set(range(layout_size(layout))) - {child for _, child in edges}  # the root
+    ordered: list[tuple[int, int]] = []
+    while len(ordered) < len(edges):
+        ready = [(p, c) for p, c in edges if p in placed and c not in placed]
+        ordered += ready
+        placed |= {c for _, c in ready}
+    return tuple(ordered)
+
+
+def scale_bones(
+    frames: np.ndarray, layout: str, half_width: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Scale each window's bones by one random factor per kinematic chain.
+
+    Every bone vector (child minus parent) is multiplied by its child's chain factor,
+    drawn per window uniformly from ``[1 - half_width, 1 + half_width]``, and the skeleton
+    is rebuilt from the root outwards, so children move with their parents.
+
+    Args:
+        frames: (N, T, J, 3) positions of ``layout``'s joints.
+
+    Returns:
+        A new (N, T, J, 3) array; the root joint is unchanged.
+    """
+    out = np.array(frames, dtype=np.float64)
+    if half_width == 0:
+        return out
+    chain_of = np.empty(layout_size(layout), dtype=np.int64)
+    groups = chains(layout)
+    for index, joints in enumerate(groups.values()):
+        chain_of[list(joints)] = index
+    factors = rng.uniform(1 - half_width, 1 + half_width, (len(out), len(groups)))
+    per_joint = factors[:, chain_of][:, None, :, None]  # (N, 1, J, 1)
+    for parent, child in tree_order(layout):
+        bone = frames[:, :, child] - frames[:, :, parent]
+        out[:, :, child] = out[:, :, parent] + per_joint[:, :, child] * bone
+    return out
+
+
+def add_noise(frames: np.ndarray, sigma_mm: float, rng: np.random.Generator) -> np.ndarray:
+    """``frames`` plus i.i.d. Gaussian noise of standard deviation ``sigma_mm`` (a new array)."""
+    frames = np.asarray(frames, dtype=np.float64)
+    if sigma_mm == 0:
+        return frames.copy()
+    return frames + rng.normal(0.0, sigma_mm, frames.shape)
