@@ -148,9 +148,16 @@ def scale_bones(
     return out
 
 
-def add_noise(frames: np.ndarray, sigma_mm: float, rng: np.random.Generator) -> np.ndarray:
-    """``frames`` plus i.i.d. Gaussian noise of standard deviation ``sigma_mm`` (a new array)."""
+def add_noise(
+    frames: np.ndarray, sigma_mm: float | np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """``frames`` plus i.i.d. Gaussian noise of standard deviation ``sigma_mm`` (a new array).
+
+    Args:
+        sigma_mm: one standard deviation, or an array broadcastable to ``frames`` (say one
+            per window, shaped (N, 1, 1, 1)).
+    """
     frames = np.asarray(frames, dtype=np.float64)
-    if sigma_mm == 0:
+    if np.all(np.asarray(sigma_mm) == 0):
         return frames.copy()
     return frames + rng.normal(0.0, sigma_mm, frames.shape)

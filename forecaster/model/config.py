@@ -163,8 +163,9 @@ class TrainConfig:
             angle uniform in +-this many degrees (xyz only; 0 = off).
         augment_speed: training windows are played at a speed uniform in
             ``[1 - augment_speed, 1 + augment_speed]`` (0 = off; the issue's 0.9-1.1x is 0.1).
-        augment_noise_mm: Gaussian jitter (std, mm) on the observed frames of training
-            windows, as ``forecaster evaluate --input-noise-mm`` (xyz only; 0 = off).
+        augment_noise_mm: Gaussian jitter on the observed frames of training windows, as
+            ``forecaster evaluate --input-noise-mm``, its std (mm) uniform in [0, this]
+            per window (xyz only; 0 = off).
         augment_bone_scale: one bone scale per chain and window, uniform in ``[1 - F,
             1 + F]``, on the observed frames, as ``forecaster evaluate --bone-scale``
             (xyz only; 0 = off).

@@ -164,7 +164,8 @@ def augment_batch(
     Speed first (on the normalised features: linear in time), then, on xyz positions in
     mm, mirroring and rotation (whole window), then bone scale and noise on the observed
     frames only (the perturbation ``forecaster evaluate`` measures: the forecast is scored
-    against clean motion).
+    against clean motion). Each window's noise std is uniform in ``[0, augment_noise_mm]``,
+    so the model also keeps seeing clean and lightly jittered input.
 
     Args:
         observed: (B, T_obs, D) normalised.
@@ -193,7 +194,8 @@ def augment_batch(
             limit = np.deg2rad(train.augment_rotation_deg)
             xyz = rotate_vertical(xyz, rng.uniform(-limit, limit, batch))
         seen = scale_bones(xyz[:, :n_obs], model.layout, train.augment_bone_scale, rng)
-        xyz[:, :n_obs] = add_noise(seen, train.augment_noise_mm, rng)
+        sigma = rng.uniform(0.0, train.augment_noise_mm, (batch, 1, 1, 1))
+        xyz[:, :n_obs] = add_noise(seen, sigma, rng)
         window = normalizer.normalize(xyz.reshape(raw.shape))
     window = torch.from_numpy(np.ascontiguousarray(window, dtype=np.float32))
     return window[:, :n_obs], window[:, n_obs : n_obs + n_fut]
