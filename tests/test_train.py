@@ -243,8 +243,22 @@ def test_checkpoint_errors_name_the_file(tmp_path):
             load_checkpoint(path)
 
 
-def test_resume_after_a_kill_continues_exactly(tmp_path, monkeypatch):
-    config = apply_overrides(TINY, ["log_every=3"])  # rows match where intervals align
+@pytest.mark.parametrize(
+    "extra",
+    [
+        [],
+        [
+            "ema_decay=0.5",
+            "augment_noise_mm=10",
+            "augment_mirror=0.5",
+            "augment_bone_scale=0.1",
+            "augment_speed=0.1",
+            "augment_rotation_deg=20",
+        ],
+    ],  # fmt: skip
+)
+def test_resume_after_a_kill_continues_exactly(tmp_path, monkeypatch, extra):
+    config = apply_overrides(TINY, ["log_every=3", *extra])  # rows match where intervals align
     data = synthetic_data(config)
     straight = fit(config, data, tmp_path / "straight", progress=False)
     original = Trainer.train_step
@@ -266,6 +280,8 @@ def test_resume_after_a_kill_continues_exactly(tmp_path, monkeypatch):
         straight.generator_optimizer.state_dict()["state"][0],
     )
     assert metric_rows(tmp_path / "resumed") == metric_rows(tmp_path / "straight")
+    if straight.ema is not None:  # the moving average resumes too
+        assert_same_state(state(resumed.ema.module), state(straight.ema.module))
 
 
 def test_cli_reports_user_errors_in_one_line(tmp_path, capsys):

@@ -46,31 +46,6 @@ def test_validation_scores_the_ema(tmp_path) -> None:
     assert trainer.validate()["val_err_mean"] == scored
 
 
-def test_resume_with_ema_and_augmentation_continues_exactly(tmp_path, monkeypatch) -> None:
-    config = apply_overrides(
-        EMA, ["augment_noise_mm=10", "augment_mirror=0.5", "augment_bone_scale=0.1",
-              "augment_speed=0.1", "augment_rotation_deg=20", "log_every=3"]
-    )  # fmt: skip
-    data = synthetic_data(config)
-    straight = fit(config, data, tmp_path / "straight", progress=False)
-    original = Trainer.train_step
-
-    def killed(self):
-        if self.step == 4:
-            raise KeyboardInterrupt
-        return original(self)
-
-    monkeypatch.setattr(Trainer, "train_step", killed)
-    try:
-        fit(config, data, tmp_path / "resumed", progress=False)
-    except KeyboardInterrupt:
-        pass
-    monkeypatch.setattr(Trainer, "train_step", original)
-    resumed = fit(config, data, tmp_path / "resumed", resume=True, progress=False)
-    assert_same_state(state(resumed.model), state(straight.model))
-    assert_same_state(state(resumed.ema.module), state(straight.ema.module))
-
-
 def test_noise_and_bone_scale_touch_only_the_observed_frames() -> None:
     config = apply_overrides(TINY, ["augment_noise_mm=20", "augment_bone_scale=0.1"])
     data = synthetic_data(config)
