@@ -63,9 +63,12 @@ class StreamConfig:
             the loop blocks as if ``spin_lead_s`` were 0.
         input_filter_enabled: filter every stream's incoming joints with the 1€ filter
             (``forecaster.serving.input_filter``; per coordinate, by capture time) before
-            buffering them. Measured on jittered input in docs/robustness.md.
-        input_filter_min_cutoff_hz: the filter's cutoff at rest (Hz).
-        input_filter_beta: cutoff gained per mm/s of joint speed.
+            buffering them. Off by default: on clean (mocap) input it doubles the 80 ms
+            error; from about 5 mm of estimator jitter on it lowers the error at every
+            horizon from 160 ms (docs/robustness.md). Turn it on for live pose estimators.
+        input_filter_min_cutoff_hz: the filter's cutoff at rest (Hz; tuned on S11, see
+            docs/robustness.md).
+        input_filter_beta: cutoff gained per mm/s of joint speed (tuned on S11).
         input_filter_d_cutoff_hz: cutoff of the filter's speed estimate (Hz).
         stats_window: latencies kept for the percentiles of ``stats``.
         default_transition_frames: ``set_action``'s transition when a request gives none.
@@ -94,8 +97,8 @@ class StreamConfig:
     spin_late_s: float = 0.002
     spin_budget: float = 0.1
     input_filter_enabled: bool = False
-    input_filter_min_cutoff_hz: float = 1.0
-    input_filter_beta: float = 0.0
+    input_filter_min_cutoff_hz: float = 0.5
+    input_filter_beta: float = 0.002
     input_filter_d_cutoff_hz: float = 1.0
     stats_window: int = 2000
     default_transition_frames: int = 10

@@ -81,7 +81,11 @@ class Recorder(IgnoresControls):
 def _serve(enabled: bool, frames: dict[str, np.ndarray]) -> list[np.ndarray]:
     """Push every stream's frames at 25 Hz, interleaved; return the last window per stream."""
     config = dataclasses.replace(
-        StreamConfig(), input_filter_enabled=enabled, input_filter_min_cutoff_hz=1.0
+        StreamConfig(),
+        input_filter_enabled=enabled,
+        input_filter_min_cutoff_hz=1.0,
+        input_filter_beta=0.0,
+        input_filter_d_cutoff_hz=1.0,
     )
     predictor = Recorder()
     service = ForecastService(config, predictor, {"h36m17": 17})
