@@ -124,3 +124,15 @@ def test_bad_values_get_one_clear_error() -> None:
         Perturbation(bone_scale=1.5)
     with pytest.raises(ForecasterError, match="noise"):
         Perturbation(noise_mm=-1)
+
+
+def test_the_command_refuses_perturbing_what_it_cannot_in_one_line(capsys) -> None:
+    from forecaster.evaluation.evaluate import main
+
+    assert main(["--protocol", "srnn8", "--input-noise-mm", "5"]) != 0
+    assert main(["--protocol", "dense256", "--predictor", "model", "--checkpoint",
+                 "benchmark", "--input-noise-mm", "5"]) != 0  # fmt: skip
+    assert main(["--protocol", "dense256", "--bone-scale", "2"]) != 0
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 3 and all(line.startswith("forecaster evaluate") for line in lines)
+    assert "dense256" in lines[0] and "xyz" in lines[1] and "bone scale" in lines[2]
