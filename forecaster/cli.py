@@ -13,7 +13,7 @@ import sys
 # subcommand -> (module, one-line summary)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": (
-        "forecaster.evaluation.evaluate",
+        "forecaster.reports.evaluate",
         "score a predictor on Human3.6M (srnn8 / dense256)",
     ),
     "train": ("forecaster.model.train", "train AM-GAN on Human3.6M (checkpoints, curves, resume)"),
@@ -44,7 +44,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "render recordings or predictions to MP4 / PNG strips",
     ),
     "evaluate-control": (
-        "forecaster.evaluation.control_eval",
+        "forecaster.reports.control_eval",
         "measure action transfer / chain control",
     ),
     "keys": (
@@ -56,7 +56,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "soak test: N streams against a real service, RSS and latency",
     ),
     "ablation": (
-        "forecaster.evaluation.ablation",
+        "forecaster.reports.ablation",
         "the paper's Table 3: train and score AM-GAN with its parts switched off",
     ),
     "train-classifier": (

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from forecaster import cli
-from forecaster.evaluation import evaluate
+from forecaster.reports import evaluate
 
 
 def test_help_lists_commands(capsys):

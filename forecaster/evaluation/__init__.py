@@ -1,9 +1,11 @@
-"""Measuring forecasts: the pinned protocols of the literature and the reports on them.
+"""The pinned protocols of the literature, and scoring any predictor with them.
 
 The protocols (``protocols``: window draws, metrics, citations), scoring a predictor
-over them (``scoring``) and the seeded input perturbation (``perturbation``) import only
-``forecaster.data``; the commands on top (``evaluate``, ``control_eval``, ``ablation``)
-and control metrics may also import ``forecaster.model`` and ``forecaster.control``, and
-``evaluate`` the service's stream buffer (``forecaster.serving.stream_buffer``), to fill
-dropped frames and filter input as the service does.
+over them (``scoring``), the baselines every model is measured against (``baselines``:
+zero- and constant-velocity), the seeded input perturbation (``perturbation``) and the
+control metrics that need no classifier (``control_metrics``).
+
+May import: ``forecaster.data`` only, so training validates with the same code that
+``forecaster evaluate`` runs. The commands that load models and report on them live in
+``forecaster.reports``.
 """

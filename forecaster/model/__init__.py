@@ -5,7 +5,7 @@ steering, validation during training, checkpoints, the shipped models and their 
 (``shipped``), ONNX export, the runtimes that serve it (``runtime``), the baseline
 predictors and the action classifiers used to steer and judge control.
 
-May import: ``forecaster.data`` and the pure protocol modules of
-``forecaster.evaluation`` (``protocols``, ``scoring``), which import nothing above data.
+May import: ``forecaster.data`` and ``forecaster.evaluation`` (the pinned protocols and
+scoring, which import nothing above data).
 Never a renderer (no OpenCV) and nothing of control, serving, net or above.
 """

@@ -143,7 +143,7 @@ class TrainConfig:
         log_every: steps between rows of ``metrics.csv``.
         val_windows: fixed S11 windows scored at each validation.
         protocol_validation: also run the benchmark protocol (srnn8 for expmap,
-            dense256 for xyz) at each validation, when ``forecaster.evaluation.evaluate`` exists.
+            dense256 for xyz) at each validation, when ``forecaster.reports.evaluate`` exists.
         num_threads: torch intra-op threads (0 = torch's default).
         init_from: a checkpoint whose model weights start the run ("" = fresh weights);
             the optimisers and the step counter start anew.

@@ -5,7 +5,7 @@
 
 Trains on the training subjects (S1, S6, S7, S8, S9) and validates on fixed S11 windows
 every ``validate_every`` steps: the error in model space (mm per joint for ``xyz``,
-expmap radians for ``expmap``) and, with ``forecaster.evaluation.evaluate``, the benchmark
+expmap radians for ``expmap``) and, with ``forecaster.reports.evaluate``, the benchmark
 protocol (srnn8 for expmap, dense256 for xyz). RUN_DIR receives ``config.json``,
 ``metrics.csv``, ``curves.png``, ``last.pt`` (every ``checkpoint_every`` steps, with the
 optimiser state, for ``--resume``) and ``best.pt`` (lowest validation error).

@@ -15,10 +15,10 @@ from pathlib import Path
 
 from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
-from forecaster.evaluation.evaluate import load_predictor
 from forecaster.evaluation.protocols import HORIZONS_MS
 from forecaster.evaluation.scoring import Evaluation, evaluate_predictor
 from forecaster.model.shipped import MODELS_DIR, resolve
+from forecaster.reports.evaluate import load_predictor
 
 
 def _time_forecast(name: str, runtimes: tuple[str, ...]) -> dict[str, dict[str, float]]:
@@ -107,8 +107,8 @@ def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> li
 def _control_lines(name: str) -> list[str]:
     """The ``evaluate-control`` summary of an xyz model, as card lines."""
     from forecaster.data.h36m import VALIDATION_SUBJECTS, default_data_dir, load_subjects
-    from forecaster.evaluation.control_eval import CLASSIFIER, CROSS_CHECKS, evaluate_control
     from forecaster.model.action_classifier import ClassifierBank
+    from forecaster.reports.control_eval import CLASSIFIER, CROSS_CHECKS, evaluate_control
 
     subject = VALIDATION_SUBJECTS[0]
     seqs = load_subjects(default_data_dir(), [subject])

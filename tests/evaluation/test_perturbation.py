@@ -13,9 +13,9 @@ from forecaster.data.h36m import load_subjects
 from forecaster.data.skeleton import chains, layout_edges
 from forecaster.errors import ForecasterError
 from forecaster.evaluation.baselines import ZeroVelocity
-from forecaster.evaluation.evaluate import service_input
 from forecaster.evaluation.perturbation import Perturbation, perturb_observed
 from forecaster.evaluation.scoring import evaluate_predictor
+from forecaster.reports.evaluate import service_input
 from forecaster.serving.settings import StreamConfig
 from forecaster.serving.stream_buffer import StreamBuffer
 
@@ -127,7 +127,7 @@ def test_bad_values_get_one_clear_error() -> None:
 
 
 def test_the_command_refuses_perturbing_what_it_cannot_in_one_line(capsys) -> None:
-    from forecaster.evaluation.evaluate import main
+    from forecaster.reports.evaluate import main
 
     assert main(["--protocol", "srnn8", "--input-noise-mm", "5"]) != 0
     assert main(["--protocol", "dense256", "--predictor", "model", "--checkpoint",

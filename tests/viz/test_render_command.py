@@ -17,8 +17,8 @@ from forecaster.data.recordings import (
 )
 from forecaster.data.skeleton import forward_kinematics, layout_joints
 from forecaster.errors import ForecasterError
-from forecaster.evaluation import evaluate
 from forecaster.net.wire import Prediction
+from forecaster.reports import evaluate
 from forecaster.viz import render
 from forecaster.viz import render_command as render_cli
 from pipelines import listen

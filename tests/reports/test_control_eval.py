@@ -11,7 +11,6 @@ import torch
 from forecaster.data.h36m import ACTIONS, load_subjects
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
-from forecaster.evaluation import control_eval as evaluate_control
 from forecaster.evaluation import control_metrics as cm
 from forecaster.model.action_classifier import (
     VIEWS,
@@ -20,6 +19,7 @@ from forecaster.model.action_classifier import (
     ClassifierConfig,
     view_joints,
 )
+from forecaster.reports import control_eval as evaluate_control
 from forecaster.viz.render_command import main as render_main
 from tests.tiny_model import save_tiny_checkpoint
 

@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from forecaster.evaluation import evaluate
 from forecaster.evaluation.baselines import make_baseline
 from forecaster.evaluation.scoring import protocol_for
+from forecaster.reports import evaluate
 
 
 class _XyzModel:

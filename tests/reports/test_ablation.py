@@ -1,12 +1,12 @@
-"""The Table 3 ablation driver (forecaster.evaluation.ablation): variants, resume rule, table."""
+"""The Table 3 ablation driver (forecaster.reports.ablation): variants, resume rule, table."""
 
 from __future__ import annotations
 
 import pytest
 
-from forecaster.evaluation import ablation
 from forecaster.model.config import apply_overrides, load_config
 from forecaster.model.network import AMGAN
+from forecaster.reports import ablation
 
 
 @pytest.fixture
