@@ -287,6 +287,8 @@ def test_lost_input_is_logged_once_per_reason(tmp_path) -> None:
             assert skipped > 1, status
             running.child.wait_for("skipped ", 10.0)
             running.child.wait_for("rejected ", 10.0)
+            status = bundle.control.request("status")["state"]  # after the logged events
+            skipped = status["totals"]["skipped"]
             rejected = status["errors"]["too_many_streams"]
         log = running.output().splitlines()
     skips = [line for line in log if "skipped " in line]
