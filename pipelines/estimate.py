@@ -34,6 +34,7 @@ from forecaster.net.endpoints import (
     endpoints_from,
 )
 from forecaster.net.wire import Prediction, check_stream_id
+from forecaster.percentiles import summarize
 
 PROG = "forecaster estimate"
 DEFAULT_STREAM = "camera"
@@ -96,11 +97,6 @@ def source_arguments(args: argparse.Namespace) -> list[str]:
     out += [] if args.fps is None else ["--fps", str(args.fps)]
     out += ["--loop"] if args.loop else []
     return out + ([] if args.max_frames is None else ["--max-frames", str(args.max_frames)])
-
-
-def percentile_ms(seconds: list[float], q: float) -> float:
-    """The ``q``-th percentile of ``seconds``, in ms (nan for none)."""
-    return float(np.percentile(seconds, q)) * 1e3 if seconds else float("nan")
 
 
 class _Overlay:
@@ -166,11 +162,11 @@ def _estimate(args: argparse.Namespace) -> int:
                     overlay.add(estimate, joints)
         finally:
             if times:  # not after a source that never delivered: its error says it all
+                ms = summarize(np.asarray(times) * 1e3, (50, 99), digits=1, with_max=False)
                 print(
                     f"{PROG}: {len(times)} frames, {published} published, {no_person} without "
                     f"a person, {worker.skipped} skipped to keep pace, {mapper.hold.held} joint "
-                    f"holds; estimation p50 {percentile_ms(times, 50):.1f} ms, "
-                    f"p99 {percentile_ms(times, 99):.1f} ms",
+                    f"holds; estimation p50 {ms['p50']:.1f} ms, p99 {ms['p99']:.1f} ms",
                     file=sys.stderr,
                     flush=True,
                 )

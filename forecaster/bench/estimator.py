@@ -29,6 +29,7 @@ from forecaster.errors import ForecasterError, run_guarded
 from forecaster.estimation.mapping import LAYOUT, joint_visibility, world_to_project
 from forecaster.estimation.pose import PoseMapper
 from forecaster.estimation.session import EstimatorProcess, estimator_python
+from forecaster.percentiles import summarize
 
 PROG = "python -m forecaster.bench.estimator"
 WRITE_ASTRONAUT = (
@@ -109,8 +110,8 @@ def smoothness(path: Path) -> dict[str, float]:
     out = {"predictions": float(len(joints))}
     if t_publish is not None:
         latency = (t_publish - rec.t_capture) * 1e3
-        out |= {"latency_p50_ms": float(np.median(latency))}
-        out |= {"latency_p99_ms": float(np.percentile(latency, 99))}
+        stats = summarize(latency, (50, 99), digits=None, suffix="_ms", with_max=False)
+        out |= {f"latency_{key}": value for key, value in stats.items()}
     # consecutive forecasts one input frame apart forecast the same instants, shifted by one
     step = np.diff(rec.t_capture) * rec.rate_hz
     next_frame = np.flatnonzero(np.abs(step - 1.0) < 0.1)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from forecaster.net.wire import ErrorReport, Frame, Message, Prediction
+from forecaster.percentiles import summarize
 
 JOINT_DECIMALS = 1  # mm: a tenth of a millimetre is well below what a screen shows
 
@@ -59,10 +60,6 @@ class ViewerConfig:
     max_ws_message_bytes: int = 65_536
     control_timeout_s: float = 1.0
     max_pending_controls: int = 8
-
-
-def _percentile(values: deque[float], q: float) -> float | None:
-    return float(np.percentile(np.fromiter(values, float), q)) if values else None
 
 
 def _flat(joints: np.ndarray) -> list[float]:
@@ -167,11 +164,7 @@ class StreamState:
 
 
 def _stats(values: deque[float]) -> dict[str, float | None]:
-    p50, p99 = _percentile(values, 50), _percentile(values, 99)
-    return {
-        "p50": None if p50 is None else round(p50, 3),
-        "p99": None if p99 is None else round(p99, 3),
-    }
+    return summarize(values, (50, 99), with_max=False)
 
 
 class StreamTable:
