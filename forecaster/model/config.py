@@ -33,7 +33,7 @@ from forecaster.errors import ForecasterError
 
 REPRESENTATIONS = ("expmap", "xyz")
 LAYOUTS = ("h36m32", "h36m17", "h36m22")
-GROUND_TRUTH_LOSSES = ("l1", "l2")
+GROUND_TRUTH_LOSSES = ("l1", "l2", "mpjpe")
 PRESETS = ("realtime", "paper")
 
 
@@ -126,7 +126,11 @@ class TrainConfig:
         eta: pose ground-truth loss weight (eq. 9).
         gradient_penalty: WGAN-GP weight (Gulrajani et al. 2017: 10).
         kl_weight: weight of the VAE KL term (summed over latent dims and chains).
-        ground_truth_loss: ``l1`` or ``l2`` on normalised features.
+        ground_truth_loss: ``l1`` or ``l2`` on normalised features, or ``mpjpe`` (xyz
+            only): the mean per-joint distance in mm over the mean feature std, the
+            metric the evaluation reports (``losses.ground_truth``).
+        velocity_weight: weight of the ground truth of frame-to-frame motion
+            (``losses.velocity_ground_truth``; 0 = off).
         critic_steps: critic updates per generator update.
         lr: Adam learning rate (generator and critics).
         betas: Adam betas.
@@ -173,6 +177,9 @@ class TrainConfig:
         ema_decay: exponential moving average of the generator's weights (0 = off);
             validation scores the average and checkpoints store it as the model's weights
             (``last.pt`` also keeps the raw weights, for resuming).
+        train_on_validation: also train on the validation subject (S11), the literature's
+            protocol for final benchmark weights (choose the schedule on a run without
+            it); validation then scores windows the model has seen.
     """
 
     alpha: float = 0.003
@@ -184,6 +191,7 @@ class TrainConfig:
     gradient_penalty: float = 10.0
     kl_weight: float = 1e-4
     ground_truth_loss: str = "l1"
+    velocity_weight: float = 0.0
     critic_steps: int = 1
     lr: float = 2e-3
     betas: tuple[float, float] = (0.5, 0.9)
@@ -213,6 +221,7 @@ class TrainConfig:
     augment_noise_mm: float = 0.0
     augment_bone_scale: float = 0.0
     ema_decay: float = 0.0
+    train_on_validation: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("train.ground_truth_loss", self.ground_truth_loss, GROUND_TRUTH_LOSSES)
@@ -253,6 +262,8 @@ class TrainConfig:
         for name in ("augment_mirror", "augment_speed", "augment_bone_scale", "ema_decay"):
             if not 0 <= getattr(self, name) < 1:
                 raise ForecasterError(f"train.{name} must be in [0, 1), got {getattr(self, name)}")
+        if self.velocity_weight < 0:
+            raise ForecasterError(f"train.velocity_weight must be >= 0, got {self.velocity_weight}")
         if self.augment_noise_mm < 0 or self.augment_rotation_deg < 0:
             raise ForecasterError(
                 "train.augment_noise_mm and train.augment_rotation_deg must be >= 0"

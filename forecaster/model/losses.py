@@ -56,13 +56,23 @@ def stability(chain_losses: torch.Tensor) -> torch.Tensor:
     return (chain_losses - chain_losses.mean()).pow(2).mean()
 
 
-def ground_truth(predicted: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
-    """Pose ground-truth loss (eq. 9's L_GroundTruth): mean L1 or L2 difference.
+def ground_truth(
+    predicted: torch.Tensor,
+    target: torch.Tensor,
+    kind: str,
+    feature_scale: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Pose ground-truth loss (eq. 9's L_GroundTruth): mean L1, L2 or joint distance.
 
     Args:
         predicted: (B, T, D) predicted future.
         target: (B, T, D) real future.
-        kind: ``l1`` (mean absolute) or ``l2`` (mean squared).
+        kind: ``l1`` (mean absolute), ``l2`` (mean squared) or ``mpjpe`` (mean Euclidean
+            distance per joint, the features read as consecutive (x, y, z) triples, each
+            scaled back by ``feature_scale``: the evaluation's metric, in units of the
+            mean feature std).
+        feature_scale: (D,) multiplier of each feature's difference (``mpjpe`` only):
+            the normaliser's std over its mean, see :func:`joint_feature_scale`.
 
     Returns:
         () the loss.
@@ -72,23 +82,69 @@ def ground_truth(predicted: torch.Tensor, target: torch.Tensor, kind: str) -> to
         return difference.abs().mean()
     if kind == "l2":
         return difference.pow(2).mean()
+    if kind == "mpjpe":
+        if feature_scale is None:
+            raise ValueError("the mpjpe ground-truth loss needs a feature scale")
+        scaled = difference * feature_scale
+        return scaled.unflatten(-1, (-1, 3)).norm(dim=-1).mean()
     raise ValueError(f"unknown ground-truth loss {kind!r}")
 
 
+def joint_feature_scale(std: torch.Tensor) -> torch.Tensor:
+    """The ``mpjpe`` loss's feature scale from the normaliser's (D,) std of xyz features:
+    ``std / mean(std)``, so a joint's scaled difference is its error in mm over one
+    constant, the same for every joint (the normalised features weigh a joint by the
+    inverse of its spread, which the evaluation's mm do not)."""
+    return std / std.mean()
+
+
+def velocity_ground_truth(
+    last_observed: torch.Tensor,
+    predicted: torch.Tensor,
+    target: torch.Tensor,
+    kind: str,
+    feature_scale: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Ground truth of the frame-to-frame motion: :func:`ground_truth` of the predicted
+    velocities against the real ones, the first from the last observed frame (the
+    velocity term of siMLPe, Guo et al. 2023, "Back to MLP", eq. 5).
+
+    Args:
+        last_observed: (B, D) the last observed frame.
+        predicted: (B, T, D) predicted future.
+        target: (B, T, D) real future.
+        kind, feature_scale: as :func:`ground_truth`.
+
+    Returns:
+        () the loss.
+    """
+    start = last_observed[:, None]
+    predicted_motion = torch.diff(predicted, dim=1, prepend=start)
+    real_motion = torch.diff(target, dim=1, prepend=start)
+    return ground_truth(predicted_motion, real_motion, kind, feature_scale)
+
+
 def chain_ground_truth(
-    predicted: list[torch.Tensor], target: list[torch.Tensor], kind: str
+    predicted: list[torch.Tensor],
+    target: list[torch.Tensor],
+    kind: str,
+    feature_scale: list[torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Chain ground-truth losses (eq. 6's L^j_GroundTruth), one per chain.
 
     Args:
         predicted: per chain (B, T, d_j) the chain generator's output C'_j.
         target: per chain (B, T, d_j) the real chain future C_j.
-        kind: ``l1`` or ``l2``.
+        kind: ``l1``, ``l2`` or ``mpjpe``.
+        feature_scale: per chain (d_j,), for ``mpjpe``.
 
     Returns:
         (C,) the loss of each chain.
     """
-    return torch.stack([ground_truth(p, t, kind) for p, t in zip(predicted, target, strict=True)])
+    scales = feature_scale if feature_scale is not None else [None] * len(predicted)
+    return torch.stack(
+        [ground_truth(p, t, kind, s) for p, t, s in zip(predicted, target, scales, strict=True)]
+    )
 
 
 def consistency(last_observed: torch.Tensor, predicted: torch.Tensor) -> torch.Tensor:
@@ -202,12 +258,14 @@ def generator_objective(
     future: torch.Tensor,
     out: GeneratorOutput,
     train: TrainConfig,
+    feature_scale: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """What the generator minimises: eq. 6 summed over the chains, eq. 9, and the KL term.
 
     ``sum_j (alpha L_chain_j + gamma L_gt_j) + beta L_stability + lambda_ L_pose
-    + mu L_consistency + eta L_gt + kl_weight KL``; the real-sequence scores enter the
-    Wasserstein terms as constants.
+    + mu L_consistency + eta L_gt + kl_weight KL`` (+ ``velocity_weight`` times the
+    velocity ground truth, when set); the real-sequence scores enter the Wasserstein
+    terms as constants.
 
     Args:
         model: the network (critics are scored but receive no gradient of use here).
@@ -215,20 +273,27 @@ def generator_objective(
         future: (B, T_fut, D) real future.
         out: the generator's output, attached to its graph.
         train: the loss weights.
+        feature_scale: (D,) for the ``mpjpe`` ground-truth loss (:func:`joint_feature_scale`).
 
     Returns:
         The scalar objective and its unweighted terms.
     """
     split = model.generator.split
+    kind = train.ground_truth_loss
+    chain_scale = None if feature_scale is None else split(feature_scale.view(1, 1, -1))
+    chain_scale = None if chain_scale is None else [s.view(-1) for s in chain_scale]
     terms = {
-        "gt_chain": chain_ground_truth(
-            split(out.chains), split(future), train.ground_truth_loss
-        ).sum(),
-        "gt_pose": ground_truth(out.future, future, train.ground_truth_loss),
+        "gt_chain": chain_ground_truth(split(out.chains), split(future), kind, chain_scale).sum(),
+        "gt_pose": ground_truth(out.future, future, kind, feature_scale),
         "consistency": consistency(observed[:, -1], out.future),
         "kl": kl_divergence(out.mu, out.logvar),
     }
+    if train.velocity_weight > 0:
+        terms["gt_velocity"] = velocity_ground_truth(
+            observed[:, -1], out.future, future, kind, feature_scale
+        )
     weights = {
+        "gt_velocity": train.velocity_weight,
         "gt_chain": train.gamma,
         "gt_pose": train.eta,
         "consistency": train.mu,

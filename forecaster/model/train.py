@@ -56,6 +56,7 @@ from forecaster.model.training_data import (
     TrainingData,
     augment_batch,
     augments,
+    feature_scale,
     load_data,
 )
 from forecaster.model.validation import validation_error
@@ -105,6 +106,7 @@ class Trainer:
             else None
         )
         self._augment = augments(train)
+        self.feature_scale = feature_scale(config, data)
 
     def weights(self) -> dict[str, torch.Tensor]:
         """The model's weights as checkpoints store them: the generator's moving average
@@ -242,7 +244,7 @@ class Trainer:
             p.requires_grad_(False)
         try:
             total, terms = losses.generator_objective(
-                self.model, observed, future, out, self.config.train
+                self.model, observed, future, out, self.config.train, self.feature_scale
             )
         finally:
             for p in self.critic_params:
@@ -299,6 +301,8 @@ def _detached(out: GeneratorOutput) -> GeneratorOutput:
 def loss_names(config: RunConfig) -> list[str]:
     """The training losses a run logs, in column order."""
     names = ["loss", "gt_chain", "gt_pose", "consistency", "kl"]
+    if config.train.velocity_weight > 0:
+        names.append("gt_velocity")
     if config.model.local_critics:
         names += ["w_chain", "stability", "critic_w_chain", "gp_local"]
     if config.model.global_critic:

@@ -1,10 +1,11 @@
 """What a training run reads: normalised training windows and fixed validation windows.
 
-:func:`load_data` loads the training subjects (S1, S6, S7, S8, S9) and the validation
-subject (S11), converts them to the run's representation, fits the normaliser on the
-training subjects only and draws the windows. Scoring a generator on them is
-:mod:`forecaster.model.validation`. :func:`augment_batch` applies the run's training
-augmentations (``TrainConfig.augment_*``, :mod:`forecaster.data.augmentation`) to a batch.
+:func:`load_data` loads the training subjects (S1, S6, S7, S8, S9; with
+``train.train_on_validation`` S11 too) and the validation subject (S11), converts them to
+the run's representation, fits the normaliser on the training subjects only and draws the
+windows. Scoring a generator on them is :mod:`forecaster.model.validation`.
+:func:`augment_batch` applies the run's training augmentations (``TrainConfig.augment_*``,
+:mod:`forecaster.data.augmentation`) to a batch.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from forecaster.data.h36m import (
 )
 from forecaster.errors import ForecasterError
 from forecaster.model.config import RunConfig, TrainConfig
+from forecaster.model.losses import joint_feature_scale
 
 TRAIN_WINDOWS = 1 << 20  # windows of one pass; the training stream wraps around after it
 VALIDATION_SEED = 0  # the S11 windows are the same for every run
@@ -129,10 +131,29 @@ def load_data(config: RunConfig, data_dir: str | Path | None = None) -> Training
         feats = [to_features(seq, model.representation, model.layout) for seq in chosen.values()]
         return feats, [action_index(action) for _, action, _ in chosen], chosen
 
-    train_features, train_labels, _ = features(TRAIN_SUBJECTS)
+    subjects = TRAIN_SUBJECTS + (VALIDATION_SUBJECTS if config.train.train_on_validation else ())
+    train_features, train_labels, _ = features(subjects)
     val_features, val_labels, val_raw = features(VALIDATION_SUBJECTS)
     protocol = val_raw if config.train.protocol_validation else None
     return prepare_data(config, train_features, train_labels, val_features, val_labels, protocol)
+
+
+def feature_scale(config: RunConfig, data: TrainingData) -> torch.Tensor | None:
+    """The ``mpjpe`` ground-truth loss's (D,) feature scale (``losses.joint_feature_scale``)
+    for a run that uses it, else None.
+
+    Raises:
+        ForecasterError: ``mpjpe`` asked of a representation that is not joint positions.
+    """
+    if config.train.ground_truth_loss != "mpjpe":
+        return None
+    if config.model.representation != "xyz":
+        raise ForecasterError("train.ground_truth_loss=mpjpe needs the xyz representation")
+    used = data.normalizer.used
+    if used.size % 3 or not (used.reshape(-1, 3).all(1) == used.reshape(-1, 3).any(1)).all():
+        raise ForecasterError("train.ground_truth_loss=mpjpe needs whole joints in the features")
+    std = torch.from_numpy(data.normalizer.std[used].astype(np.float32))
+    return joint_feature_scale(std)
 
 
 def training_span(config: RunConfig) -> int:

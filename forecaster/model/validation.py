@@ -15,9 +15,10 @@ from forecaster.data.h36m import VALIDATION_SUBJECTS
 from forecaster.evaluation.protocols import HORIZONS_MS, average, horizon_frames
 from forecaster.evaluation.scoring import evaluate_predictor
 from forecaster.model.config import RunConfig
+from forecaster.model.losses import ground_truth
 from forecaster.model.network import Generator
 from forecaster.model.runtime import TorchPredictor
-from forecaster.model.training_data import TrainingData
+from forecaster.model.training_data import TrainingData, feature_scale
 
 VALIDATION_BATCH = 256
 EXPMAP_GLOBAL = 6  # root translation and rotation: not scored (as srnn8 zeroes them)
@@ -43,11 +44,9 @@ def validation_error(generator: Generator, config: RunConfig, data: TrainingData
     with torch.inference_mode():
         predicted = _predict(generator, observed, labels)
         unlabelled = _predict(generator, observed, torch.full_like(labels, -1))
-    difference = predicted - future
-    if config.train.ground_truth_loss == "l1":
-        gt = difference.abs().mean()
-    else:
-        gt = difference.pow(2).mean()
+    gt = ground_truth(
+        predicted, future, config.train.ground_truth_loss, feature_scale(config, data)
+    )
     per_frame = _frame_error(predicted, future, config, data.normalizer)  # (T_fut,)
     metrics = {"val_gt": float(gt), "val_err_mean": float(per_frame.mean())}
     for ms, frame in zip(HORIZONS_MS, horizon_frames(), strict=True):

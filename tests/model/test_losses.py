@@ -36,6 +36,32 @@ def test_ground_truth_l1_and_l2():
         losses.ground_truth(predicted, target, "huber")
 
 
+def test_mpjpe_ground_truth_is_the_mean_joint_distance_in_scaled_units():
+    # two joints; joint 0 off by (3, 4, 0) in scaled units, joint 1 exact
+    predicted = torch.tensor([[[3.0, 2.0, 0.0, 1.0, 1.0, 1.0]]])
+    target = torch.tensor([[[0.0, 0.0, 0.0, 1.0, 1.0, 1.0]]])
+    scale = torch.tensor([1.0, 2.0, 1.0, 5.0, 5.0, 5.0])  # 2.0 * 2 = 4 on joint 0's y
+    assert losses.ground_truth(predicted, target, "mpjpe", scale) == pytest.approx(2.5)
+    with pytest.raises(ValueError):
+        losses.ground_truth(predicted, target, "mpjpe")
+
+
+def test_joint_feature_scale_has_mean_one_and_keeps_the_ratios():
+    std = torch.tensor([10.0, 20.0, 30.0, 60.0])
+    scale = losses.joint_feature_scale(std)
+    assert scale.mean() == pytest.approx(1.0)
+    torch.testing.assert_close(scale / scale[0], std / std[0])
+
+
+def test_velocity_ground_truth_compares_frame_to_frame_motion_from_the_last_observed():
+    last = torch.zeros(1, 2)
+    target = torch.tensor([[[1.0, 1.0], [2.0, 2.0]]])
+    shifted = target + 5.0  # every frame off by 5: the first step's motion is off by 5, then exact
+    value = losses.velocity_ground_truth(last, shifted, target, "l1")
+    assert value == pytest.approx(2.5)  # mean of |5|, |5|, 0, 0
+    assert losses.velocity_ground_truth(last, target, target, "l1") == 0
+
+
 def test_chain_ground_truth_is_one_loss_per_chain():
     predicted = [torch.ones(2, 3, 1), torch.full((2, 3, 2), 3.0)]
     target = [torch.zeros(2, 3, 1), torch.ones(2, 3, 2)]
@@ -145,6 +171,9 @@ def test_generator_objective_is_the_weighted_sum_of_eqs_6_and_9():
         terms["gt_chain"],
         sum((p - t).abs().mean() for p, t in zip(split(out.chains), split(future), strict=True)),
     )
+    with_velocity = dataclasses.replace(weights, velocity_weight=19.0)
+    total_v, terms_v = losses.generator_objective(model, observed, future, out, with_velocity)
+    torch.testing.assert_close(total_v, expected + 19 * terms_v["gt_velocity"])
     no_critics = dataclasses.replace(model.config, local_critics=False, global_critic=False)
     bare = AMGAN(no_critics, 6, model.chain_dims)
     _, bare_terms = losses.generator_objective(bare, observed, future, out, weights)

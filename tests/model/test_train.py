@@ -17,6 +17,7 @@ import torch.multiprocessing as mp
 
 import forecaster
 from forecaster.errors import ForecasterError
+from forecaster.model import losses
 from forecaster.model import train as train_module
 from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.config import (
@@ -28,7 +29,7 @@ from forecaster.model.config import (
     preset,
 )
 from forecaster.model.train import Trainer, fit, main
-from forecaster.model.training_data import TrainingData, prepare_data
+from forecaster.model.training_data import TrainingData, feature_scale, prepare_data
 from tests.tiny_model import CONFIG as TINY_MODEL
 
 SOURCE = Path(forecaster.__file__).resolve().parent
@@ -161,6 +162,26 @@ def test_every_config_field_is_read_somewhere():
 # -- training ------------------------------------------------------------------------
 
 
+def test_mpjpe_loss_weighs_each_joint_by_its_mm_and_needs_positions():
+    config = apply_overrides(TINY, ["ground_truth_loss=mpjpe"])
+    data = synthetic_data(config)
+    scale = feature_scale(config, data)
+    std = data.normalizer.std[data.normalizer.used]
+    assert scale.shape == (data.normalizer.n_used,)
+    np.testing.assert_allclose(scale.numpy() * std.mean(), std, rtol=1e-5)
+    # the loss of a batch is the mean joint error in mm over the mean std
+    observed, future, _ = data.validation
+    shifted = future.clone()
+    shifted[..., 0] += 1.0  # one feature off by one normalised unit = std[0] mm
+    loss = losses.ground_truth(shifted, future, "mpjpe", scale)
+    joints = data.normalizer.n_used // 3
+    assert float(loss) == pytest.approx(std[0] / std.mean() / joints, rel=1e-5)
+    assert feature_scale(TINY, data) is None
+    expmap = RunConfig(dataclasses.replace(config.model, representation="expmap"), config.train)
+    with pytest.raises(ForecasterError, match="needs the xyz representation"):
+        feature_scale(expmap, data)
+
+
 def test_default_config_trains_one_step_and_validates():
     config = apply_overrides(RunConfig(), ["val_windows=8", "protocol_validation=false"])
     trainer = Trainer(config, synthetic_data(config))
@@ -181,6 +202,7 @@ def test_default_config_trains_one_step_and_validates():
         ["sub_gans=false"],
         ["action_conditioning=false", "critic_sees_observed=false"],
         ["critic_steps=2", "ground_truth_loss=l2"],
+        ["ground_truth_loss=mpjpe", "velocity_weight=0.5"],
     ],
 )
 def test_ablations_train(switches):
@@ -384,3 +406,26 @@ def test_protocol_validation_of_an_untrained_model_is_the_golden_zero_velocity(d
     expected = average(golden["srnn8_euler"]["zero_velocity"])
     for ms, value in expected.items():
         assert metrics[f"srnn8_{ms}"] == pytest.approx(value, abs=1e-3), ms
+
+
+def test_train_on_validation_adds_s11_to_the_training_windows(monkeypatch):
+    from forecaster.model import training_data
+
+    rng = np.random.RandomState(0)
+    subjects = ("S1", "S6", "S7", "S8", "S9", "S11")
+    raw = {(s, "walking", 1): rng.normal(0, 0.1, (60 + 10 * i, 99)) for i, s in enumerate(subjects)}
+    asked: list[tuple[str, ...]] = []
+
+    def fake_load(root, wanted):
+        asked.append(tuple(wanted))
+        return {key: seq for key, seq in raw.items() if key[0] in wanted}
+
+    monkeypatch.setattr(training_data, "load_subjects", fake_load)
+    config = apply_overrides(TINY, ["model.representation=expmap", "model.layout=h36m32"])
+    frames = {}
+    for on in (False, True):
+        run = apply_overrides(config, [f"train_on_validation={str(on).lower()}"])
+        data = training_data.load_data(run, "unused")
+        frames[on] = data.train._data.shape[0]
+    assert "S5" not in {s for wanted in asked for s in wanted}
+    assert frames[True] - frames[False] == raw[("S11", "walking", 1)].shape[0]
