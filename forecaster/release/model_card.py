@@ -144,8 +144,58 @@ def _table(ev: Evaluation) -> list[str]:
     return lines
 
 
-def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
-    """Evaluate and time the shipped model ``name``; write its markdown card."""
+def _data_line(train: dict) -> str:
+    """The card's data paragraph, for a run that trained on S11 or kept it unseen."""
+    licence = (
+        "Licence: Human3.6M is for non-commercial research; these weights inherit that restriction."
+    )
+    if train.get("train_on_validation"):
+        return (
+            "Human3.6M expmap release, training subjects S1 S6 S7 S8 S9 and S11 (this copy's "
+            "missing files skipped): the literature's protocol for final weights, with the "
+            "schedule chosen on a run validated on S11 (its tables below). **These weights "
+            "saw S11**, so the S11 tables of the shipped weights are not a held-out measure. "
+            f"S5 (the test subject) is never read. {licence}"
+        )
+    return (
+        "Human3.6M expmap release, training subjects S1 S6 S7 S8 S9 (this copy's missing "
+        f"files skipped), validated on S11. S5 (the test subject) is never read. {licence}"
+    )
+
+
+def _start_line(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
+    """Where the oldest run of a lineage started, when that is not a run folder."""
+    start = chain[-1][1]["train"].get("init_from", "")
+    if not start or (Path(start).parent / "metrics.csv").is_file():
+        return []
+    return [
+        f"- the oldest run started from the weights `{start}` (not a run folder; for a "
+        "shipped model, its card in the git history of that file lists how it was made)"
+    ]
+
+
+def _validated_lines(validated: Path, protocols: list[str]) -> list[str]:
+    """S11 tables of the run that chose the schedule (its best.pt), for weights that saw S11."""
+    from forecaster.model.checkpoint import read_checkpoint
+
+    checkpoint = validated / "best.pt"
+    step = int(read_checkpoint(checkpoint)["step"])
+    predictor = load_predictor("model", str(checkpoint), "torch")
+    lines = []
+    for protocol in protocols:
+        ev = evaluate_predictor(predictor, protocol, progress=True)
+        lines += ["", f"## Schedule run `{validated}` (step {step}, S11 unseen): {protocol}", ""]
+        lines += _table(ev)
+    return lines
+
+
+def write_card(
+    name: str, run: Path, runtimes: tuple[str, ...], validated: Path | None = None
+) -> Path:
+    """Evaluate and time the shipped model ``name``; write its markdown card.
+
+    ``validated``: the run, validated on S11, whose schedule a run that also trained on
+    S11 used; its best checkpoint's S11 tables go in the card."""
     timing = _time_forecast(name, runtimes)
     chain = lineage(run)
     _, config, rows = chain[0]
@@ -167,9 +217,7 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
         f"`{model['layout']}`, action-conditioned: {model['action_conditioning']}.",
         "",
         "## Data",
-        "Human3.6M expmap release, training subjects S1 S6 S7 S8 S9 (this copy's missing "
-        "files skipped), validated on S11. S5 (the test subject) is never read. Licence: "
-        "Human3.6M is for non-commercial research; these weights inherit that restriction.",
+        _data_line(config["train"]),
         "",
         "## Training",
         f"- shipped weights: step {shipped_step} of a {final['step']}-step run at batch "
@@ -189,6 +237,7 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
     if len(chain) > 1:
         total = float(last["wall_s"]) + sum(float(r[-1]["wall_s"]) for _, _, r in chain[1:])
         lines.append(f"- training time in all: {total / 60:.1f} min")
+    lines += _start_line(chain)
     lines += _steering_classifier_lines(chain)
     lines += ["- rebuild, oldest run first:", "", "```bash", *train_commands(chain), "```"]
     lines += [
@@ -205,11 +254,15 @@ def write_card(name: str, run: Path, runtimes: tuple[str, ...]) -> Path:
     for protocol, ev in tables.items():
         lines += ["", f"## Validation on S11: {protocol} ({ev.metric})", ""]
         lines += _table(ev)
+    if validated is not None:
+        lines += _validated_lines(validated, protocols)
     if model["representation"] == "xyz":
         lines += _control_lines(name)
     lines += [
         "",
-        f"Measured by `forecaster model-card --name {name} --run {run}`.",
+        f"Measured by `forecaster model-card --name {name} --run {run}"
+        + (f" --validated-run {validated}" if validated is not None else "")
+        + "`.",
         "",
         "## Configuration",
         "```json",
@@ -234,12 +287,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--runtimes", nargs="+", default=["torch", "onnx"], help="runtimes to time it on"
     )
+    parser.add_argument(
+        "--validated-run",
+        type=Path,
+        help="for weights that also trained on S11: the S11-validated run that chose their "
+        "schedule (its best.pt's S11 tables go in the card)",
+    )
     args = parser.parse_args(argv)
 
     def body() -> int:
         if not (args.run / "metrics.csv").is_file():
             raise ForecasterError(f"{args.run} holds no metrics.csv (not a training run)")
-        print(write_card(args.name, args.run, tuple(args.runtimes)))
+        validated = args.validated_run
+        if validated is not None and not (validated / "best.pt").is_file():
+            raise ForecasterError(f"{validated} holds no best.pt (not a finished training run)")
+        print(write_card(args.name, args.run, tuple(args.runtimes), validated))
         return 0
 
     return run_guarded("forecaster model_card", body)

@@ -78,3 +78,21 @@ def test_every_steering_bank_gets_its_rebuild_command(tmp_path):
     assert "--seed 1 --hidden 8 --kernel 5 --arch cnn --layers 2" in "".join(lines)
     assert "--seed 3 --hidden 8 --kernel 5 --arch gru --layers 2" in "".join(lines)
     assert any("gone.pt` (not on this machine)" in line for line in lines)
+
+
+def test_card_names_a_start_outside_run_folders_and_weights_that_saw_s11(tmp_path):
+    from forecaster.release.model_card import _data_line, _start_line
+
+    _run(tmp_path / "base", "", 100, 10.0)
+    _run(tmp_path / "tune", str(tmp_path / "base" / "last.pt"), 50, 5.0)
+    assert _start_line(lineage(tmp_path / "tune")) == []  # the chain reaches a fresh run
+    _run(tmp_path / "from_shipped", "forecaster/assets/models/default.pt", 50, 5.0)
+    (line,) = _start_line(lineage(tmp_path / "from_shipped"))
+    assert "`forecaster/assets/models/default.pt` (not a run folder" in line
+    assert "These weights saw S11" in _data_line({"train_on_validation": True})
+    unseen = _data_line({"train_on_validation": False})
+    assert (
+        "S11" in unseen
+        and "saw S11" not in unseen
+        and "S5 (the test subject) is never read" in unseen
+    )
