@@ -1,11 +1,16 @@
 """The paper's Table 3: AM-GAN with parts switched off, on 'Walking' and 'Discussion'.
 
-    forecaster ablation --out runs/ablation [--steps 4000] [--no-train]
+    forecaster ablation --out runs/ablation [--steps 4000] [--seeds 0 1 2]
+                        [--variants NAME ...] [--no-train]
 
 Trains (or resumes, or reuses) four variants of the shipped benchmark model's config
-with the same schedule, seed and data, then scores each run's ``last.pt`` (the end of
-the schedule, no checkpoint picked on validation) with srnn8 on the validation subject
-S11, beside the zero-velocity baseline:
+with the same schedule and data, once per seed (``OUT/<variant>/seed<N>``), then scores
+each run's ``last.pt`` (the end of the schedule, no checkpoint picked on validation) with
+srnn8 on the validation subject S11, beside the zero-velocity baseline, and reports the
+mean and the spread (sample standard deviation) over the seeds. The base config never
+trains on S11 (``train.train_on_validation`` is forced off: the runs are scored there).
+Variants and seeds may be trained by separate processes (``--variants``, ``--seeds``,
+one core each) and scored together with ``--no-train``:
 
 * ``full``: five sub-GANs, local critics, global critic (AM-GAN);
 * ``no_local_critics``: without the per-chain critics (eqs. 4-6's Wasserstein terms);
@@ -13,8 +18,8 @@ S11, beside the zero-velocity baseline:
 * ``single_gan``: one generator over the whole pose and one (global) critic, the
   paper's single-GAN baseline.
 
-Writes ``OUT/ablation.json`` and ``OUT/ablation.md`` (walking, discussion, and the mean
-over every action) and prints the table.
+Writes ``OUT/ablation.json`` (every run's results) and ``OUT/ablation.md`` (walking,
+discussion, and the mean over every action, as mean ± spread) and prints the table.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 }
 TABLE_ACTIONS = ("walking", "discussion")  # the paper's Table 3
 DEFAULT_STEPS = 4000
+DEFAULT_SEEDS = (0, 1, 2)
 VALIDATE_EVERY = 2000
 PROG = "forecaster ablation"
 
@@ -47,17 +53,24 @@ def base_config_path(out: Path) -> Path:
     path = out / "base_config.json"
     if not path.exists():
         config = read_checkpoint(resolve("benchmark", ".pt"))["config"]
+        config["train"]["train_on_validation"] = False  # scored on S11: never trained on it
         out.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(config, indent=2))
     return path
 
 
-def train_variant(out: Path, variant: str, steps: int, progress: bool) -> None:
-    """Train ``variant`` into ``out/variant``, resuming a run cut short; skip a finished one."""
+def run_folder(out: Path, variant: str, seed: int) -> Path:
+    """Where one variant's run with one seed lives."""
+    return out / variant / f"seed{seed}"
+
+
+def train_variant(out: Path, variant: str, steps: int, progress: bool, seed: int = 0) -> None:
+    """Train ``variant`` with ``seed`` into its run folder, resuming a run cut short;
+    skip a finished one."""
     from forecaster.model import train
     from forecaster.model.checkpoint import read_checkpoint
 
-    run = out / variant
+    run = run_folder(out, variant, seed)
     args = ["--out", str(run), "--steps", str(steps)]
     if (run / "last.pt").exists():  # resume with the stored config
         if read_checkpoint(run / "last.pt")["step"] >= steps:
@@ -65,43 +78,71 @@ def train_variant(out: Path, variant: str, steps: int, progress: bool) -> None:
         args.append("--resume")
     else:
         args += ["--config", str(base_config_path(out))]
-        args += ["--set", f"train.validate_every={VALIDATE_EVERY}"]
+        args += ["--set", f"train.validate_every={VALIDATE_EVERY}", "--set", f"train.seed={seed}"]
         for assignment in VARIANTS[variant]:
             args += ["--set", assignment]
     if not progress:
         args.append("--no-progress")
-    print(f"{PROG}: training {variant} -> {run}", file=sys.stderr, flush=True)
+    print(f"{PROG}: training {variant} seed {seed} -> {run}", file=sys.stderr, flush=True)
     if train.main(args) != 0:
-        raise ForecasterError(f"training {variant} failed (see above)")
+        raise ForecasterError(f"training {variant} seed {seed} failed (see above)")
 
 
-def score(out: Path) -> dict[str, dict]:
-    """srnn8 on S11 of every finished variant and of zero-velocity: name -> results."""
+def finished_runs(out: Path, seeds: tuple[int, ...]) -> dict[str, list[Path]]:
+    """variant -> the ``last.pt`` of its runs with these seeds that exist."""
+    runs = {}
+    for variant in VARIANTS:
+        paths = [run_folder(out, variant, seed) / "last.pt" for seed in seeds]
+        if present := [path for path in paths if path.exists()]:
+            runs[variant] = present
+    return runs
+
+
+def score(out: Path, seeds: tuple[int, ...] = DEFAULT_SEEDS) -> dict[str, dict]:
+    """srnn8 on S11 of every finished run and of zero-velocity.
+
+    Returns:
+        name -> ``{"seeds": [...], "steps": [...], "runs": [per-run {walking, discussion,
+        average}], "mean": {...}, "spread": {...}}`` (spread: sample std over the runs,
+        0 for a single run; zero-velocity has one deterministic run).
+    """
     from forecaster.data.h36m import VALIDATION_SUBJECTS, default_data_dir, load_subjects
     from forecaster.evaluation.baselines import make_baseline
     from forecaster.evaluation.protocols import average
     from forecaster.evaluation.scoring import evaluate_predictor
+    from forecaster.model.checkpoint import read_checkpoint
     from forecaster.model.runtime import TorchPredictor
 
     sequences = load_subjects(default_data_dir(), [VALIDATION_SUBJECTS[0]])
-    predictors = {"zero-velocity": make_baseline("zero-velocity")}
-    for variant in VARIANTS:
-        if (out / variant / "last.pt").exists():
-            predictors[variant] = TorchPredictor.from_checkpoint(out / variant / "last.pt")
-    table = {}
-    for name, predictor in predictors.items():
-        ev = evaluate_predictor(predictor, "srnn8", sequences=sequences)
-        step = None
-        if name != "zero-velocity":
-            from forecaster.model.checkpoint import read_checkpoint
 
-            step = read_checkpoint(out / name / "last.pt")["step"]
-        table[name] = {
-            "step": step,
+    def columns(predictor) -> dict[str, dict[str, float]]:
+        ev = evaluate_predictor(predictor, "srnn8", sequences=sequences)
+        return {
             **{action: ev.results[action] for action in TABLE_ACTIONS},
             "average": average(ev.results),
         }
+
+    table = {"zero-velocity": _summary([columns(make_baseline("zero-velocity"))], [], [])}
+    for variant, paths in finished_runs(out, seeds).items():
+        runs = [columns(TorchPredictor.from_checkpoint(path)) for path in paths]
+        steps = [int(read_checkpoint(path)["step"]) for path in paths]
+        used = [int(path.parent.name.removeprefix("seed")) for path in paths]
+        table[variant] = _summary(runs, used, steps)
     return table
+
+
+def _summary(runs: list[dict], seeds: list[int], steps: list[int]) -> dict:
+    """Mean and sample std over runs, per column and horizon."""
+    import numpy as np
+
+    mean, spread = {}, {}
+    for column in runs[0]:
+        horizons = list(runs[0][column])
+        values = np.array([[run[column][h] for h in horizons] for run in runs])
+        std = values.std(axis=0, ddof=1) if len(runs) > 1 else np.zeros(len(horizons))
+        mean[column] = dict(zip(horizons, values.mean(axis=0).tolist(), strict=True))
+        spread[column] = dict(zip(horizons, std.tolist(), strict=True))
+    return {"seeds": seeds, "steps": steps, "runs": runs, "mean": mean, "spread": spread}
 
 
 LABELS = {
@@ -115,16 +156,23 @@ LABELS = {
 
 def format_markdown(table: dict[str, dict]) -> str:
     """Table 3's layout: a block per action (walking, discussion, then the mean over all
-    actions), a row per variant, a column per horizon."""
-    horizons = list(next(iter(table.values()))["walking"])
+    actions), a row per variant (with its number of seeds), a column per horizon, each cell
+    ``mean ± spread`` over the seeds."""
+    horizons = list(next(iter(table.values()))["mean"]["walking"])
     lines = []
     for column in (*TABLE_ACTIONS, "average"):
         title = "mean over actions" if column == "average" else column
-        lines += [f"| {title} (S11) | " + " | ".join(horizons) + " |"]
-        lines += ["|---|" + "---:|" * len(horizons)]
+        lines += [f"| {title} (S11) | seeds | " + " | ".join(horizons) + " |"]
+        lines += ["|---|---:|" + "---:|" * len(horizons)]
         for name, row in table.items():
-            cells = " | ".join(f"{row[column][h]:.3f}" for h in horizons)
-            lines.append(f"| {LABELS.get(name, name)} | {cells} |")
+            mean, spread = row["mean"][column], row["spread"][column]
+            if name == "zero-velocity":
+                cells = " | ".join(f"{mean[h]:.3f}" for h in horizons)
+                seeds = "-"
+            else:
+                cells = " | ".join(f"{mean[h]:.3f} ± {spread[h]:.3f}" for h in horizons)
+                seeds = str(len(row["seeds"]))
+            lines.append(f"| {LABELS.get(name, name)} | {seeds} | {cells} |")
         lines.append("")
     return "\n".join(lines).rstrip()
 
@@ -133,6 +181,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser = command_parser(PROG, __doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/ablation"), help="runs folder")
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="steps per variant")
+    parser.add_argument(
+        "--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS), help="seeds per variant"
+    )
+    parser.add_argument(
+        "--variants",
+        nargs="+",
+        choices=list(VARIANTS),
+        default=list(VARIANTS),
+        help="variants to train (scoring reads every finished one)",
+    )
     parser.add_argument("--no-train", action="store_true", help="score the finished runs only")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     return parser
@@ -143,12 +201,14 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        seeds = tuple(args.seeds)
         if not args.no_train:
-            for variant in VARIANTS:
-                train_variant(args.out, variant, args.steps, not args.no_progress)
-        if not any((args.out / variant / "last.pt").exists() for variant in VARIANTS):
+            for variant in args.variants:
+                for seed in seeds:
+                    train_variant(args.out, variant, args.steps, not args.no_progress, seed)
+        if not finished_runs(args.out, seeds):
             raise ForecasterError(f"no finished variant under {args.out}; train first")
-        table = score(args.out)
+        table = score(args.out, seeds)
         markdown = format_markdown(table)
         (args.out / "ablation.json").write_text(json.dumps(table, indent=1))
         (args.out / "ablation.md").write_text(markdown + "\n")

@@ -14,9 +14,10 @@ def base(tmp_path):
     return load_config(ablation.base_config_path(tmp_path))
 
 
-def test_base_is_the_shipped_benchmark_config(base):
+def test_base_is_the_shipped_benchmark_config_never_trained_on_s11(base):
     assert base.model.representation == "expmap"
     assert base.model.local_critics and base.model.global_critic and base.model.sub_gans
+    assert base.train.train_on_validation is False  # the ablation is scored on S11
 
 
 @pytest.mark.parametrize("variant", list(ablation.VARIANTS))
@@ -34,29 +35,45 @@ def test_finished_runs_are_not_trained_again(tmp_path, monkeypatch):
     monkeypatch.setattr("forecaster.model.train.main", lambda args: calls.append(args) or 0)
     monkeypatch.setattr("forecaster.model.checkpoint.read_checkpoint", lambda path: {"step": 4000})
     (tmp_path / "base_config.json").write_text("{}")
-    (tmp_path / "full").mkdir()
-    (tmp_path / "full" / "last.pt").write_bytes(b"")
+    run = tmp_path / "full" / "seed0"
+    run.mkdir(parents=True)
+    (run / "last.pt").write_bytes(b"")
     ablation.train_variant(tmp_path, "full", 4000, progress=False)
     assert calls == []
     ablation.train_variant(tmp_path, "full", 5000, progress=False)  # cut short: resume
-    assert calls[-1] == ["--out", str(tmp_path / "full"), "--steps", "5000", "--resume",
+    assert calls[-1] == ["--out", str(run), "--steps", "5000", "--resume",
                          "--no-progress"]  # fmt: skip
-    ablation.train_variant(tmp_path, "single_gan", 4000, progress=False)  # new run
+    ablation.train_variant(tmp_path, "single_gan", 4000, progress=False, seed=2)  # new run
     assert "model.sub_gans=false" in calls[-1] and "--config" in calls[-1]
+    assert "train.seed=2" in calls[-1]
+    assert calls[-1][1] == str(tmp_path / "single_gan" / "seed2")
+
+
+def _run(value: float) -> dict:
+    row = {h: value for h in ("80", "160", "320", "400", "560", "1000")}
+    return {"walking": row, "discussion": row, "average": row}
+
+
+def test_summary_is_the_mean_and_sample_spread_over_seeds():
+    summary = ablation._summary([_run(0.4), _run(0.5), _run(0.6)], [0, 1, 2], [10, 10, 10])
+    assert summary["mean"]["walking"]["80"] == pytest.approx(0.5)
+    assert summary["spread"]["average"]["1000"] == pytest.approx(0.1)  # ddof=1
+    assert ablation._summary([_run(0.4)], [0], [10])["spread"]["walking"]["80"] == 0
 
 
 def test_markdown_table_has_a_row_per_variant_and_every_horizon():
-    row = {h: 0.5 for h in ("80", "160", "320", "400", "560", "1000")}
-    table = {
-        name: {"step": 4000, "walking": row, "discussion": row, "average": row}
-        for name in ("zero-velocity", *ablation.VARIANTS)
-    }
-    blocks = ablation.format_markdown(table).split("\n\n")
+    table = {"zero-velocity": ablation._summary([_run(0.9)], [], [])}
+    for name in ablation.VARIANTS:
+        table[name] = ablation._summary([_run(0.4), _run(0.6)], [0, 1], [10, 10])
+    markdown = ablation.format_markdown(table)
+    blocks = markdown.split("\n\n")
     assert len(blocks) == 3  # walking, discussion, mean over actions
     for block in blocks:
         lines = block.splitlines()
         assert len(lines) == 2 + len(table)
-        assert all(line.count("|") == 2 + 6 for line in lines)
+        assert all(line.count("|") == 3 + 6 for line in lines)
+    assert "| AM-GAN (complete) | 2 | 0.500 ± 0.141 |" in markdown
+    assert "| zero-velocity | - | 0.900 |" in markdown
 
 
 def test_scoring_nothing_is_one_clear_error(tmp_path, capsys):
