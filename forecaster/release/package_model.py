@@ -33,8 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data-dir", help="Human3.6M folder (default: as forecaster train)")
     parser.add_argument("--bank-windows", type=int, default=None, help="windows for the bank")
     parser.add_argument(
-        "--checkpoint", default=BEST, choices=(BEST, "last.pt"),
-        help="which checkpoint of the run to ship (default: the best on S11 validation)",
+        "--checkpoint", default=BEST, metavar="FILE",
+        help="which checkpoint in RUN_DIR to ship: best.pt (the best on S11 validation), "
+        "last.pt, or a copy of last.pt taken at the step a schedule run chose "
+        "(default: %(default)s)",
     )  # fmt: skip
     return parser
 
@@ -89,6 +91,8 @@ def package(
 
 def _run(args: argparse.Namespace) -> int:
     out_dir = Path(args.out_dir)
+    if Path(args.checkpoint).name != args.checkpoint:
+        raise ForecasterError(f"--checkpoint names a file in RUN_DIR, got {args.checkpoint!r}")
     entries = package(
         Path(args.run), args.name, out_dir, args.data_dir, args.bank_windows, args.checkpoint
     )
