@@ -43,6 +43,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
         "forecaster.viz.render_command",
         "render recordings or predictions to MP4 / PNG strips",
     ),
+    "paper-table": (
+        "forecaster.reports.paper_table",
+        "an expmap model's srnn8 table beside AM-GAN's published numbers, with counts",
+    ),
     "evaluate-control": (
         "forecaster.reports.control_eval",
         "measure action transfer / chain control",
