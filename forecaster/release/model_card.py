@@ -190,7 +190,11 @@ def _validated_lines(validated: Path, protocols: list[str]) -> list[str]:
 
 
 def write_card(
-    name: str, run: Path, runtimes: tuple[str, ...], validated: Path | None = None
+    name: str,
+    run: Path,
+    runtimes: tuple[str, ...],
+    validated: Path | None = None,
+    notes: tuple[str, ...] = (),
 ) -> Path:
     """Evaluate and time the shipped model ``name``; write its markdown card.
 
@@ -237,6 +241,7 @@ def write_card(
     if len(chain) > 1:
         total = float(last["wall_s"]) + sum(float(r[-1]["wall_s"]) for _, _, r in chain[1:])
         lines.append(f"- training time in all: {total / 60:.1f} min")
+    lines += [f"- {note}" for note in notes]
     lines += _start_line(chain)
     lines += _steering_classifier_lines(chain)
     lines += ["- rebuild, oldest run first:", "", "```bash", *train_commands(chain), "```"]
@@ -262,7 +267,9 @@ def write_card(
         "",
         f"Measured by `forecaster model-card --name {name} --run {run}"
         + (f" --validated-run {validated}" if validated is not None else "")
-        + "`.",
+        + "`"
+        + (", with the training section's notes as `--note` lines" if notes else "")
+        + ".",
         "",
         "## Configuration",
         "```json",
@@ -288,6 +295,13 @@ def main(argv: list[str] | None = None) -> int:
         "--runtimes", nargs="+", default=["torch", "onnx"], help="runtimes to time it on"
     )
     parser.add_argument(
+        "--note",
+        action="append",
+        default=[],
+        help="a line for the card's training section that the run folder cannot tell, "
+        "e.g. how a run was resumed (repeatable)",
+    )
+    parser.add_argument(
         "--validated-run",
         type=Path,
         help="for weights that also trained on S11: the S11-validated run that chose their "
@@ -301,7 +315,8 @@ def main(argv: list[str] | None = None) -> int:
         validated = args.validated_run
         if validated is not None and not (validated / "best.pt").is_file():
             raise ForecasterError(f"{validated} holds no best.pt (not a finished training run)")
-        print(write_card(args.name, args.run, tuple(args.runtimes), validated))
+        notes = tuple(args.note)
+        print(write_card(args.name, args.run, tuple(args.runtimes), validated, notes))
         return 0
 
     return run_guarded("forecaster model_card", body)
