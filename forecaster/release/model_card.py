@@ -181,7 +181,9 @@ def _validated_lines(validated: Path, protocols: list[str]) -> list[str]:
     checkpoint = validated / "best.pt"
     step = int(read_checkpoint(checkpoint)["step"])
     predictor = load_predictor("model", str(checkpoint), "torch")
-    lines = []
+    lines = ["", f"## Schedule run `{validated}`", ""]
+    lines += ["Rebuild (the shipped run repeats it with `train.train_on_validation=true`):", ""]
+    lines += ["```bash", *train_commands(lineage(validated)), "```"]
     for protocol in protocols:
         ev = evaluate_predictor(predictor, protocol, progress=True)
         lines += ["", f"## Schedule run `{validated}` (step {step}, S11 unseen): {protocol}", ""]
@@ -224,8 +226,13 @@ def write_card(
         _data_line(config["train"]),
         "",
         "## Training",
-        f"- shipped weights: step {shipped_step} of a {final['step']}-step run at batch "
-        f"{config['train']['batch_size']}, lr {config['train']['lr']} (cosine to "
+        f"- shipped weights: step {shipped_step} of a {config['train']['steps']}-step "
+        + (
+            "run"
+            if int(final["step"]) >= config["train"]["steps"]
+            else f"schedule (stopped after step {final['step']})"
+        )
+        + f" at batch {config['train']['batch_size']}, lr {config['train']['lr']} (cosine to "
         f"x{config['train']['lr_min_ratio']})",
         f"- wall time to that step: {float(last['wall_s']) / 60:.1f} min on one CPU core "
         "(2-core machine, two runs side by side)",
