@@ -18,8 +18,9 @@ one core each) and scored together with ``--no-train``:
 * ``single_gan``: one generator over the whole pose and one (global) critic, the
   paper's single-GAN baseline.
 
-Writes ``OUT/ablation.json`` (every run's results) and ``OUT/ablation.md`` (walking,
-discussion, and the mean over every action, as mean ± spread) and prints the table.
+Writes ``OUT/ablation.json`` (every run's results), ``OUT/ablation.md`` (walking,
+discussion, and the mean over every action, as mean ± spread) and ``OUT/ablation.png``
+(the same as curves with error bars) and prints the table.
 """
 
 from __future__ import annotations
@@ -177,6 +178,31 @@ def format_markdown(table: dict[str, dict]) -> str:
     return "\n".join(lines).rstrip()
 
 
+def ablation_figure(table: dict[str, dict]):
+    """Mean over actions per horizon, a line per variant with its seed spread as error
+    bars (zero-velocity dashed): ``OUT/ablation.png``."""
+    from matplotlib.figure import Figure  # the Agg canvas; no pyplot, no display
+
+    figure = Figure(figsize=(12, 4), layout="constrained")
+    for axis, column in zip(figure.subplots(1, 3), (*TABLE_ACTIONS, "average"), strict=True):
+        for name, row in table.items():
+            horizons = list(row["mean"][column])
+            x = [int(h) for h in horizons]
+            mean = [row["mean"][column][h] for h in horizons]
+            if name == "zero-velocity":
+                axis.plot(x, mean, "k--", label=LABELS[name])
+                continue
+            spread = [row["spread"][column][h] for h in horizons]
+            n = len(row["seeds"])
+            label = f"{LABELS.get(name, name)} ({n} seed{'s' if n > 1 else ''})"
+            axis.errorbar(x, mean, yerr=spread, marker="o", capsize=3, label=label)
+        title = "mean over actions" if column == "average" else column
+        axis.set(title=f"{title} (S11)", xlabel="horizon (ms)", ylabel="Euler error (rad)")
+        axis.grid(alpha=0.3)
+    figure.axes[-1].legend(fontsize=8)
+    return figure
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = command_parser(PROG, __doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/ablation"), help="runs folder")
@@ -212,6 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         markdown = format_markdown(table)
         (args.out / "ablation.json").write_text(json.dumps(table, indent=1))
         (args.out / "ablation.md").write_text(markdown + "\n")
+        ablation_figure(table).savefig(args.out / "ablation.png", dpi=80)
         print(markdown)
         return 0
 

@@ -82,3 +82,14 @@ def test_scoring_nothing_is_one_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no finished variant" in err[0]
     assert not (tmp_path / "ablation.json").exists()
+
+
+def test_figure_draws_every_variant_with_error_bars(tmp_path):
+    table = {"zero-velocity": ablation._summary([_run(0.9)], [], [])}
+    for name in ablation.VARIANTS:
+        table[name] = ablation._summary([_run(0.4), _run(0.6)], [0, 1], [10, 10])
+    figure = ablation.ablation_figure(table)
+    figure.savefig(tmp_path / "ablation.png")
+    assert (tmp_path / "ablation.png").stat().st_size > 0
+    axis = figure.axes[-1]
+    assert len(axis.get_legend().get_texts()) == len(table)
