@@ -89,17 +89,23 @@ def train_variant(out: Path, variant: str, steps: int, progress: bool, seed: int
         raise ForecasterError(f"training {variant} seed {seed} failed (see above)")
 
 
-def finished_runs(out: Path, seeds: tuple[int, ...]) -> dict[str, list[Path]]:
-    """variant -> the ``last.pt`` of its runs with these seeds that exist."""
+def finished_runs(out: Path, seeds: tuple[int, ...], steps: int) -> dict[str, list[Path]]:
+    """variant -> the ``last.pt`` of its runs with these seeds that reached ``steps`` (a run
+    still training, or cut short, is left out: its ``last.pt`` is not the schedule's end)."""
+    from forecaster.model.checkpoint import read_checkpoint
+
     runs = {}
     for variant in VARIANTS:
         paths = [run_folder(out, variant, seed) / "last.pt" for seed in seeds]
-        if present := [path for path in paths if path.exists()]:
-            runs[variant] = present
+        done = [p for p in paths if p.exists() and read_checkpoint(p)["step"] >= steps]
+        if done:
+            runs[variant] = done
     return runs
 
 
-def score(out: Path, seeds: tuple[int, ...] = DEFAULT_SEEDS) -> dict[str, dict]:
+def score(
+    out: Path, seeds: tuple[int, ...] = DEFAULT_SEEDS, steps: int = DEFAULT_STEPS
+) -> dict[str, dict]:
     """srnn8 on S11 of every finished run and of zero-velocity.
 
     Returns:
@@ -124,7 +130,7 @@ def score(out: Path, seeds: tuple[int, ...] = DEFAULT_SEEDS) -> dict[str, dict]:
         }
 
     table = {"zero-velocity": _summary([columns(make_baseline("zero-velocity"))], [], [])}
-    for variant, paths in finished_runs(out, seeds).items():
+    for variant, paths in finished_runs(out, seeds, steps).items():
         runs = [columns(TorchPredictor.from_checkpoint(path)) for path in paths]
         steps = [int(read_checkpoint(path)["step"]) for path in paths]
         used = [int(path.parent.name.removeprefix("seed")) for path in paths]
@@ -206,7 +212,12 @@ def ablation_figure(table: dict[str, dict]):
 def build_parser() -> argparse.ArgumentParser:
     parser = command_parser(PROG, __doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/ablation"), help="runs folder")
-    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="steps per variant")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=DEFAULT_STEPS,
+        help="steps per run (the schedule; only runs that reached it are scored)",
+    )
     parser.add_argument(
         "--seeds", type=int, nargs="+", default=list(DEFAULT_SEEDS), help="seeds per variant"
     )
@@ -232,9 +243,11 @@ def main(argv: list[str] | None = None) -> int:
             for variant in args.variants:
                 for seed in seeds:
                     train_variant(args.out, variant, args.steps, not args.no_progress, seed)
-        if not finished_runs(args.out, seeds):
-            raise ForecasterError(f"no finished variant under {args.out}; train first")
-        table = score(args.out, seeds)
+        if not finished_runs(args.out, seeds, args.steps):
+            raise ForecasterError(
+                f"no variant under {args.out} has finished {args.steps} steps; train first"
+            )
+        table = score(args.out, seeds, args.steps)
         markdown = format_markdown(table)
         (args.out / "ablation.json").write_text(json.dumps(table, indent=1))
         (args.out / "ablation.md").write_text(markdown + "\n")

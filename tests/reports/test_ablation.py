@@ -80,7 +80,7 @@ def test_scoring_nothing_is_one_clear_error(tmp_path, capsys):
     code = ablation.main(["--out", str(tmp_path), "--no-train"])
     assert code != 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "no finished variant" in err[0]
+    assert len(err) == 1 and "has finished 4000 steps" in err[0]
     assert not (tmp_path / "ablation.json").exists()
 
 
@@ -93,3 +93,18 @@ def test_figure_draws_every_variant_with_error_bars(tmp_path):
     assert (tmp_path / "ablation.png").stat().st_size > 0
     axis = figure.axes[-1]
     assert len(axis.get_legend().get_texts()) == len(table)
+
+
+def test_only_runs_that_reached_the_schedule_are_scored(tmp_path, monkeypatch):
+    steps = {"seed0": 2000, "seed1": 1500}  # seed1 still training
+    monkeypatch.setattr(
+        "forecaster.model.checkpoint.read_checkpoint",
+        lambda path: {"step": steps[path.parent.name]},
+    )
+    for seed in ("seed0", "seed1"):
+        run = tmp_path / "full" / seed
+        run.mkdir(parents=True)
+        (run / "last.pt").write_bytes(b"")
+    runs = ablation.finished_runs(tmp_path, (0, 1, 2), 2000)
+    assert runs == {"full": [tmp_path / "full" / "seed0" / "last.pt"]}
+    assert ablation.finished_runs(tmp_path, (0, 1), 2500) == {}
