@@ -384,8 +384,8 @@ def fit(
     return trainer
 
 
-# the shipped default model's card: 5000 realtime steps in 20.4 min on one core of the
-# 2-core machine (forecaster/assets/models/default.md)
+# a 5000-step realtime run of the default's lineage (runs/steer3): 20.4 min on one core of
+# the 2-core machine, two runs side by side
 REALTIME_STEPS_PER_S = 4.0
 
 
