@@ -97,10 +97,19 @@ def jitter(image: Path | None, frames: int) -> dict[str, np.ndarray]:
 
 
 def smoothness(path: Path) -> dict[str, float]:
-    """The measures of one recording (see the module docstring)."""
-    with np.load(path, allow_pickle=False) as data:
-        kind = str(data["kind"])
-        t_publish = np.asarray(data["t_publish"]) if "t_publish" in data.files else None
+    """The measures of one recording (see the module docstring).
+
+    Raises:
+        ForecasterError: ``path`` is missing or is not a ``forecaster record`` file.
+    """
+    if not Path(path).is_file():
+        raise ForecasterError(f"{path}: no such recording")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            kind = str(data["kind"])
+            t_publish = np.asarray(data["t_publish"]) if "t_publish" in data.files else None
+    except (OSError, ValueError, KeyError) as error:
+        raise ForecasterError(f"{path}: not a forecaster record file ({error})") from None
     if kind == FRAMES:
         joints = load_frames(path, LAYOUT).joints.astype(np.float64)
         accel = np.linalg.norm(np.diff(joints, 2, axis=0), axis=-1)

@@ -46,3 +46,15 @@ def test_consistent_forecasts_revise_nothing_and_latency_is_read(tmp_path: Path)
     # pairs (4, 5) and (5, 6) differ by 10 mm at 1 of 17 joints; 9 pairs in all
     np.testing.assert_allclose(out["forecast_revision_mm"], 2 * 10.0 / 17 / 9, rtol=1e-4)
     np.testing.assert_allclose(out["forecast_accel_mm"], 0.0, atol=1e-3)
+
+
+def test_a_missing_or_foreign_file_is_one_line(tmp_path: Path, capsys) -> None:
+    from forecaster.bench.estimator import main
+
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    for path, message in ((tmp_path / "gone.npz", "no such recording"),
+                          (other, "not a forecaster record file")):  # fmt: skip
+        assert main(["smoothness", str(path)]) != 0
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err
