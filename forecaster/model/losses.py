@@ -107,7 +107,8 @@ def velocity_ground_truth(
 ) -> torch.Tensor:
     """Ground truth of the frame-to-frame motion: :func:`ground_truth` of the predicted
     velocities against the real ones, the first from the last observed frame (the
-    velocity term of siMLPe, Guo et al. 2023, "Back to MLP", eq. 5).
+    velocity loss of siMLPe: Guo et al., "Back to MLP: A Simple Baseline for Human Motion
+    Prediction", WACV 2023).
 
     Args:
         last_observed: (B, D) the last observed frame.
