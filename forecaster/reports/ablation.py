@@ -132,9 +132,9 @@ def score(
     table = {"zero-velocity": _summary([columns(make_baseline("zero-velocity"))], [], [])}
     for variant, paths in finished_runs(out, seeds, steps).items():
         runs = [columns(TorchPredictor.from_checkpoint(path)) for path in paths]
-        steps = [int(read_checkpoint(path)["step"]) for path in paths]
+        run_steps = [int(read_checkpoint(path)["step"]) for path in paths]
         used = [int(path.parent.name.removeprefix("seed")) for path in paths]
-        table[variant] = _summary(runs, used, steps)
+        table[variant] = _summary(runs, used, run_steps)
     return table
 
 
