@@ -54,7 +54,7 @@ def test_image_sequence_yields_predictions_and_an_overlay_video(
             endpoints["predictions"], streams=["cam7"], kinds=(PRED, FRAME)
         ) as subscriber,
     ):
-        args = ["--images", str(frames), "--stream", "cam7", "--render", str(video)]
+        args = ["--images", str(frames), "--fps", FPS, "--stream", "cam7", "--render", str(video)]
         result = _estimate(*args, *endpoint_args(endpoints))
         assert result.returncode == 0, result.stderr
         received = _drain(subscriber)
