@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from forecaster.arguments import command_parser
-from forecaster.data.recordings import FRAMES, load_frames, load_predictions
+from forecaster.data.recordings import FRAMES, load_frames, load_predictions, recording_kind
 from forecaster.data.skeleton import layout_joint_names
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.estimation.mapping import LAYOUT, joint_visibility, world_to_project
@@ -100,16 +100,9 @@ def smoothness(path: Path) -> dict[str, float]:
     """The measures of one recording (see the module docstring).
 
     Raises:
-        ForecasterError: ``path`` is missing or is not a ``forecaster record`` file.
+        ForecasterError: ``path`` is not a ``forecaster record`` file (named, in one line).
     """
-    if not Path(path).is_file():
-        raise ForecasterError(f"{path}: no such recording")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            kind = str(data["kind"])
-            t_publish = np.asarray(data["t_publish"]) if "t_publish" in data.files else None
-    except (OSError, ValueError, KeyError) as error:
-        raise ForecasterError(f"{path}: not a forecaster record file ({error})") from None
+    kind = recording_kind(path)
     if kind == FRAMES:
         joints = load_frames(path, LAYOUT).joints.astype(np.float64)
         accel = np.linalg.norm(np.diff(joints, 2, axis=0), axis=-1)
@@ -117,8 +110,8 @@ def smoothness(path: Path) -> dict[str, float]:
     rec = load_predictions(path)
     joints = rec.joints.astype(np.float64)
     out = {"predictions": float(len(joints))}
-    if t_publish is not None:
-        latency = (t_publish - rec.t_capture) * 1e3
+    if rec.t_publish is not None:
+        latency = (rec.t_publish - rec.t_capture) * 1e3
         stats = summarize(latency, (50, 99), digits=None, suffix="_ms", with_max=False)
         out |= {f"latency_{key}": value for key, value in stats.items()}
     # consecutive forecasts one input frame apart forecast the same instants, shifted by one

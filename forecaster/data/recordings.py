@@ -81,6 +81,8 @@ class PredictionRecording:
         layout: skeleton layout of ``joints``.
         rate_hz: the forecast's frame rate (CSV files do not carry it: 25).
         controls: N dicts, the controls of each prediction (empty for CSV files).
+        t_publish: (N,) float64 times the service published each prediction, s (None for
+            CSV files and recordings without them).
     """
 
     seq: np.ndarray
@@ -90,6 +92,7 @@ class PredictionRecording:
     layout: str
     rate_hz: float = 25.0
     controls: tuple[dict, ...] = ()
+    t_publish: np.ndarray | None = None
 
 
 def _columns(layout: str) -> list[str]:
@@ -204,6 +207,22 @@ def _load_csv(path: Path) -> Recording:
     return Recording(values[:, 0].copy(), joints, layout)
 
 
+def recording_kind(path: str | Path) -> str:
+    """What an ``.npz`` recording holds: ``frames`` or ``predictions`` (its ``kind``).
+
+    Raises:
+        ForecasterError: naming the file and what is wrong with it.
+    """
+    path = Path(path)
+    if _suffix(path) != ".npz":
+        raise ForecasterError(f"{path}: only .npz recordings say what they hold")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return str(data["kind"])
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as error:
+        raise ForecasterError(f"{path}: not a recording: {_npz_problem(error)}") from None
+
+
 def load_predictions(path: str | Path) -> PredictionRecording:
     """Read a prediction recording (``.npz`` or ``.csv``, see the module docstring).
 
@@ -225,6 +244,11 @@ def load_predictions(path: str | Path) -> PredictionRecording:
                     layout=str(data["layout"]),
                     rate_hz=float(data["rate_hz"]),
                     controls=tuple(json.loads(str(c)) for c in data["controls"]),
+                    t_publish=(
+                        np.asarray(data["t_publish"], dtype=np.float64)
+                        if "t_publish" in data.files
+                        else None
+                    ),
                 )
         except (OSError, ValueError, KeyError, zipfile.BadZipFile) as error:
             problem = _npz_problem(error)

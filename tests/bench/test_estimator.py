@@ -53,8 +53,8 @@ def test_a_missing_or_foreign_file_is_one_line(tmp_path: Path, capsys) -> None:
 
     other = tmp_path / "other.npz"
     np.savez(other, x=np.zeros(3))
-    for path, message in ((tmp_path / "gone.npz", "no such recording"),
-                          (other, "not a forecaster record file")):  # fmt: skip
+    for path, message in ((tmp_path / "gone.npz", "not a recording"),
+                          (other, "it has no 'kind' array")):  # fmt: skip
         assert main(["smoothness", str(path)]) != 0
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err

@@ -77,6 +77,13 @@ def test_prediction_recordings_are_written_and_refused_by_replay(tmp_path: Path)
         assert data["joints"].shape == (3, 25, 17, 3)
         np.testing.assert_array_equal(data["input_seq"], [24, 25, 26])
     assert len((tmp_path / "p.csv").read_text().splitlines()) == 1 + 3 * 25
+    from forecaster.data.recordings import load_predictions, recording_kind
+
+    assert recording_kind(tmp_path / "p.npz") == "predictions"
+    np.testing.assert_array_equal(load_predictions(tmp_path / "p.npz").t_publish, [1.2] * 3)
+    assert load_predictions(tmp_path / "p.csv").t_publish is None
+    with pytest.raises(ForecasterError, match="only .npz recordings"):
+        recording_kind(tmp_path / "p.csv")
 
 
 def test_bad_files_are_named(tmp_path: Path) -> None:
