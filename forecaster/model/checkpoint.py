@@ -92,6 +92,7 @@ def save_checkpoint(
     training: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
     weights: dict[str, Any] | None = None,
+    sidecar: bool = True,
 ) -> None:
     """Write a checkpoint atomically.
 
@@ -106,6 +107,8 @@ def save_checkpoint(
         extra: further optional entries (``latent_bank``, ``torso_template``).
         weights: the state dict stored as the model's (default ``model.state_dict()``;
             training passes the moving average of the weights).
+        sidecar: also write ``<path>.sha256`` (shipped models go without: the manifest
+            checks them).
     """
     path = Path(path)
     payload: dict[str, Any] = {
@@ -122,13 +125,15 @@ def save_checkpoint(
     payload.update(extra or {})
     payload[DIGEST] = content_digest(payload)
     tmp = path.with_name(path.name + ".tmp")
-    sidecar = sidecar_path(path)
+    digest_file = sidecar_path(path)
     try:
         torch.save(payload, tmp)
-        sidecar_tmp = sidecar.with_name(sidecar.name + ".tmp")
-        sidecar_tmp.write_text(f"{sha256(tmp)}  {path.name}\n")
+        if sidecar:
+            digest_tmp = digest_file.with_name(digest_file.name + ".tmp")
+            digest_tmp.write_text(f"{sha256(tmp)}  {path.name}\n")
         os.replace(tmp, path)
-        os.replace(sidecar_tmp, sidecar)
+        if sidecar:
+            os.replace(digest_tmp, digest_file)
     except (OSError, RuntimeError) as error:  # torch reports a missing folder as RuntimeError
         raise ForecasterError(f"cannot write checkpoint {path}: {error}") from None
 

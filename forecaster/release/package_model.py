@@ -59,7 +59,7 @@ def package(
 
     from forecaster.control.forecast import BANK_WINDOWS, build_latent_bank
     from forecaster.data.canonical_frame import Template
-    from forecaster.model.checkpoint import load_checkpoint, save_checkpoint, sidecar_path
+    from forecaster.model.checkpoint import load_checkpoint, save_checkpoint
     from forecaster.model.export import export_model
     from forecaster.model.training_data import load_data
 
@@ -79,8 +79,9 @@ def package(
         extra["torso_template"] = Template.from_normalizer(data.normalizer, layout).to_dict(layout)
     out_dir.mkdir(parents=True, exist_ok=True)
     shipped = out_dir / f"{name}.pt"
-    save_checkpoint(shipped, model, config, meta["step"], meta["normalizer"], extra=extra)
-    sidecar_path(shipped).unlink(missing_ok=True)  # shipped files: MANIFEST.json checks them
+    save_checkpoint(  # no sidecar: MANIFEST.json checks shipped files
+        shipped, model, config, meta["step"], meta["normalizer"], extra=extra, sidecar=False
+    )
     graph = export_model(model, {**meta, **extra}, name)
     try:
         (out_dir / f"{name}.onnx").write_bytes(graph)

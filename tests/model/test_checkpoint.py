@@ -42,6 +42,18 @@ def test_a_saved_checkpoint_carries_both_digests_and_loads(tmp_path):
     assert meta["step"] >= 0 and model.n_features > 0
 
 
+def test_a_checkpoint_saved_without_a_sidecar_loads_on_its_inner_digest(tmp_path):
+    from forecaster.model.checkpoint import save_checkpoint
+
+    model, meta = load_checkpoint(save_tiny_checkpoint(tmp_path / "best.pt"))
+    bare = tmp_path / "shipped.pt"
+    save_checkpoint(bare, model, meta["config"], meta["step"],
+                    meta["normalizer"], sidecar=False)  # fmt: skip
+    assert not sidecar_path(bare).exists()
+    assert len(read_checkpoint(bare)[DIGEST]) == 64
+    assert load_checkpoint(bare)[1]["step"] == meta["step"]
+
+
 def test_a_flipped_weight_byte_in_a_copy_fails_in_one_line(tmp_path):
     (tmp_path / "run").mkdir()
     path = save_tiny_checkpoint(tmp_path / "run" / "best.pt")
