@@ -3,11 +3,18 @@
 All of them work on xyz frames ``(..., T, J, 3)`` in mm of one layout (root-relative, as
 :func:`forecaster.data.features.to_features` makes them), except :func:`resample_speed`,
 which works on any per-frame features (linear in time, so it commutes with the
-per-dimension normalisation).
+per-dimension normalisation), and :func:`mirror_expmap`, on 99-value expmap frames.
 
 - :func:`mirror`: left/right mirroring. Joints named ``Left*`` and ``Right*`` on the
   32-joint tree swap places and the lateral coordinate changes sign; a reflection that
   maps every bone onto its mirror bone, so bone lengths are kept exactly.
+- :func:`mirror_expmap`: the same mirror image in joint angles. Reflecting a pose by
+  ``M = diag(-1, 1, 1)`` (lateral axis first) turns each joint's rotation ``R`` into
+  ``M R M``. That is again a rotation; its axis-angle vector is ``-M w``: the lateral
+  component is kept and the other two change sign. Swapping the left and right joints'
+  rotations as well, forward kinematics gives the mirrored positions wherever the
+  skeleton's rest offsets are themselves mirror images (every joint of Human3.6M's tree
+  except the two wrist-end markers, 100 and 137.5 mm).
 - :func:`rotate_vertical`: rotation about the vertical axis through the root.
 - :func:`resample_speed`: the same motion played 0.9-1.1x as fast.
 - :func:`scale_bones` and :func:`add_noise`: what a pose estimator does to proportions
@@ -63,6 +70,24 @@ def mirror(frames: np.ndarray, layout: str) -> np.ndarray:
     out = np.array(frames, dtype=np.float64)[..., list(mirror_order(layout)), :]
     out[..., axes()[0]] *= -1.0
     return out
+
+
+def mirror_expmap(frames: np.ndarray) -> np.ndarray:
+    """Left/right mirror image of (..., 99) expmap frames (a new array).
+
+    The layout is the release's: root translation (3), then 32 joints x 3 axis-angle values
+    in :func:`~forecaster.data.skeleton.load_skeleton`'s order, the root's first.
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    if frames.shape[-1] != 99:
+        raise ForecasterError(f"expmap frames must have 99 values, got {frames.shape[-1]}")
+    lateral = axes()[0]
+    translation = frames[..., :3].copy()
+    translation[..., lateral] *= -1.0
+    rotations = frames[..., 3:].reshape(frames.shape[:-1] + (32, 3))
+    rotations = rotations[..., list(mirror_order("h36m32")), :] * -1.0
+    rotations[..., lateral] *= -1.0
+    return np.concatenate([translation, rotations.reshape(frames.shape[:-1] + (96,))], -1)
 
 
 def rotate_vertical(frames: np.ndarray, angle: np.ndarray | float) -> np.ndarray:

@@ -163,7 +163,7 @@ class TrainConfig:
         steer_chain_share: fraction of the controlled rows that are chain control (the
             rest is action transfer).
         augment_mirror: probability of mirroring a training window left/right
-            (``forecaster.data.augmentation``; xyz only; 0 = off).
+            (``forecaster.data.augmentation``; xyz positions or expmap angles; 0 = off).
         augment_rotation_deg: training windows are rotated about the vertical axis by an
             angle uniform in +-this many degrees (xyz only; 0 = off).
         augment_speed: training windows are played at a speed uniform in

@@ -19,6 +19,7 @@ import torch
 from forecaster.data.augmentation import (
     add_noise,
     mirror,
+    mirror_expmap,
     resample_speed,
     rotate_vertical,
     scale_bones,
@@ -169,9 +170,9 @@ def augments(train: TrainConfig) -> bool:
     return bool(train.augment_speed) or _augments_positions(train)
 
 
-def _augments_positions(train: TrainConfig) -> bool:
+def _augments_positions(train: TrainConfig, mirroring: bool = True) -> bool:
     return bool(
-        train.augment_mirror
+        (mirroring and train.augment_mirror)
         or train.augment_rotation_deg
         or train.augment_noise_mm
         or train.augment_bone_scale
@@ -191,7 +192,9 @@ def augment_batch(
     mm, mirroring and rotation (whole window), then bone scale and noise on the observed
     frames only (the perturbation ``forecaster evaluate`` measures: the forecast is scored
     against clean motion). Each window's noise std is uniform in ``[0, augment_noise_mm]``,
-    so the model also keeps seeing clean and lightly jittered input.
+    so the model also keeps seeing clean and lightly jittered input. An expmap run mirrors
+    in joint angles (:func:`~forecaster.data.augmentation.mirror_expmap`) and refuses the
+    position-only augmentations.
 
     Args:
         observed: (B, T_obs, D) normalised.
@@ -208,9 +211,18 @@ def augment_batch(
     if train.augment_speed > 0:
         speed = rng.uniform(1 - train.augment_speed, 1 + train.augment_speed, batch)
         window = resample_speed(window, speed, n_obs + n_fut)
-    if _augments_positions(train):
-        if model.representation != "xyz":
-            raise ForecasterError("train.augment_* on positions needs the xyz representation")
+    if model.representation == "expmap":
+        if _augments_positions(train, mirroring=False):
+            raise ForecasterError(
+                "train.augment_rotation_deg, augment_noise_mm and augment_bone_scale need the "
+                "xyz representation (augment_mirror and augment_speed work on both)"
+            )
+        flip = rng.random(batch) < train.augment_mirror
+        if flip.any():
+            raw = normalizer.denormalize(window)
+            raw[flip] = mirror_expmap(raw[flip])
+            window = normalizer.normalize(raw)
+    elif _augments_positions(train):
         raw = normalizer.denormalize(window)
         xyz = raw.reshape(raw.shape[:2] + (-1, 3))
         flip = rng.random(batch) < train.augment_mirror

@@ -1,5 +1,6 @@
 """Training augmentations: mirroring and rotation keep bone lengths exactly, mirroring
-twice is the identity, speed resampling is linear in time."""
+twice is the identity, mirroring joint angles mirrors the positions, speed resampling is
+linear in time."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 from forecaster.data.augmentation import (
     axes,
     mirror,
+    mirror_expmap,
     mirror_order,
     resample_speed,
     rotate_vertical,
@@ -16,7 +18,13 @@ from forecaster.data.augmentation import (
     speed_frames,
 )
 from forecaster.data.features import to_features
-from forecaster.data.skeleton import chains, layout_edges, layout_joint_names
+from forecaster.data.skeleton import (
+    chains,
+    forward_kinematics,
+    layout_edges,
+    layout_joint_names,
+    load_skeleton,
+)
 from forecaster.errors import ForecasterError
 
 
@@ -56,6 +64,24 @@ def test_mirroring_swaps_the_left_and_right_chains() -> None:
     lateral = axes()[0]
     mirrored = mirror(poses, layout)
     np.testing.assert_array_equal(mirrored[..., lateral], -poses[..., list(order), lateral])
+
+
+@pytest.mark.parametrize("remove_global", [True, False])
+def test_mirroring_joint_angles_mirrors_the_positions(remove_global: bool) -> None:
+    angles = np.random.default_rng(1).normal(0, 0.5, (3, 6, 99))
+    angles[..., :3] *= 1000.0  # root translation in mm
+    mirrored = forward_kinematics(mirror_expmap(angles), remove_global=remove_global)
+    expected = mirror(forward_kinematics(angles, remove_global=remove_global), "h36m32")
+    names = load_skeleton().joint_names
+    markers = [names.index(n) for n in ("LeftWristEnd", "LeftWristSite", "RightWristEnd",
+                                        "RightWristSite")]  # fmt: skip
+    rest = [j for j in range(len(names)) if j not in markers]
+    # the release's rest offsets are mirror images to 0.01 mm, except the wrist-end markers
+    np.testing.assert_allclose(mirrored[..., rest, :], expected[..., rest, :], atol=0.02)
+    assert np.abs(mirrored - forward_kinematics(angles, remove_global)).max() > 100.0
+    np.testing.assert_array_equal(mirror_expmap(mirror_expmap(angles)), angles)
+    with pytest.raises(ForecasterError, match="99 values"):
+        mirror_expmap(angles[..., :98])
 
 
 def test_rotation_about_the_vertical_keeps_bone_lengths_and_heights() -> None:

@@ -4,6 +4,7 @@ scores and what checkpoints store; the raw weights resume the run."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from forecaster.model.checkpoint import load_checkpoint, read_checkpoint
@@ -66,3 +67,27 @@ def test_off_by_default_so_existing_runs_reproduce() -> None:
     items = [data.train[i] for i in range(TINY.train.batch_size)]
     torch.testing.assert_close(observed, torch.stack([o for o, _, _ in items]))
     torch.testing.assert_close(future, torch.stack([f for _, f, _ in items]))
+
+
+def test_expmap_runs_mirror_joint_angles_and_refuse_position_augmentations() -> None:
+    from forecaster.data.augmentation import mirror_expmap
+    from forecaster.errors import ForecasterError
+    from forecaster.model.training_data import prepare_data
+
+    rng = np.random.default_rng(0)
+    sequences = [rng.normal(0, 0.3, (80, 99)) for _ in range(2)]
+    config = apply_overrides(TINY, ["representation=expmap", "layout=h36m32",
+                                    "augment_mirror=0.5"])  # fmt: skip
+    data = prepare_data(config, sequences, [0, 1], sequences[:1], [0])
+    observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(16)],
+                                                          strict=True))  # fmt: skip
+    aug_obs, aug_fut = augment_batch(observed, future, config, data.normalizer,
+                                     np.random.default_rng(3))  # fmt: skip
+    before = data.normalizer.denormalize(torch.cat([observed, future], 1).numpy())
+    after = data.normalizer.denormalize(torch.cat([aug_obs, aug_fut], 1).numpy())
+    same = np.isclose(after, before, atol=1e-4).all(axis=(1, 2))
+    flipped = np.isclose(after, mirror_expmap(before), atol=1e-4).all(axis=(1, 2))
+    assert (same ^ flipped).all() and same.any() and flipped.any()
+    refused = apply_overrides(config, ["augment_noise_mm=5"])
+    with pytest.raises(ForecasterError, match="need the xyz representation"):
+        augment_batch(observed, future, refused, data.normalizer, np.random.default_rng(3))
