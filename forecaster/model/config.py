@@ -164,6 +164,10 @@ class TrainConfig:
             rest is action transfer).
         augment_mirror: probability of mirroring a training window left/right
             (``forecaster.data.augmentation``; xyz positions or expmap angles; 0 = off).
+        augment_mirror_unlabelled: mirrored windows train without their action label
+            (every chain's label is "no label", as with ``action_dropout``). A mirror image
+            keeps the motion's physics but not always its action as a judge knows it
+            (phoning with the other hand), so this keeps the labelled forecasts handed.
         augment_rotation_deg: training windows are rotated about the vertical axis by an
             angle uniform in +-this many degrees (xyz only; 0 = off).
         augment_speed: training windows are played at a speed uniform in
@@ -216,6 +220,7 @@ class TrainConfig:
     steer_accel: float = 0.0
     steer_chain_share: float = 0.5
     augment_mirror: float = 0.0
+    augment_mirror_unlabelled: bool = False
     augment_rotation_deg: float = 0.0
     augment_speed: float = 0.0
     augment_noise_mm: float = 0.0

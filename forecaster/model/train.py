@@ -184,14 +184,17 @@ class Trainer:
             start = ((self.step * count + j) * self.world + self.rank) * train.batch_size
             items = [dataset[(start + i) % len(dataset)] for i in range(train.batch_size)]
             observed, future, action = (torch.stack(column) for column in zip(*items, strict=True))
+            mirrored = torch.zeros(len(items), dtype=torch.bool)
             if self._augment:
                 seed = np.random.SeedSequence([train.seed, self.step, self.rank, j])
-                observed, future = augment_batch(
+                observed, future, mirrored = augment_batch(
                     observed, future, self.config, self.data.normalizer, np.random.default_rng(seed)
                 )
             n_chains = len(self.model.chain_names)
             actions = action[:, None].repeat(1, n_chains)  # (B, C)
             drop = torch.rand(actions.shape, generator=rng) < train.action_dropout
+            if train.augment_mirror_unlabelled:
+                drop |= mirrored[:, None]
             batches.append((observed, future, actions.masked_fill(drop, -1), action))
         return batches
 

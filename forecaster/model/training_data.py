@@ -185,7 +185,7 @@ def augment_batch(
     config: RunConfig,
     normalizer: Normalizer,
     rng: np.random.Generator,
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Apply the run's augmentations to a batch of normalised training windows.
 
     Speed first (on the normalised features: linear in time), then, on xyz positions in
@@ -202,12 +202,14 @@ def augment_batch(
         rng: this step's generator.
 
     Returns:
-        ``(observed, future)``, (B, T_obs, D) and (B, predicted, D) float32.
+        ``(observed, future, mirrored)``: (B, T_obs, D) and (B, predicted, D) float32, and
+        which windows were mirrored, (B,) bool.
     """
     model, train = config.model, config.train
     n_obs, n_fut = model.observed, model.predicted
     batch = observed.shape[0]
     window = torch.cat([observed, future], 1).numpy()
+    flip = np.zeros(batch, dtype=bool)
     if train.augment_speed > 0:
         speed = rng.uniform(1 - train.augment_speed, 1 + train.augment_speed, batch)
         window = resample_speed(window, speed, n_obs + n_fut)
@@ -236,4 +238,4 @@ def augment_batch(
         xyz[:, :n_obs] = add_noise(seen, sigma, rng)
         window = normalizer.normalize(xyz.reshape(raw.shape))
     window = torch.from_numpy(np.ascontiguousarray(window, dtype=np.float32))
-    return window[:, :n_obs], window[:, n_obs : n_obs + n_fut]
+    return window[:, :n_obs], window[:, n_obs : n_obs + n_fut], torch.from_numpy(flip)

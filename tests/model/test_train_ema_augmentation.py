@@ -53,7 +53,8 @@ def test_noise_and_bone_scale_touch_only_the_observed_frames() -> None:
     observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(8)],
                                                           strict=True))  # fmt: skip
     rng = np.random.default_rng(0)
-    aug_obs, aug_fut = augment_batch(observed, future, config, data.normalizer, rng)
+    aug_obs, aug_fut, mirrored = augment_batch(observed, future, config, data.normalizer, rng)
+    assert not mirrored.any()
     assert aug_obs.shape == observed.shape and aug_fut.shape == future.shape
     torch.testing.assert_close(aug_fut, future, atol=1e-4, rtol=0)
     assert (aug_obs - observed).abs().mean() > 0.01
@@ -81,13 +82,32 @@ def test_expmap_runs_mirror_joint_angles_and_refuse_position_augmentations() -> 
     data = prepare_data(config, sequences, [0, 1], sequences[:1], [0])
     observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(16)],
                                                           strict=True))  # fmt: skip
-    aug_obs, aug_fut = augment_batch(observed, future, config, data.normalizer,
-                                     np.random.default_rng(3))  # fmt: skip
+    aug_obs, aug_fut, mirrored = augment_batch(observed, future, config, data.normalizer,
+                                               np.random.default_rng(3))  # fmt: skip
     before = data.normalizer.denormalize(torch.cat([observed, future], 1).numpy())
     after = data.normalizer.denormalize(torch.cat([aug_obs, aug_fut], 1).numpy())
     same = np.isclose(after, before, atol=1e-4).all(axis=(1, 2))
     flipped = np.isclose(after, mirror_expmap(before), atol=1e-4).all(axis=(1, 2))
     assert (same ^ flipped).all() and same.any() and flipped.any()
+    np.testing.assert_array_equal(mirrored.numpy(), flipped)
     refused = apply_overrides(config, ["augment_noise_mm=5"])
     with pytest.raises(ForecasterError, match="need the xyz representation"):
         augment_batch(observed, future, refused, data.normalizer, np.random.default_rng(3))
+
+
+def test_mirrored_windows_can_train_without_their_action_label() -> None:
+    options = ["augment_mirror=0.5", "action_dropout=0", "batch_size=16"]
+    for unlabelled in (False, True):
+        flag = f"augment_mirror_unlabelled={str(unlabelled).lower()}"
+        config = apply_overrides(TINY, [*options, flag])
+        data = synthetic_data(config)
+        trainer = Trainer(config, data)
+        observed, _, actions, labels = trainer._batches(torch.Generator().manual_seed(0))[0]
+        clean = torch.stack([data.train[i][0] for i in range(config.train.batch_size)])
+        mirrored = (observed - clean).abs().amax(dim=(1, 2)) > 1e-4
+        assert mirrored.any() and not mirrored.all()
+        unlabelled_rows = (actions == -1).all(1)
+        assert ((actions == -1).any(1) == unlabelled_rows).all()  # all chains or none
+        expected = mirrored if unlabelled else torch.zeros_like(mirrored)
+        assert torch.equal(unlabelled_rows, expected)
+        assert (labels >= 0).all()  # the true labels stay (steering uses them)
