@@ -89,15 +89,18 @@ def train_variant(out: Path, variant: str, steps: int, progress: bool, seed: int
         raise ForecasterError(f"training {variant} seed {seed} failed (see above)")
 
 
-def finished_runs(out: Path, seeds: tuple[int, ...], steps: int) -> dict[str, list[Path]]:
-    """variant -> the ``last.pt`` of its runs with these seeds that reached ``steps`` (a run
-    still training, or cut short, is left out: its ``last.pt`` is not the schedule's end)."""
+def finished_runs(
+    out: Path, seeds: tuple[int, ...], steps: int
+) -> dict[str, list[tuple[int, Path]]]:
+    """variant -> (seed, ``last.pt``) of its runs with these seeds that reached ``steps`` (a
+    run still training, or cut short, is left out: its ``last.pt`` is not the schedule's
+    end)."""
     from forecaster.model.checkpoint import read_checkpoint
 
     runs = {}
     for variant in VARIANTS:
-        paths = [run_folder(out, variant, seed) / "last.pt" for seed in seeds]
-        done = [p for p in paths if p.exists() and read_checkpoint(p)["step"] >= steps]
+        paths = [(seed, run_folder(out, variant, seed) / "last.pt") for seed in seeds]
+        done = [(s, p) for s, p in paths if p.exists() and read_checkpoint(p)["step"] >= steps]
         if done:
             runs[variant] = done
     return runs
@@ -130,11 +133,10 @@ def score(
         }
 
     table = {"zero-velocity": _summary([columns(make_baseline("zero-velocity"))], [], [])}
-    for variant, paths in finished_runs(out, seeds, steps).items():
-        runs = [columns(TorchPredictor.from_checkpoint(path)) for path in paths]
-        run_steps = [int(read_checkpoint(path)["step"]) for path in paths]
-        used = [int(path.parent.name.removeprefix("seed")) for path in paths]
-        table[variant] = _summary(runs, used, run_steps)
+    for variant, done in finished_runs(out, seeds, steps).items():
+        runs = [columns(TorchPredictor.from_checkpoint(path)) for _, path in done]
+        run_steps = [int(read_checkpoint(path)["step"]) for _, path in done]
+        table[variant] = _summary(runs, [seed for seed, _ in done], run_steps)
     return table
 
 

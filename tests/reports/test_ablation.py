@@ -106,5 +106,5 @@ def test_only_runs_that_reached_the_schedule_are_scored(tmp_path, monkeypatch):
         run.mkdir(parents=True)
         (run / "last.pt").write_bytes(b"")
     runs = ablation.finished_runs(tmp_path, (0, 1, 2), 2000)
-    assert runs == {"full": [tmp_path / "full" / "seed0" / "last.pt"]}
+    assert runs == {"full": [(0, tmp_path / "full" / "seed0" / "last.pt")]}
     assert ablation.finished_runs(tmp_path, (0, 1), 2500) == {}
