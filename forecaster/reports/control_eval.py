@@ -6,7 +6,8 @@ subjects) on S11 windows (the srnn8 draws of every action), as action-conditione
 
 - ``transfer_success``: fraction of transferred forecasts whose frames after the
   transition the whole-body classifier assigns to the target action, over every
-  (source, target) pair with source != target;
+  (source, target) pair with source != target (``transfer_success_by_target``: per
+  target action, over its sources);
 - ``chain_success``: the same for chain control, judged by the controlled chain's own
   classifier on that chain's joints only (so the other chains cannot earn it);
 - ``uncontrolled_kept``: fraction of uncontrolled chains whose own classifier gives the
@@ -92,6 +93,10 @@ class _Success:
         return {
             "arch": self.bank.cfg.arch,
             "transfer_success": float(np.mean(list(self.transfer.values()))),
+            "transfer_success_by_target": {
+                target: float(np.mean([v for (_, t), v in self.transfer.items() if t == target]))
+                for target in dict.fromkeys(t for _, t in self.transfer)
+            },
             "chain_success": float(np.mean([v for c in self.chain.values() for v in c.values()])),
             "chain_success_by_chain": {
                 c: float(np.mean(list(v.values()))) for c, v in self.chain.items()

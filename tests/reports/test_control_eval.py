@@ -120,6 +120,9 @@ def test_evaluate_control_runs_end_to_end_on_a_tiny_model(tmp_path, s11):
         assert 0.0 <= summary[key] <= 1.0, key
         assert summary["cross_check"]["same"][key] == summary[key]  # same judge, same verdict
     assert summary["cross_check"]["same"]["arch"] == "cnn"
+    by_target = summary["transfer_success_by_target"]
+    assert set(by_target) == {"walking", "eating", "sitting", "directions"}
+    assert np.mean(list(by_target.values())) == pytest.approx(summary["transfer_success"])
     assert summary["max_speed_ratio"] > 0 and summary["max_accel_ratio"] >= 0
     assert summary["apd"] > 0  # the tiny model's posterior has spread: samples differ
     assert set(summary["best_of_10"]) == set(summary["single_sample"])
