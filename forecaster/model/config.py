@@ -165,9 +165,8 @@ class TrainConfig:
         augment_mirror: probability of mirroring a training window left/right
             (``forecaster.data.augmentation``; xyz positions or expmap angles; 0 = off).
         augment_mirror_unlabelled: mirrored windows train without their action label
-            (every chain's label is "no label", as with ``action_dropout``). A mirror image
-            keeps the motion's physics but not always its action as a judge knows it
-            (phoning with the other hand), so this keeps the labelled forecasts handed.
+            (every chain's label is "no label", as with ``action_dropout``); measured in
+            docs/results.md (arm D).
         augment_rotation_deg: training windows are rotated about the vertical axis by an
             angle uniform in +-this many degrees (xyz only; 0 = off).
         augment_speed: training windows are played at a speed uniform in

@@ -213,17 +213,16 @@ def augment_batch(
     if train.augment_speed > 0:
         speed = rng.uniform(1 - train.augment_speed, 1 + train.augment_speed, batch)
         window = resample_speed(window, speed, n_obs + n_fut)
-    if model.representation == "expmap":
-        if _augments_positions(train, mirroring=False):
-            raise ForecasterError(
-                "train.augment_rotation_deg, augment_noise_mm and augment_bone_scale need the "
-                "xyz representation (augment_mirror and augment_speed work on both)"
-            )
+    if model.representation == "expmap" and _augments_positions(train, mirroring=False):
+        raise ForecasterError(
+            "train.augment_rotation_deg, augment_noise_mm and augment_bone_scale need the "
+            "xyz representation (augment_mirror and augment_speed work on both)"
+        )
+    if model.representation == "expmap" and train.augment_mirror:
         flip = rng.random(batch) < train.augment_mirror
-        if flip.any():
-            raw = normalizer.denormalize(window)
-            raw[flip] = mirror_expmap(raw[flip])
-            window = normalizer.normalize(raw)
+        raw = normalizer.denormalize(window)
+        raw[flip] = mirror_expmap(raw[flip])
+        window = normalizer.normalize(raw)
     elif _augments_positions(train):
         raw = normalizer.denormalize(window)
         xyz = raw.reshape(raw.shape[:2] + (-1, 3))
