@@ -64,6 +64,12 @@ class ModelConfig:
         global_critic: ablation switch: a critic over the aggregated pose (eq. 7).
         sub_gans: ablation switch: False = one GAN over the whole pose, i.e. a single
             chain holding every feature.
+        start_correction: each chain's decoder starts from a corrected last observed
+            frame and velocity: a linear layer (zero at initialisation, so it starts as the
+            plain model) reads the chain encoder's last state, which has seen every
+            observed frame. Without it, jitter on the last observed frame passes straight
+            into the first forecast frames; with ``train.augment_noise_mm`` it learns to
+            remove it (docs/robustness.md).
     """
 
     representation: str = "xyz"
@@ -84,6 +90,7 @@ class ModelConfig:
     local_critics: bool = True
     global_critic: bool = True
     sub_gans: bool = True
+    start_correction: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("model.representation", self.representation, REPRESENTATIONS)

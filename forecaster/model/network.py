@@ -87,6 +87,12 @@ class ChainGenerator(nn.Module):
         self.velocity = nn.Linear(config.decoder_hidden, n_dims)
         nn.init.zeros_(self.velocity.weight)
         nn.init.zeros_(self.velocity.bias)
+        # [frame correction, velocity correction] of the decoder's start (model.start_correction)
+        self.start_correction: nn.Linear | None = None
+        if config.start_correction:
+            self.start_correction = nn.Linear(config.encoder_hidden, 2 * n_dims)
+            nn.init.zeros_(self.start_correction.weight)
+            nn.init.zeros_(self.start_correction.bias)
 
     def context(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """What every decoder step reads besides the previous frame and its velocity.
@@ -257,7 +263,7 @@ class Generator(nn.Module):
                 target_contexts.append(chain.context(z2, targets[:, j]))
                 z = z + blend[:, j, -1:] * (z2 - z)
             codes.append(z)
-        last = [chain_frames[:, -2:] for chain_frames in observed_chains]
+        last = self._start(observed_chains, encoded)
         decoded = self._decode(last, contexts, target_contexts, blend)
         chains = self.merge(decoded)  # (B, T_fut, D)
         z_all = torch.stack(codes, dim=1)  # (B, C, L)
@@ -280,6 +286,26 @@ class Generator(nn.Module):
                 device=observed.device,
             )
         return torch.where(actions < 0, torch.full_like(actions, self.no_label), actions)
+
+    def _start(self, observed: list[torch.Tensor], encoded: torch.Tensor) -> list[torch.Tensor]:
+        """The two frames each chain's decoder starts from: per chain (B, 2, d_j).
+
+        The last two observed frames, or (``model.start_correction``) a corrected last
+        frame and velocity: the frame's correction is in normalised units, the velocity's
+        in the unit-variance velocity units the GRUs read.
+        """
+        last = [frames[:, -2:] for frames in observed]
+        if self.chains[0].start_correction is None:
+            return last
+        starts = []
+        for j, (chain, two) in enumerate(zip(self.chains, last, strict=True)):
+            assert chain.start_correction is not None  # built for every chain or none
+            d_frame, d_velocity = chain.start_correction(encoded[j]).chunk(2, dim=-1)
+            scale = self.velocity_scale[j, :, : two.shape[-1]]  # (1, d_j)
+            frame = two[:, 1] + d_frame
+            velocity = two[:, 1] - two[:, 0] + d_velocity / scale
+            starts.append(torch.stack([frame - velocity, frame], dim=1))
+        return starts
 
     def _encode(self, observed: list[torch.Tensor]) -> torch.Tensor:
         """Run every chain's encoder GRU (eq. 1) over its observed frames, batched.

@@ -79,7 +79,7 @@ class Trainer:
         self.model.generator.set_velocity_scale(torch.from_numpy(data.velocity_std))
         train = config.train
         if train.init_from:
-            self.model.load_state_dict(read_checkpoint(train.init_from)["model"])
+            _load_initial_weights(self.model, read_checkpoint(train.init_from)["model"])
         self.steering = Steering(config, data, self.model) if train.steer_weight > 0 else None
         self.generator_optimizer = torch.optim.Adam(
             self.model.generator.parameters(), lr=train.lr, betas=train.betas
@@ -490,3 +490,19 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def _load_initial_weights(model: AMGAN, state: dict[str, torch.Tensor]) -> None:
+    """Start from ``train.init_from``'s weights; layers that it lacks and that start as
+    the identity (``model.start_correction``) keep their zero initialisation.
+
+    Raises:
+        ForecasterError: the checkpoint does not fit this model otherwise.
+    """
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    foreign = [key for key in missing if ".start_correction." not in key] + unexpected
+    if foreign:
+        raise ForecasterError(
+            f"train.init_from does not fit this model: {len(foreign)} mismatched weights, "
+            f"e.g. {foreign[0]} (same model.* settings needed)"
+        )

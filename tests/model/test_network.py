@@ -84,8 +84,11 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
         z = mu + torch.exp(0.5 * logvar) * noise[:, j]
         action = torch.where(actions[:, j] < 0, g.no_label, actions[:, j])
         context = chain.context(z, action)
-        h = torch.tanh(chain.initial_hidden(context))
         frame, step, frames = x[:, -1], x[:, -1] - x[:, -2], []
+        if chain.start_correction is not None:
+            d_frame, d_step = chain.start_correction(h).chunk(2, -1)
+            frame, step = frame + d_frame, step + d_step / scale
+        h = torch.tanh(chain.initial_hidden(context))
         for _ in range(g.horizon):
             h = chain.decoder(torch.cat([frame, step * scale, context], -1), h)
             step = chain.velocity(h)
@@ -96,9 +99,10 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
     return g.aggregation(g.merge(futures), torch.stack(codes, 1))
 
 
-def test_batched_chains_equal_each_chain_run_through_its_own_grucells():
+@pytest.mark.parametrize("start_correction", [False, True])
+def test_batched_chains_equal_each_chain_run_through_its_own_grucells(start_correction):
     n, chains = fake_chains()
-    model = AMGAN(TINY, n, chains)
+    model = AMGAN(dataclasses.replace(TINY, start_correction=start_correction), n, chains)
     perturb(model)
     model.generator.set_velocity_scale(torch.linspace(0.5, 2.0, n))
     observed, actions, noise = inputs(TINY, n)
@@ -106,6 +110,31 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells():
     reference = reference_generate(model.generator, observed, actions, noise)
     torch.testing.assert_close(batched, reference, rtol=1e-5, atol=1e-5)
     assert not torch.allclose(batched, observed[:, -1:].expand_as(batched))
+
+
+def test_start_correction_starts_as_the_plain_model_and_then_moves_the_first_frames():
+    n, chains = fake_chains()
+    plain = AMGAN(TINY, n, chains)
+    perturb(plain)
+    corrected = AMGAN(dataclasses.replace(TINY, start_correction=True), n, chains)
+    missing, unexpected = corrected.load_state_dict(plain.state_dict(), strict=False)
+    assert unexpected == [] and missing and all(".start_correction." in k for k in missing)
+    observed, actions, noise = inputs(TINY, n)
+    assert torch.equal(
+        corrected.generator(observed, actions, noise), plain.generator(observed, actions, noise)
+    )
+    with torch.no_grad():
+        corrected.generator.chains[0].start_correction.bias.fill_(0.5)
+    moved = corrected.generator(observed, actions, noise) - plain.generator(
+        observed, actions, noise
+    )
+    torso = chains[CHAIN_NAMES[0]]
+    assert moved[..., torso].abs().amax() > 0.1
+    # only the torso chain starts elsewhere; the aggregation spreads it, the chains do not
+    out = corrected.generator.generate(observed, actions, noise).chains
+    reference = plain.generator.generate(observed, actions, noise).chains
+    others = [i for name in CHAIN_NAMES[1:] for i in chains[name]]
+    torch.testing.assert_close(out[..., others], reference[..., others])
 
 
 def test_velocity_scale_is_the_inverse_std_per_chain_and_is_saved():
@@ -210,11 +239,12 @@ def test_chains_must_partition_the_features(chains):
         AMGAN(TINY, 3 if "left_arm" in chains and not chains["left_arm"] else 4, chains)
 
 
-def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path):
+@pytest.mark.parametrize("start_correction", [False, True])
+def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, start_correction):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
     n, chains = fake_chains()
-    model = AMGAN(TINY, n, chains).eval()
+    model = AMGAN(dataclasses.replace(TINY, start_correction=start_correction), n, chains).eval()
     perturb(model)
     observed, actions, noise = inputs(TINY, n)
     path = tmp_path / "generator.onnx"
