@@ -499,10 +499,14 @@ def _load_initial_weights(model: AMGAN, state: dict[str, torch.Tensor]) -> None:
     Raises:
         ForecasterError: the checkpoint does not fit this model otherwise.
     """
-    missing, unexpected = model.load_state_dict(state, strict=False)
-    foreign = [key for key in missing if ".start_correction." not in key] + unexpected
+    own = model.state_dict()
+    missing = [key for key in own if key not in state and ".start_correction." not in key]
+    foreign = missing + [
+        key for key, value in state.items() if key not in own or value.shape != own[key].shape
+    ]
     if foreign:
         raise ForecasterError(
             f"train.init_from does not fit this model: {len(foreign)} mismatched weights, "
             f"e.g. {foreign[0]} (same model.* settings needed)"
         )
+    model.load_state_dict(state, strict=False)

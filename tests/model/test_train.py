@@ -248,6 +248,22 @@ def test_run_directory_and_checkpoint_round_trip(tmp_path):
     assert rows[-1]["loss"] and rows[-1]["val_err_mean"]
 
 
+def test_init_from_fills_a_new_start_correction_with_zeros_and_refuses_other_mismatches(
+    tmp_path,
+):
+    data = synthetic_data(TINY)
+    fit(TINY, data, tmp_path / "plain", progress=False)
+    start = f"init_from={tmp_path / 'plain' / 'last.pt'}"
+    corrected = Trainer(apply_overrides(TINY, [start, "start_correction=true"]), data)
+    plain = Trainer(apply_overrides(TINY, [start]), data)
+    weights = state(corrected.model)
+    for key, value in state(plain.model).items():
+        assert torch.equal(value, weights.pop(key)), key
+    assert weights and all(".start_correction." in k and not v.any() for k, v in weights.items())
+    with pytest.raises(ForecasterError, match="init_from does not fit"):
+        Trainer(apply_overrides(TINY, [start, "latent=5"]), data)
+
+
 def test_checkpoint_errors_name_the_file(tmp_path):
     fit(TINY, synthetic_data(TINY), tmp_path, progress=False)
     truncated = tmp_path / "truncated.pt"
