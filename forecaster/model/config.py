@@ -70,6 +70,10 @@ class ModelConfig:
             observed frame. Without it, jitter on the last observed frame passes straight
             into the first forecast frames; with ``train.augment_noise_mm`` it learns to
             remove it (docs/robustness.md).
+        start_correction_frames: the correction also reads the chain's last this many
+            observed frames (as differences from the last one, in velocity units), through
+            a hidden layer of ``decoder_hidden`` units; 0 = one linear layer on the encoder
+            state alone.
     """
 
     representation: str = "xyz"
@@ -91,6 +95,7 @@ class ModelConfig:
     global_critic: bool = True
     sub_gans: bool = True
     start_correction: bool = False
+    start_correction_frames: int = 0
 
     def __post_init__(self) -> None:
         _check_choice("model.representation", self.representation, REPRESENTATIONS)
@@ -110,6 +115,11 @@ class ModelConfig:
             _check_positive(f"model.{name}", getattr(self, name))
         if self.critic_layers < 2:
             raise ForecasterError(f"model.critic_layers must be >= 2, got {self.critic_layers}")
+        if not 0 <= self.start_correction_frames <= self.observed:
+            raise ForecasterError(
+                f"model.start_correction_frames must be in [0, model.observed], "
+                f"got {self.start_correction_frames}"
+            )
 
 
 @dataclass(frozen=True)

@@ -88,11 +88,20 @@ class ChainGenerator(nn.Module):
         nn.init.zeros_(self.velocity.weight)
         nn.init.zeros_(self.velocity.bias)
         # [frame correction, velocity correction] of the decoder's start (model.start_correction)
-        self.start_correction: nn.Linear | None = None
+        self.start_correction: nn.Module | None = None
+        self.start_frames = config.start_correction_frames if config.start_correction else 0
         if config.start_correction:
-            self.start_correction = nn.Linear(config.encoder_hidden, 2 * n_dims)
-            nn.init.zeros_(self.start_correction.weight)
-            nn.init.zeros_(self.start_correction.bias)
+            out = nn.Linear(
+                config.decoder_hidden if self.start_frames else config.encoder_hidden, 2 * n_dims
+            )
+            nn.init.zeros_(out.weight)
+            nn.init.zeros_(out.bias)
+            self.start_correction = out
+            if self.start_frames:
+                reads = config.encoder_hidden + self.start_frames * n_dims
+                self.start_correction = nn.Sequential(
+                    nn.Linear(reads, config.decoder_hidden), nn.Tanh(), out
+                )
 
     def context(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """What every decoder step reads besides the previous frame and its velocity.
@@ -291,8 +300,9 @@ class Generator(nn.Module):
         """The two frames each chain's decoder starts from: per chain (B, 2, d_j).
 
         The last two observed frames, or (``model.start_correction``) a corrected last
-        frame and velocity: the frame's correction is in normalised units, the velocity's
-        in the unit-variance velocity units the GRUs read.
+        frame and velocity, read from the encoder's last state (and the last
+        ``start_correction_frames`` frames): the frame's correction is in normalised units,
+        the velocity's in the unit-variance velocity units the GRUs read.
         """
         last = [frames[:, -2:] for frames in observed]
         if self.chains[0].start_correction is None:
@@ -300,8 +310,12 @@ class Generator(nn.Module):
         starts = []
         for j, (chain, two) in enumerate(zip(self.chains, last, strict=True)):
             assert chain.start_correction is not None  # built for every chain or none
-            d_frame, d_velocity = chain.start_correction(encoded[j]).chunk(2, dim=-1)
             scale = self.velocity_scale[j, :, : two.shape[-1]]  # (1, d_j)
+            reads = encoded[j]
+            if chain.start_frames:
+                recent = (observed[j][:, -chain.start_frames :] - two[:, 1:]) * scale
+                reads = torch.cat([reads, recent.flatten(1)], dim=-1)
+            d_frame, d_velocity = chain.start_correction(reads).chunk(2, dim=-1)
             frame = two[:, 1] + d_frame
             velocity = two[:, 1] - two[:, 0] + d_velocity / scale
             starts.append(torch.stack([frame - velocity, frame], dim=1))

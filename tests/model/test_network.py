@@ -86,7 +86,9 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
         context = chain.context(z, action)
         frame, step, frames = x[:, -1], x[:, -1] - x[:, -2], []
         if chain.start_correction is not None:
-            d_frame, d_step = chain.start_correction(h).chunk(2, -1)
+            recent = (x[:, x.shape[1] - chain.start_frames :] - x[:, -1:]) * scale
+            reads = torch.cat([h, recent.flatten(1)], -1) if chain.start_frames else h
+            d_frame, d_step = chain.start_correction(reads).chunk(2, -1)
             frame, step = frame + d_frame, step + d_step / scale
         h = torch.tanh(chain.initial_hidden(context))
         for _ in range(g.horizon):
@@ -99,10 +101,13 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
     return g.aggregation(g.merge(futures), torch.stack(codes, 1))
 
 
-@pytest.mark.parametrize("start_correction", [False, True])
-def test_batched_chains_equal_each_chain_run_through_its_own_grucells(start_correction):
+@pytest.mark.parametrize(("start_correction", "frames"), [(False, 0), (True, 0), (True, 4)])
+def test_batched_chains_equal_each_chain_run_through_its_own_grucells(start_correction, frames):
     n, chains = fake_chains()
-    model = AMGAN(dataclasses.replace(TINY, start_correction=start_correction), n, chains)
+    config = dataclasses.replace(
+        TINY, start_correction=start_correction, start_correction_frames=frames
+    )
+    model = AMGAN(config, n, chains)
     perturb(model)
     model.generator.set_velocity_scale(torch.linspace(0.5, 2.0, n))
     observed, actions, noise = inputs(TINY, n)
@@ -112,11 +117,13 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(start_corr
     assert not torch.allclose(batched, observed[:, -1:].expand_as(batched))
 
 
-def test_start_correction_starts_as_the_plain_model_and_then_moves_the_first_frames():
+@pytest.mark.parametrize("frames", [0, 4])
+def test_start_correction_starts_as_the_plain_model_and_then_moves_the_first_frames(frames):
     n, chains = fake_chains()
     plain = AMGAN(TINY, n, chains)
     perturb(plain)
-    corrected = AMGAN(dataclasses.replace(TINY, start_correction=True), n, chains)
+    config = dataclasses.replace(TINY, start_correction=True, start_correction_frames=frames)
+    corrected = AMGAN(config, n, chains)
     missing, unexpected = corrected.load_state_dict(plain.state_dict(), strict=False)
     assert unexpected == [] and missing and all(".start_correction." in k for k in missing)
     observed, actions, noise = inputs(TINY, n)
@@ -124,7 +131,8 @@ def test_start_correction_starts_as_the_plain_model_and_then_moves_the_first_fra
         corrected.generator(observed, actions, noise), plain.generator(observed, actions, noise)
     )
     with torch.no_grad():
-        corrected.generator.chains[0].start_correction.bias.fill_(0.5)
+        out_layer = corrected.generator.chains[0].start_correction
+        (out_layer[-1] if frames else out_layer).bias.fill_(0.5)
     moved = corrected.generator(observed, actions, noise) - plain.generator(
         observed, actions, noise
     )
@@ -239,12 +247,15 @@ def test_chains_must_partition_the_features(chains):
         AMGAN(TINY, 3 if "left_arm" in chains and not chains["left_arm"] else 4, chains)
 
 
-@pytest.mark.parametrize("start_correction", [False, True])
-def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, start_correction):
+@pytest.mark.parametrize("frames", [None, 0, 4])
+def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, frames):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
     n, chains = fake_chains()
-    model = AMGAN(dataclasses.replace(TINY, start_correction=start_correction), n, chains).eval()
+    config = TINY
+    if frames is not None:  # with a start correction reading this many frames
+        config = dataclasses.replace(TINY, start_correction=True, start_correction_frames=frames)
+    model = AMGAN(config, n, chains).eval()
     perturb(model)
     observed, actions, noise = inputs(TINY, n)
     path = tmp_path / "generator.onnx"
