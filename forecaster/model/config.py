@@ -74,6 +74,11 @@ class ModelConfig:
             observed frames (as differences from the last one, in velocity units), through
             a hidden layer of ``decoder_hidden`` units; 0 = one linear layer on the encoder
             state alone.
+        input_smoothing_taps: a learned smoothing of the observed frames before anything
+            reads them (``network.InputSmoother``): per feature a causal filter of this many
+            taps (identity at initialisation), mixed in by a gate on the window's
+            roughness, so clean mocap can pass untouched and jittered estimator input is
+            smoothed. 0 = off. Meant for training with ``train.augment_noise_mm``.
     """
 
     representation: str = "xyz"
@@ -96,6 +101,7 @@ class ModelConfig:
     sub_gans: bool = True
     start_correction: bool = False
     start_correction_frames: int = 0
+    input_smoothing_taps: int = 0
 
     def __post_init__(self) -> None:
         _check_choice("model.representation", self.representation, REPRESENTATIONS)
@@ -115,6 +121,11 @@ class ModelConfig:
             _check_positive(f"model.{name}", getattr(self, name))
         if self.critic_layers < 2:
             raise ForecasterError(f"model.critic_layers must be >= 2, got {self.critic_layers}")
+        if not 0 <= self.input_smoothing_taps <= self.observed:
+            raise ForecasterError(
+                f"model.input_smoothing_taps must be in [0, model.observed], "
+                f"got {self.input_smoothing_taps}"
+            )
         if not 0 <= self.start_correction_frames <= self.observed:
             raise ForecasterError(
                 f"model.start_correction_frames must be in [0, model.observed], "

@@ -118,6 +118,47 @@ class ChainGenerator(nn.Module):
         return torch.cat([z, self.action_embedding(action)], dim=-1)
 
 
+class InputSmoother(nn.Module):
+    """A learned, roughness-gated causal smoothing of the observed frames.
+
+    ``y = x + g * (k * x - x)``: ``k * x`` filters each feature over time with its own
+    causal kernel (``taps`` weights, the first frame repeated before the window; at
+    initialisation the identity, so the model starts as without it), and the gate ``g``
+    in (0, 1) is a logistic function of the window's log roughness, the mean square of
+    its second differences in unit-variance velocity units. Jitter of a few mm raises
+    the roughness of mocap by orders of magnitude (i.i.d. noise of std s adds 6 s^2 to
+    each squared second difference), so the gate can learn to leave clean input alone
+    and smooth estimator input, which the plain GRUs would read as motion.
+
+    Args:
+        n_features: D.
+        taps: kernel length (frames).
+    """
+
+    def __init__(self, n_features: int, taps: int) -> None:
+        super().__init__()
+        kernel = torch.zeros(n_features, taps)
+        kernel[:, -1] = 1.0  # y_t = x_t
+        self.kernel = nn.Parameter(kernel)
+        # g = sigmoid(slope * log(roughness) + offset); starts near 0.27 for clean mocap
+        # (roughness ~e^-1) and near 0.95 for 10 mm of jitter (~e^3)
+        self.gate_slope = nn.Parameter(torch.ones(()))
+        self.gate_offset = nn.Parameter(torch.zeros(()))
+
+    def forward(self, observed: torch.Tensor, velocity_scale: torch.Tensor) -> torch.Tensor:
+        """(B, T, D) observed normalised frames, (D,) velocity scale -> (B, T, D) smoothed."""
+        taps = self.kernel.shape[1]
+        length = observed.shape[1]
+        padded = torch.cat([observed[:, :1].expand(-1, taps - 1, -1), observed], dim=1)
+        smoothed = padded[:, :length] * self.kernel[:, 0]
+        for k in range(1, taps):
+            smoothed = smoothed + padded[:, k : k + length] * self.kernel[:, k]
+        accel = (observed[:, 2:] - 2 * observed[:, 1:-1] + observed[:, :-2]) * velocity_scale
+        roughness = accel.square().mean(dim=(1, 2))  # (B,)
+        gate = torch.sigmoid(self.gate_slope * torch.log(roughness + 1e-6) + self.gate_offset)
+        return observed + gate[:, None, None] * (smoothed - observed)
+
+
 class Aggregation(nn.Module):
     """The aggregation layer (eq. 3): chains and latent contexts to the whole pose.
 
@@ -188,6 +229,9 @@ class Generator(nn.Module):
         bank = torch.zeros(len(self.chain_sizes), config.n_actions + 1, config.latent)
         self.register_buffer("latent_bank", bank, persistent=False)
         self.aggregation = Aggregation(config, n_features, len(self.chain_names))
+        self.input_smoother: InputSmoother | None = None
+        if config.input_smoothing_taps:
+            self.input_smoother = InputSmoother(n_features, config.input_smoothing_taps)
 
     def set_velocity_scale(self, velocity_std: torch.Tensor) -> None:
         """Scale velocity inputs to unit variance: (D,) std of velocities, normalised units."""
@@ -250,7 +294,7 @@ class Generator(nn.Module):
         """
         actions = self._labels(actions, observed)
         targets = actions if target_actions is None else self._labels(target_actions, observed)
-        observed_chains = self.split(observed)
+        observed_chains = self.split(self._smooth(observed))
         encoded = self._encode(observed_chains)  # (C, B, H)
         mus, logvars, codes, contexts, target_contexts = [], [], [], [], []
         for j, chain in enumerate(self.chains):
@@ -281,7 +325,7 @@ class Generator(nn.Module):
 
     def posterior(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The posterior of z per chain (eq. 1): (B, T_obs, D) -> mu, logvar (B, C, L)."""
-        encoded = self._encode(self.split(observed))  # (C, B, H)
+        encoded = self._encode(self.split(self._smooth(observed)))  # (C, B, H)
         pairs = [chain.posterior(encoded[j]).chunk(2, -1) for j, chain in enumerate(self.chains)]
         return torch.stack([mu for mu, _ in pairs], 1), torch.stack([lv for _, lv in pairs], 1)
 
@@ -295,6 +339,15 @@ class Generator(nn.Module):
                 device=observed.device,
             )
         return torch.where(actions < 0, torch.full_like(actions, self.no_label), actions)
+
+    def _smooth(self, observed: torch.Tensor) -> torch.Tensor:
+        """The observed frames as the model reads them (``model.input_smoothing_taps``)."""
+        if self.input_smoother is None:
+            return observed
+        scale = self.merge(
+            [s[:, :size] for s, size in zip(self.velocity_scale, self.chain_sizes, strict=True)]
+        )
+        return self.input_smoother(observed, scale[0])
 
     def _start(self, observed: list[torch.Tensor], encoded: torch.Tensor) -> list[torch.Tensor]:
         """The two frames each chain's decoder starts from: per chain (B, 2, d_j).

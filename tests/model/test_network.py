@@ -145,6 +145,35 @@ def test_start_correction_starts_as_the_plain_model_and_then_moves_the_first_fra
     torch.testing.assert_close(out[..., others], reference[..., others])
 
 
+def test_input_smoother_starts_as_the_identity_and_its_gate_follows_the_roughness():
+    n, chains = fake_chains()
+    plain = AMGAN(TINY, n, chains)
+    perturb(plain)
+    smoothed = AMGAN(dataclasses.replace(TINY, input_smoothing_taps=5), n, chains)
+    smoothed.load_state_dict(plain.state_dict(), strict=False)
+    observed, actions, noise = inputs(TINY, n)
+    assert torch.equal(
+        smoothed.generator(observed, actions, noise), plain.generator(observed, actions, noise)
+    )
+    smoother = smoothed.generator.input_smoother
+    with torch.no_grad():
+        smoother.kernel.fill_(0.2)  # a 5-frame moving average
+    t = torch.linspace(0, 1, TINY.observed)
+    ramp = (t[None, :, None] * torch.linspace(-1, 1, n)).expand(2, -1, -1)  # no roughness
+    jittered = ramp + 0.5 * torch.randn(ramp.shape, generator=torch.Generator().manual_seed(3))
+    scale = torch.ones(n)
+    calm = smoother(ramp, scale) - ramp
+    rough = smoother(jittered, scale) - jittered
+    average = torch.nn.functional.avg_pool1d(
+        torch.cat([jittered[:, :1].expand(-1, 4, -1), jittered], 1).transpose(1, 2), 5, 1
+    ).transpose(1, 2)
+    accel = jittered[:, 2:] - 2 * jittered[:, 1:-1] + jittered[:, :-2]
+    gate = torch.sigmoid(torch.log(accel.square().mean((1, 2)) + 1e-6))[:, None, None]
+    torch.testing.assert_close(rough, gate * (average - jittered))
+    assert gate.min() > 0.5
+    assert calm.abs().amax() < 1e-5  # a ramp has no roughness: the gate is ~1e-6
+
+
 def test_velocity_scale_is_the_inverse_std_per_chain_and_is_saved():
     n, chains = fake_chains()
     g = AMGAN(TINY, n, chains).generator
@@ -252,7 +281,7 @@ def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, frames):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
     n, chains = fake_chains()
-    config = TINY
+    config = dataclasses.replace(TINY, input_smoothing_taps=3)
     if frames is not None:  # with a start correction reading this many frames
         config = dataclasses.replace(TINY, start_correction=True, start_correction_frames=frames)
     model = AMGAN(config, n, chains).eval()
