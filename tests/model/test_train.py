@@ -254,12 +254,15 @@ def test_init_from_fills_a_new_start_correction_with_zeros_and_refuses_other_mis
     data = synthetic_data(TINY)
     fit(TINY, data, tmp_path / "plain", progress=False)
     start = f"init_from={tmp_path / 'plain' / 'last.pt'}"
-    corrected = Trainer(apply_overrides(TINY, [start, "start_correction=true"]), data)
+    corrected = Trainer(
+        apply_overrides(TINY, [start, "start_correction=true", "input_smoothing_taps=3"]), data
+    )
     plain = Trainer(apply_overrides(TINY, [start]), data)
     weights = state(corrected.model)
     for key, value in state(plain.model).items():
         assert torch.equal(value, weights.pop(key)), key
-    assert weights and all(".start_correction." in k and not v.any() for k, v in weights.items())
+    assert {k.split(".")[1] for k in weights} == {"chains", "input_smoother"}
+    assert all(not v.any() for k, v in weights.items() if ".start_correction." in k)
     with pytest.raises(ForecasterError, match="init_from does not fit"):
         Trainer(apply_overrides(TINY, [start, "latent=5"]), data)
 
