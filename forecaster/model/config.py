@@ -64,21 +64,14 @@ class ModelConfig:
         global_critic: ablation switch: a critic over the aggregated pose (eq. 7).
         sub_gans: ablation switch: False = one GAN over the whole pose, i.e. a single
             chain holding every feature.
-        start_correction: each chain's decoder starts from a corrected last observed
-            frame and velocity: a linear layer (zero at initialisation, so it starts as the
-            plain model) reads the chain encoder's last state, which has seen every
-            observed frame. Without it, jitter on the last observed frame passes straight
-            into the first forecast frames; with ``train.augment_noise_mm`` it learns to
-            remove it (docs/robustness.md).
-        start_correction_frames: the correction also reads the chain's last this many
-            observed frames (as differences from the last one, in velocity units), through
-            a hidden layer of ``decoder_hidden`` units; 0 = one linear layer on the encoder
-            state alone.
         input_smoothing_taps: a learned smoothing of the observed frames before anything
-            reads them (``network.InputSmoother``): per feature a causal filter of this many
-            taps (identity at initialisation), mixed in by a gate on the window's
-            roughness, so clean mocap can pass untouched and jittered estimator input is
-            smoothed. 0 = off. Meant for training with ``train.augment_noise_mm``.
+            reads them (``network.InputSmoother``): per feature a causal filter of this
+            many taps for the frames and one for the velocity the decoder starts from,
+            both starting as the least-squares line through the last taps frames (its
+            value and slope at the last frame), mixed in by a gate on the window's
+            roughness, so clean mocap passes nearly untouched and jittered estimator
+            input is smoothed. 0 = off; otherwise at least 2. Meant for training with
+            ``train.augment_noise_mm`` (docs/robustness.md).
     """
 
     representation: str = "xyz"
@@ -99,8 +92,6 @@ class ModelConfig:
     local_critics: bool = True
     global_critic: bool = True
     sub_gans: bool = True
-    start_correction: bool = False
-    start_correction_frames: int = 0
     input_smoothing_taps: int = 0
 
     def __post_init__(self) -> None:
@@ -121,15 +112,10 @@ class ModelConfig:
             _check_positive(f"model.{name}", getattr(self, name))
         if self.critic_layers < 2:
             raise ForecasterError(f"model.critic_layers must be >= 2, got {self.critic_layers}")
-        if not 0 <= self.input_smoothing_taps <= self.observed:
+        if self.input_smoothing_taps == 1 or not 0 <= self.input_smoothing_taps <= self.observed:
             raise ForecasterError(
-                f"model.input_smoothing_taps must be in [0, model.observed], "
+                f"model.input_smoothing_taps must be 0 or in [2, model.observed], "
                 f"got {self.input_smoothing_taps}"
-            )
-        if not 0 <= self.start_correction_frames <= self.observed:
-            raise ForecasterError(
-                f"model.start_correction_frames must be in [0, model.observed], "
-                f"got {self.start_correction_frames}"
             )
 
 

@@ -87,21 +87,6 @@ class ChainGenerator(nn.Module):
         self.velocity = nn.Linear(config.decoder_hidden, n_dims)
         nn.init.zeros_(self.velocity.weight)
         nn.init.zeros_(self.velocity.bias)
-        # [frame correction, velocity correction] of the decoder's start (model.start_correction)
-        self.start_correction: nn.Module | None = None
-        self.start_frames = config.start_correction_frames if config.start_correction else 0
-        if config.start_correction:
-            out = nn.Linear(
-                config.decoder_hidden if self.start_frames else config.encoder_hidden, 2 * n_dims
-            )
-            nn.init.zeros_(out.weight)
-            nn.init.zeros_(out.bias)
-            self.start_correction = out
-            if self.start_frames:
-                reads = config.encoder_hidden + self.start_frames * n_dims
-                self.start_correction = nn.Sequential(
-                    nn.Linear(reads, config.decoder_hidden), nn.Tanh(), out
-                )
 
     def context(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """What every decoder step reads besides the previous frame and its velocity.
@@ -121,42 +106,70 @@ class ChainGenerator(nn.Module):
 class InputSmoother(nn.Module):
     """A learned, roughness-gated causal smoothing of the observed frames.
 
-    ``y = x + g * (k * x - x)``: ``k * x`` filters each feature over time with its own
-    causal kernel (``taps`` weights, the first frame repeated before the window; at
-    initialisation the identity, so the model starts as without it), and the gate ``g``
-    in (0, 1) is a logistic function of the window's log roughness, the mean square of
-    its second differences in unit-variance velocity units. Jitter of a few mm raises
-    the roughness of mocap by orders of magnitude (i.i.d. noise of std s adds 6 s^2 to
-    each squared second difference), so the gate can learn to leave clean input alone
-    and smooth estimator input, which the plain GRUs would read as motion.
+    Per feature, two causal filters over the last ``taps`` frames (the first frame
+    repeated before the window): ``k`` for the frames and ``k_v`` for the velocity the
+    decoder starts from. Both start as the least-squares line through those frames
+    (Savitzky and Golay 1964, degree 1, evaluated at the last frame: its value and its
+    slope), which is unbiased for motion at constant speed. What the model reads is
+    ``x + g (k * x - x)`` and, at the last frame, ``d + g (k_v * x - d)``, with ``d`` the
+    last frame-to-frame difference. The gate ``g`` in (0, 1) is a logistic function of
+    the window's log roughness, the mean square of its second differences in
+    unit-variance velocity units: i.i.d. jitter of std s adds 6 s^2 to each squared
+    second difference, which lifts the roughness of mocap by orders of magnitude, so the
+    gate leaves clean input nearly alone (about 0.1 on S11 mocap at initialisation) and
+    smooths estimator input (about 0.95 at 10 mm). Without it the GRUs read the jitter's
+    frame-to-frame differences as motion and extrapolate them.
 
     Args:
         n_features: D.
-        taps: kernel length (frames).
+        taps: filter length (frames), at least 2.
     """
 
     def __init__(self, n_features: int, taps: int) -> None:
         super().__init__()
-        kernel = torch.zeros(n_features, taps)
-        kernel[:, -1] = 1.0  # y_t = x_t
-        self.kernel = nn.Parameter(kernel)
-        # g = sigmoid(slope * log(roughness) + offset); starts near 0.27 for clean mocap
-        # (roughness ~e^-1) and near 0.95 for 10 mm of jitter (~e^3)
+        value, slope = line_fit_weights(taps)
+        self.kernel = nn.Parameter(value.expand(n_features, -1).clone())
+        self.velocity_kernel = nn.Parameter(slope.expand(n_features, -1).clone())
+        # g = sigmoid(slope * log(roughness) + offset)
         self.gate_slope = nn.Parameter(torch.ones(()))
         self.gate_offset = nn.Parameter(torch.zeros(()))
 
-    def forward(self, observed: torch.Tensor, velocity_scale: torch.Tensor) -> torch.Tensor:
-        """(B, T, D) observed normalised frames, (D,) velocity scale -> (B, T, D) smoothed."""
+    def forward(
+        self, observed: torch.Tensor, velocity_scale: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Smooth a window.
+
+        Args:
+            observed: (B, T, D) normalised frames.
+            velocity_scale: (D,) inverse velocity std (normalised units).
+
+        Returns:
+            (B, T, D) the frames as the model reads them and (B, D) the velocity at the
+            last frame that the decoder starts from.
+        """
         taps = self.kernel.shape[1]
         length = observed.shape[1]
         padded = torch.cat([observed[:, :1].expand(-1, taps - 1, -1), observed], dim=1)
         smoothed = padded[:, :length] * self.kernel[:, 0]
         for k in range(1, taps):
             smoothed = smoothed + padded[:, k : k + length] * self.kernel[:, k]
+        recent = padded[:, -taps:]  # (B, taps, D)
+        velocity = (recent * self.velocity_kernel.t()).sum(dim=1)
         accel = (observed[:, 2:] - 2 * observed[:, 1:-1] + observed[:, :-2]) * velocity_scale
         roughness = accel.square().mean(dim=(1, 2))  # (B,)
         gate = torch.sigmoid(self.gate_slope * torch.log(roughness + 1e-6) + self.gate_offset)
-        return observed + gate[:, None, None] * (smoothed - observed)
+        step = observed[:, -1] - observed[:, -2]
+        frames = observed + gate[:, None, None] * (smoothed - observed)
+        return frames, step + gate[:, None] * (velocity - step)
+
+
+def line_fit_weights(taps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Weights over frames ``t - taps + 1 .. t`` whose dot products with a signal are the
+    value and the slope at ``t`` of its least-squares line (oldest frame first)."""
+    t = torch.arange(1 - taps, 1, dtype=torch.float64)
+    design = torch.stack([torch.ones_like(t), t], dim=1)  # (taps, 2)
+    weights = torch.linalg.pinv(design)  # (2, taps): intercept (the value at t), slope
+    return weights[0].float(), weights[1].float()
 
 
 class Aggregation(nn.Module):
@@ -294,7 +307,8 @@ class Generator(nn.Module):
         """
         actions = self._labels(actions, observed)
         targets = actions if target_actions is None else self._labels(target_actions, observed)
-        observed_chains = self.split(self._smooth(observed))
+        frames, start_velocity = self._smooth(observed)
+        observed_chains = self.split(frames)
         encoded = self._encode(observed_chains)  # (C, B, H)
         mus, logvars, codes, contexts, target_contexts = [], [], [], [], []
         for j, chain in enumerate(self.chains):
@@ -316,7 +330,7 @@ class Generator(nn.Module):
                 target_contexts.append(chain.context(z2, targets[:, j]))
                 z = z + blend[:, j, -1:] * (z2 - z)
             codes.append(z)
-        last = self._start(observed_chains, encoded)
+        last = self._start(observed_chains, start_velocity)
         decoded = self._decode(last, contexts, target_contexts, blend)
         chains = self.merge(decoded)  # (B, T_fut, D)
         z_all = torch.stack(codes, dim=1)  # (B, C, L)
@@ -325,7 +339,7 @@ class Generator(nn.Module):
 
     def posterior(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The posterior of z per chain (eq. 1): (B, T_obs, D) -> mu, logvar (B, C, L)."""
-        encoded = self._encode(self.split(self._smooth(observed)))  # (C, B, H)
+        encoded = self._encode(self.split(self._smooth(observed)[0]))  # (C, B, H)
         pairs = [chain.posterior(encoded[j]).chunk(2, -1) for j, chain in enumerate(self.chains)]
         return torch.stack([mu for mu, _ in pairs], 1), torch.stack([lv for _, lv in pairs], 1)
 
@@ -340,39 +354,29 @@ class Generator(nn.Module):
             )
         return torch.where(actions < 0, torch.full_like(actions, self.no_label), actions)
 
-    def _smooth(self, observed: torch.Tensor) -> torch.Tensor:
-        """The observed frames as the model reads them (``model.input_smoothing_taps``)."""
+    def _smooth(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The observed frames as the model reads them and the decoder's start velocity
+        (None: the last frame-to-frame difference), see ``model.input_smoothing_taps``."""
         if self.input_smoother is None:
-            return observed
+            return observed, None
         scale = self.merge(
             [s[:, :size] for s, size in zip(self.velocity_scale, self.chain_sizes, strict=True)]
         )
         return self.input_smoother(observed, scale[0])
 
-    def _start(self, observed: list[torch.Tensor], encoded: torch.Tensor) -> list[torch.Tensor]:
-        """The two frames each chain's decoder starts from: per chain (B, 2, d_j).
-
-        The last two observed frames, or (``model.start_correction``) a corrected last
-        frame and velocity, read from the encoder's last state (and the last
-        ``start_correction_frames`` frames): the frame's correction is in normalised units,
-        the velocity's in the unit-variance velocity units the GRUs read.
-        """
+    def _start(
+        self, observed: list[torch.Tensor], velocity: torch.Tensor | None
+    ) -> list[torch.Tensor]:
+        """Per chain (B, 2, d_j): the two frames each decoder starts from, the last observed
+        frame and the frame one start velocity before it."""
         last = [frames[:, -2:] for frames in observed]
-        if self.chains[0].start_correction is None:
+        if velocity is None:
             return last
-        starts = []
-        for j, (chain, two) in enumerate(zip(self.chains, last, strict=True)):
-            assert chain.start_correction is not None  # built for every chain or none
-            scale = self.velocity_scale[j, :, : two.shape[-1]]  # (1, d_j)
-            reads = encoded[j]
-            if chain.start_frames:
-                recent = (observed[j][:, -chain.start_frames :] - two[:, 1:]) * scale
-                reads = torch.cat([reads, recent.flatten(1)], dim=-1)
-            d_frame, d_velocity = chain.start_correction(reads).chunk(2, dim=-1)
-            frame = two[:, 1] + d_frame
-            velocity = two[:, 1] - two[:, 0] + d_velocity / scale
-            starts.append(torch.stack([frame - velocity, frame], dim=1))
-        return starts
+        steps = self.split(velocity[:, None])
+        return [
+            torch.stack([two[:, 1] - step[:, 0], two[:, 1]], dim=1)
+            for two, step in zip(last, steps, strict=True)
+        ]
 
     def _encode(self, observed: list[torch.Tensor]) -> torch.Tensor:
         """Run every chain's encoder GRU (eq. 1) over its observed frames, batched.

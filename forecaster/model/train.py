@@ -493,15 +493,14 @@ if __name__ == "__main__":
 
 
 def _load_initial_weights(model: AMGAN, state: dict[str, torch.Tensor]) -> None:
-    """Start from ``train.init_from``'s weights; layers that it lacks and that start as
-    the identity (``model.start_correction``, ``model.input_smoothing_taps``) keep their
-    initialisation.
+    """Start from ``train.init_from``'s weights; a layer that it lacks and that can be
+    added to a trained model (``model.input_smoothing_taps``) keeps its initialisation.
 
     Raises:
         ForecasterError: the checkpoint does not fit this model otherwise.
     """
     own = model.state_dict()
-    missing = [key for key in own if key not in state and not _starts_as_identity(key)]
+    missing = [key for key in own if key not in state and not _added_layer(key)]
     foreign = missing + [
         key for key, value in state.items() if key not in own or value.shape != own[key].shape
     ]
@@ -513,6 +512,6 @@ def _load_initial_weights(model: AMGAN, state: dict[str, torch.Tensor]) -> None:
     model.load_state_dict(state, strict=False)
 
 
-def _starts_as_identity(key: str) -> bool:
-    """Whether a weight belongs to a layer that leaves the model unchanged at initialisation."""
-    return ".start_correction." in key or key.startswith("generator.input_smoother.")
+def _added_layer(key: str) -> bool:
+    """Whether a weight belongs to a layer that may be added to a trained model."""
+    return key.startswith("generator.input_smoother.")

@@ -12,7 +12,7 @@ from forecaster.data.features import feature_chains, feature_size
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig, preset
-from forecaster.model.network import AMGAN, WHOLE_BODY, Generator
+from forecaster.model.network import AMGAN, WHOLE_BODY, Generator, InputSmoother, line_fit_weights
 from tests.tiny_model import CONFIG as TINY
 
 
@@ -70,8 +70,35 @@ def test_untrained_model_is_the_zero_velocity_baseline():
     assert torch.equal(model.generator(observed), expected)  # random noise, no labels
 
 
+def reference_smooth(g: Generator, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The input smoother frame by frame: (frames, start velocity)."""
+    smoother = g.input_smoother
+    taps, length = smoother.kernel.shape[1], x.shape[1]
+    scale = torch.zeros(x.shape[-1])
+    for j, indices in enumerate(g.split(torch.arange(x.shape[-1])[None, None].float())):
+        scale[indices[0, 0].long()] = g.velocity_scale[j, 0, : indices.shape[-1]]
+    accel = (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]) * scale
+    gate = torch.sigmoid(
+        smoother.gate_slope * torch.log(accel.square().mean((1, 2)) + 1e-6) + smoother.gate_offset
+    )[:, None]
+
+    def at(t: int) -> torch.Tensor:
+        return x[:, max(t, 0)]
+
+    frames = []
+    for t in range(length):
+        filtered = sum(smoother.kernel[:, k] * at(t - taps + 1 + k) for k in range(taps))
+        frames.append(x[:, t] + gate * (filtered - x[:, t]))
+    slope = sum(smoother.velocity_kernel[:, k] * at(length - taps + k) for k in range(taps))
+    step = x[:, -1] - x[:, -2]
+    return torch.stack(frames, 1), step + gate * (slope - step)
+
+
 def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
     """Each chain stepped alone through its own nn.GRUCell modules (the oracle)."""
+    start = None
+    if g.input_smoother is not None:
+        observed, start = reference_smooth(g, observed)
     parts = g.split(observed)
     futures, codes = [], []
     for j, chain in enumerate(g.chains):
@@ -85,11 +112,8 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
         action = torch.where(actions[:, j] < 0, g.no_label, actions[:, j])
         context = chain.context(z, action)
         frame, step, frames = x[:, -1], x[:, -1] - x[:, -2], []
-        if chain.start_correction is not None:
-            recent = (x[:, x.shape[1] - chain.start_frames :] - x[:, -1:]) * scale
-            reads = torch.cat([h, recent.flatten(1)], -1) if chain.start_frames else h
-            d_frame, d_step = chain.start_correction(reads).chunk(2, -1)
-            frame, step = frame + d_frame, step + d_step / scale
+        if start is not None:
+            step = g.split(start[:, None])[j][:, 0]
         h = torch.tanh(chain.initial_hidden(context))
         for _ in range(g.horizon):
             h = chain.decoder(torch.cat([frame, step * scale, context], -1), h)
@@ -101,13 +125,10 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
     return g.aggregation(g.merge(futures), torch.stack(codes, 1))
 
 
-@pytest.mark.parametrize(("start_correction", "frames"), [(False, 0), (True, 0), (True, 4)])
-def test_batched_chains_equal_each_chain_run_through_its_own_grucells(start_correction, frames):
+@pytest.mark.parametrize("taps", [0, 4])
+def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps):
     n, chains = fake_chains()
-    config = dataclasses.replace(
-        TINY, start_correction=start_correction, start_correction_frames=frames
-    )
-    model = AMGAN(config, n, chains)
+    model = AMGAN(dataclasses.replace(TINY, input_smoothing_taps=taps), n, chains)
     perturb(model)
     model.generator.set_velocity_scale(torch.linspace(0.5, 2.0, n))
     observed, actions, noise = inputs(TINY, n)
@@ -117,61 +138,33 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(start_corr
     assert not torch.allclose(batched, observed[:, -1:].expand_as(batched))
 
 
-@pytest.mark.parametrize("frames", [0, 4])
-def test_start_correction_starts_as_the_plain_model_and_then_moves_the_first_frames(frames):
-    n, chains = fake_chains()
-    plain = AMGAN(TINY, n, chains)
-    perturb(plain)
-    config = dataclasses.replace(TINY, start_correction=True, start_correction_frames=frames)
-    corrected = AMGAN(config, n, chains)
-    missing, unexpected = corrected.load_state_dict(plain.state_dict(), strict=False)
-    assert unexpected == [] and missing and all(".start_correction." in k for k in missing)
-    observed, actions, noise = inputs(TINY, n)
-    assert torch.equal(
-        corrected.generator(observed, actions, noise), plain.generator(observed, actions, noise)
-    )
-    with torch.no_grad():
-        out_layer = corrected.generator.chains[0].start_correction
-        (out_layer[-1] if frames else out_layer).bias.fill_(0.5)
-    moved = corrected.generator(observed, actions, noise) - plain.generator(
-        observed, actions, noise
-    )
-    torso = chains[CHAIN_NAMES[0]]
-    assert moved[..., torso].abs().amax() > 0.1
-    # only the torso chain starts elsewhere; the aggregation spreads it, the chains do not
-    out = corrected.generator.generate(observed, actions, noise).chains
-    reference = plain.generator.generate(observed, actions, noise).chains
-    others = [i for name in CHAIN_NAMES[1:] for i in chains[name]]
-    torch.testing.assert_close(out[..., others], reference[..., others])
-
-
-def test_input_smoother_starts_as_the_identity_and_its_gate_follows_the_roughness():
-    n, chains = fake_chains()
-    plain = AMGAN(TINY, n, chains)
-    perturb(plain)
-    smoothed = AMGAN(dataclasses.replace(TINY, input_smoothing_taps=5), n, chains)
-    smoothed.load_state_dict(plain.state_dict(), strict=False)
-    observed, actions, noise = inputs(TINY, n)
-    assert torch.equal(
-        smoothed.generator(observed, actions, noise), plain.generator(observed, actions, noise)
-    )
-    smoother = smoothed.generator.input_smoother
-    with torch.no_grad():
-        smoother.kernel.fill_(0.2)  # a 5-frame moving average
-    t = torch.linspace(0, 1, TINY.observed)
-    ramp = (t[None, :, None] * torch.linspace(-1, 1, n)).expand(2, -1, -1)  # no roughness
-    jittered = ramp + 0.5 * torch.randn(ramp.shape, generator=torch.Generator().manual_seed(3))
+def test_input_smoother_is_exact_at_constant_speed_and_gates_on_roughness():
+    taps, n = 9, 6
+    smoother = AMGAN(dataclasses.replace(TINY, input_smoothing_taps=taps), *fake_chains())
+    smoother = smoother.generator.input_smoother
+    value, slope = line_fit_weights(taps)
+    torch.testing.assert_close(value.sum(), torch.tensor(1.0))
+    torch.testing.assert_close(slope @ torch.arange(taps).float(), torch.tensor(1.0))
+    small = InputSmoother(n, taps)
+    t = torch.arange(TINY.observed).float()
+    speeds = torch.linspace(-0.3, 0.3, n)
+    ramp = (t[None, :, None] * speeds).expand(200, -1, -1).contiguous()
     scale = torch.ones(n)
-    calm = smoother(ramp, scale) - ramp
-    rough = smoother(jittered, scale) - jittered
-    average = torch.nn.functional.avg_pool1d(
-        torch.cat([jittered[:, :1].expand(-1, 4, -1), jittered], 1).transpose(1, 2), 5, 1
-    ).transpose(1, 2)
-    accel = jittered[:, 2:] - 2 * jittered[:, 1:-1] + jittered[:, :-2]
-    gate = torch.sigmoid(torch.log(accel.square().mean((1, 2)) + 1e-6))[:, None, None]
-    torch.testing.assert_close(rough, gate * (average - jittered))
-    assert gate.min() > 0.5
-    assert calm.abs().amax() < 1e-5  # a ramp has no roughness: the gate is ~1e-6
+    frames, velocity = small(ramp, scale)
+    torch.testing.assert_close(frames[:, taps - 1 :], ramp[:, taps - 1 :])  # the line itself
+    torch.testing.assert_close(velocity, speeds.expand(200, -1))
+    draw = torch.Generator().manual_seed(3)
+    jittered = ramp + 0.5 * torch.randn(ramp.shape, generator=draw)
+    rough_frames, rough_velocity = small(jittered, scale)
+    # a window's gate: rough ~0.9 here, a ramp ~1e-6
+    assert (rough_frames[:, -1] - ramp[:, -1]).square().mean() < 0.6 * 0.25
+    assert (rough_velocity - speeds).square().mean() < 0.2 * 0.5
+    with torch.no_grad():
+        small.gate_offset.fill_(-20.0)  # gate closed: the input as it came
+    closed, step = small(jittered, scale)
+    torch.testing.assert_close(closed, jittered, atol=1e-6, rtol=0)
+    torch.testing.assert_close(step, jittered[:, -1] - jittered[:, -2], atol=1e-6, rtol=0)
+    assert smoother.kernel.shape == (sum(len(v) for v in fake_chains()[1].values()), taps)
 
 
 def test_velocity_scale_is_the_inverse_std_per_chain_and_is_saved():
@@ -276,14 +269,12 @@ def test_chains_must_partition_the_features(chains):
         AMGAN(TINY, 3 if "left_arm" in chains and not chains["left_arm"] else 4, chains)
 
 
-@pytest.mark.parametrize("frames", [None, 0, 4])
-def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, frames):
+@pytest.mark.parametrize("taps", [0, 3])
+def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, taps):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
     n, chains = fake_chains()
-    config = dataclasses.replace(TINY, input_smoothing_taps=3)
-    if frames is not None:  # with a start correction reading this many frames
-        config = dataclasses.replace(TINY, start_correction=True, start_correction_frames=frames)
+    config = dataclasses.replace(TINY, input_smoothing_taps=taps)
     model = AMGAN(config, n, chains).eval()
     perturb(model)
     observed, actions, noise = inputs(TINY, n)
