@@ -191,6 +191,9 @@ class TrainConfig:
         augment_bone_scale: one bone scale per chain and window, uniform in ``[1 - F,
             1 + F]``, on the observed frames, as ``forecaster evaluate --bone-scale``
             (xyz only; 0 = off).
+        augment_perturbed_share: the share of training windows that get the noise and
+            bone-scale augmentations (the rest stay clean, so the model keeps its accuracy
+            on clean mocap; 1.0 = all).
         ema_decay: exponential moving average of the generator's weights (0 = off);
             validation scores the average and checkpoints store it as the model's weights
             (``last.pt`` also keeps the raw weights, for resuming).
@@ -238,6 +241,7 @@ class TrainConfig:
     augment_speed: float = 0.0
     augment_noise_mm: float = 0.0
     augment_bone_scale: float = 0.0
+    augment_perturbed_share: float = 1.0
     ema_decay: float = 0.0
     train_on_validation: bool = False
 
@@ -273,11 +277,21 @@ class TrainConfig:
             raise ForecasterError(
                 f"train.steer_chain_share must be in [0, 1], got {self.steer_chain_share}"
             )
+        if not 0 < self.augment_perturbed_share <= 1:
+            raise ForecasterError(
+                "train.augment_perturbed_share must be in (0, 1], "
+                f"got {self.augment_perturbed_share}"
+            )
         if not 0 < self.steer_fraction <= 1:
             raise ForecasterError(
                 f"train.steer_fraction must be in (0, 1], got {self.steer_fraction}"
             )
-        for name in ("augment_mirror", "augment_speed", "augment_bone_scale", "ema_decay"):
+        for name in (
+            "augment_mirror",
+            "augment_speed",
+            "augment_bone_scale",
+            "ema_decay",
+        ):
             if not 0 <= getattr(self, name) < 1:
                 raise ForecasterError(f"train.{name} must be in [0, 1), got {getattr(self, name)}")
         if self.velocity_weight < 0:

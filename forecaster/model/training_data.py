@@ -191,8 +191,9 @@ def augment_batch(
     Speed first (on the normalised features: linear in time), then, on xyz positions in
     mm, mirroring and rotation (whole window), then bone scale and noise on the observed
     frames only (the perturbation ``forecaster evaluate`` measures: the forecast is scored
-    against clean motion). Each window's noise std is uniform in ``[0, augment_noise_mm]``,
-    so the model also keeps seeing clean and lightly jittered input. An expmap run mirrors
+    against clean motion), on a share ``augment_perturbed_share`` of the windows. Each
+    perturbed window's noise std is uniform in ``[0, augment_noise_mm]``, so the model also
+    keeps seeing clean and lightly jittered input. An expmap run mirrors
     in joint angles (:func:`~forecaster.data.augmentation.mirror_expmap`) and refuses the
     position-only augmentations.
 
@@ -234,6 +235,9 @@ def augment_batch(
             xyz = rotate_vertical(xyz, rng.uniform(-limit, limit, batch))
         seen = scale_bones(xyz[:, :n_obs], model.layout, train.augment_bone_scale, rng)
         sigma = rng.uniform(0.0, train.augment_noise_mm, (batch, 1, 1, 1))
+        perturbed = rng.random(batch) < train.augment_perturbed_share
+        seen[~perturbed] = xyz[~perturbed, :n_obs]
+        sigma[~perturbed] = 0.0
         xyz[:, :n_obs] = add_noise(seen, sigma, rng)
         window = normalizer.normalize(xyz.reshape(raw.shape))
     window = torch.from_numpy(np.ascontiguousarray(window, dtype=np.float32))

@@ -60,6 +60,22 @@ def test_noise_and_bone_scale_touch_only_the_observed_frames() -> None:
     assert (aug_obs - observed).abs().mean() > 0.01
 
 
+def test_the_perturbed_share_leaves_the_other_windows_clean() -> None:
+    config = apply_overrides(
+        TINY, ["augment_noise_mm=20", "augment_bone_scale=0.1", "augment_perturbed_share=0.5"]
+    )
+    data = synthetic_data(config)
+    observed, _, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(64)],
+                                                   strict=True))  # fmt: skip
+    future = torch.stack([data.train[i][1] for i in range(64)])
+    aug_obs, _, _ = augment_batch(
+        observed, future, config, data.normalizer, np.random.default_rng(0)
+    )
+    moved = (aug_obs - observed).abs().amax(dim=(1, 2)) > 1e-4
+    assert 16 < int(moved.sum()) < 48  # about half of the 64 windows
+    torch.testing.assert_close(aug_obs[~moved], observed[~moved], atol=1e-4, rtol=0)
+
+
 def test_off_by_default_so_existing_runs_reproduce() -> None:
     data = synthetic_data(TINY)
     trainer = Trainer(TINY, data)
