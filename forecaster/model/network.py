@@ -116,8 +116,8 @@ class InputSmoother(nn.Module):
     the window's log roughness, the mean square of its second differences in
     unit-variance velocity units: i.i.d. jitter of std s adds 6 s^2 to each squared
     second difference, which lifts the roughness of mocap by orders of magnitude, so the
-    gate leaves clean input nearly alone (about 0.1 on S11 mocap at initialisation) and
-    smooths estimator input (about 0.95 at 10 mm). Without it the GRUs read the jitter's
+    gate leaves clean input nearly alone (about 0.01 on S11 mocap at initialisation) and
+    smooths estimator input (about 0.97 at 10 mm). Without it the GRUs read the jitter's
     frame-to-frame differences as motion and extrapolate them.
 
     Args:
@@ -130,9 +130,11 @@ class InputSmoother(nn.Module):
         value, slope = line_fit_weights(taps)
         self.kernel = nn.Parameter(value.expand(n_features, -1).clone())
         self.velocity_kernel = nn.Parameter(slope.expand(n_features, -1).clone())
-        # g = sigmoid(slope * log(roughness) + offset)
-        self.gate_slope = nn.Parameter(torch.ones(()))
-        self.gate_offset = nn.Parameter(torch.zeros(()))
+        # g = sigmoid(slope * log(roughness) + offset): on S11 windows (docs/robustness.md)
+        # about 0.01 for mocap (log roughness ~ -2.2), 0.8 at 5 mm of jitter (~1.7), 0.97 at
+        # 10 mm (~3.0)
+        self.gate_slope = nn.Parameter(torch.tensor(1.5))
+        self.gate_offset = nn.Parameter(torch.tensor(-1.0))
 
     def forward(
         self, observed: torch.Tensor, velocity_scale: torch.Tensor

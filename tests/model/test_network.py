@@ -154,11 +154,11 @@ def test_input_smoother_is_exact_at_constant_speed_and_gates_on_roughness():
     torch.testing.assert_close(frames[:, taps - 1 :], ramp[:, taps - 1 :])  # the line itself
     torch.testing.assert_close(velocity, speeds.expand(200, -1))
     draw = torch.Generator().manual_seed(3)
-    jittered = ramp + 0.5 * torch.randn(ramp.shape, generator=draw)
+    jittered = ramp + torch.randn(ramp.shape, generator=draw)  # std 1
     rough_frames, rough_velocity = small(jittered, scale)
-    # a window's gate: rough ~0.9 here, a ramp ~1e-6
-    assert (rough_frames[:, -1] - ramp[:, -1]).square().mean() < 0.6 * 0.25
-    assert (rough_velocity - speeds).square().mean() < 0.2 * 0.5
+    # a window's gate: ~0.84 here (log roughness ~log 6), ~0 for the ramp
+    assert (rough_frames[:, -1] - ramp[:, -1]).square().mean() < 0.6  # the noise's variance: 1
+    assert (rough_velocity - speeds).square().mean() < 0.2  # a raw step's: 2
     with torch.no_grad():
         small.gate_offset.fill_(-20.0)  # gate closed: the input as it came
     closed, step = small(jittered, scale)
