@@ -362,7 +362,7 @@ class Generator(nn.Module):
         if self.input_smoother is None:
             return observed, None
         scale = self.merge(
-            [s[:, :size] for s, size in zip(self.velocity_scale, self.chain_sizes, strict=True)]
+            [self.velocity_scale[j, :, :size] for j, size in enumerate(self.chain_sizes)]
         )
         return self.input_smoother(observed, scale[0])
 
