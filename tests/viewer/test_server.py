@@ -295,6 +295,10 @@ def test_the_viewer_carries_on_when_the_service_restarts() -> None:
                 async with publishing(predictions, ["cam0"]):
                     first = await receive(ws, "streams", lambda m: m["streams"])
                     assert first["feed"]["silent_s"] < CONFIG.stale_after_s
+                    # ~50 more predictions: the new service's seq, which restarts at 0, must
+                    # stay below this one's even if the viewer misses its first few while
+                    # reconnecting (a loaded machine), or the restart looks like a loss
+                    await asyncio.sleep(1.0)
                 stale = CONFIG.stale_after_s  # the service is gone: the gap shows
                 gap = await receive(ws, "streams", lambda m: m["streams"][0]["age_s"] > stale)
                 assert gap["feed"]["silent_s"] > stale
