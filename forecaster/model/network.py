@@ -16,6 +16,9 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
 * ``Aggregation`` (eq. 3): a fully connected layer mapping the five chains' outputs and
   latent contexts to the whole future pose sequence, as a residual correction (zero at
   initialisation) on top of the chain outputs scattered back into the pose vector.
+* ``InputSmoother`` (optional, ``model.input_smoothing_taps``; not in the paper): a learned
+  causal smoothing of the observed frames and of the decoder's start velocity, gated by
+  the window's roughness, for jittered pose-estimator input (docs/robustness.md).
 * ``Generator``: the chains plus aggregation, ``forward(observed, actions, noise)``,
   free of data-dependent control flow so it traces to ONNX. Control ("Action transfer",
   "Fine-grained pose control"): optional ``target_actions`` and a per-chain, per-step
