@@ -286,12 +286,7 @@ class TrainConfig:
             raise ForecasterError(
                 f"train.steer_fraction must be in (0, 1], got {self.steer_fraction}"
             )
-        for name in (
-            "augment_mirror",
-            "augment_speed",
-            "augment_bone_scale",
-            "ema_decay",
-        ):
+        for name in ("augment_mirror", "augment_speed", "augment_bone_scale", "ema_decay"):
             if not 0 <= getattr(self, name) < 1:
                 raise ForecasterError(f"train.{name} must be in [0, 1), got {getattr(self, name)}")
         if self.velocity_weight < 0:

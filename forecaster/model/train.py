@@ -79,7 +79,7 @@ class Trainer:
         self.model.generator.set_velocity_scale(torch.from_numpy(data.velocity_std))
         train = config.train
         if train.init_from:
-            _load_initial_weights(self.model, read_checkpoint(train.init_from)["model"])
+            _load_initial_weights(self.model, train.init_from)
         self.steering = Steering(config, data, self.model) if train.steer_weight > 0 else None
         self.generator_optimizer = torch.optim.Adam(
             self.model.generator.parameters(), lr=train.lr, betas=train.betas
@@ -457,6 +457,31 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     return stored
 
 
+ADDABLE_LAYER = "generator.input_smoother."  # weights that init_from's checkpoint may lack
+
+
+def _load_initial_weights(model: AMGAN, path: str) -> None:
+    """Start from ``train.init_from``'s weights; a layer that can be added to a trained
+    model (``model.input_smoothing_taps``) and that the checkpoint lacks keeps its
+    initialisation.
+
+    Raises:
+        ForecasterError: naming the file, when its weights do not fit this model otherwise.
+    """
+    state = read_checkpoint(path)["model"]
+    own = model.state_dict()
+    missing = [key for key in own if key not in state and not key.startswith(ADDABLE_LAYER)]
+    foreign = missing + [
+        key for key, value in state.items() if key not in own or value.shape != own[key].shape
+    ]
+    if foreign:
+        raise ForecasterError(
+            f"{path}: train.init_from does not fit this model: {len(foreign)} mismatched "
+            f"weights, e.g. {foreign[0]} (same model.* settings needed)"
+        )
+    model.load_state_dict(state, strict=False)
+
+
 def _run(args: argparse.Namespace) -> int:
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
     if distributed:
@@ -490,28 +515,3 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
-
-
-def _load_initial_weights(model: AMGAN, state: dict[str, torch.Tensor]) -> None:
-    """Start from ``train.init_from``'s weights; a layer that it lacks and that can be
-    added to a trained model (``model.input_smoothing_taps``) keeps its initialisation.
-
-    Raises:
-        ForecasterError: the checkpoint does not fit this model otherwise.
-    """
-    own = model.state_dict()
-    missing = [key for key in own if key not in state and not _added_layer(key)]
-    foreign = missing + [
-        key for key, value in state.items() if key not in own or value.shape != own[key].shape
-    ]
-    if foreign:
-        raise ForecasterError(
-            f"train.init_from does not fit this model: {len(foreign)} mismatched weights, "
-            f"e.g. {foreign[0]} (same model.* settings needed)"
-        )
-    model.load_state_dict(state, strict=False)
-
-
-def _added_layer(key: str) -> bool:
-    """Whether a weight belongs to a layer that may be added to a trained model."""
-    return key.startswith("generator.input_smoother.")

@@ -248,15 +248,13 @@ def test_run_directory_and_checkpoint_round_trip(tmp_path):
     assert rows[-1]["loss"] and rows[-1]["val_err_mean"]
 
 
-def test_init_from_may_lack_the_input_smoother_and_refuses_other_mismatches(
-    tmp_path,
-):
+def test_init_from_may_lack_the_input_smoother_and_refuses_other_mismatches(tmp_path):
     data = synthetic_data(TINY)
     fit(TINY, data, tmp_path / "plain", progress=False)
     start = f"init_from={tmp_path / 'plain' / 'last.pt'}"
-    corrected = Trainer(apply_overrides(TINY, [start, "input_smoothing_taps=3"]), data)
+    smoothed = Trainer(apply_overrides(TINY, [start, "input_smoothing_taps=3"]), data)
     plain = Trainer(apply_overrides(TINY, [start]), data)
-    weights = state(corrected.model)
+    weights = state(smoothed.model)
     for key, value in state(plain.model).items():
         assert torch.equal(value, weights.pop(key)), key
     assert {k.split(".")[1] for k in weights} == {"input_smoother"}
