@@ -72,6 +72,9 @@ class ModelConfig:
             roughness, so clean mocap passes nearly untouched and jittered estimator
             input is smoothed. 0 = off; otherwise at least 2. Meant for training with
             ``train.augment_noise_mm`` (docs/robustness.md).
+        input_smoothing_start_taps: the length of the filters for the frame and the
+            velocity the decoder starts from (a shorter one lags less on fast motion);
+            0 = ``input_smoothing_taps``; otherwise at least 2.
     """
 
     representation: str = "xyz"
@@ -93,6 +96,7 @@ class ModelConfig:
     global_critic: bool = True
     sub_gans: bool = True
     input_smoothing_taps: int = 0
+    input_smoothing_start_taps: int = 0
 
     def __post_init__(self) -> None:
         _check_choice("model.representation", self.representation, REPRESENTATIONS)
@@ -112,11 +116,12 @@ class ModelConfig:
             _check_positive(f"model.{name}", getattr(self, name))
         if self.critic_layers < 2:
             raise ForecasterError(f"model.critic_layers must be >= 2, got {self.critic_layers}")
-        if self.input_smoothing_taps == 1 or not 0 <= self.input_smoothing_taps <= self.observed:
-            raise ForecasterError(
-                f"model.input_smoothing_taps must be 0 or in [2, model.observed], "
-                f"got {self.input_smoothing_taps}"
-            )
+        for name in ("input_smoothing_taps", "input_smoothing_start_taps"):
+            taps = getattr(self, name)
+            if taps == 1 or not 0 <= taps <= self.observed:
+                raise ForecasterError(
+                    f"model.{name} must be 0 or in [2, model.observed], got {taps}"
+                )
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
   latent contexts to the whole future pose sequence, as a residual correction (zero at
   initialisation) on top of the chain outputs scattered back into the pose vector.
 * ``InputSmoother`` (optional, ``model.input_smoothing_taps``; not in the paper): a learned
-  causal smoothing of the observed frames and of the decoder's start velocity, gated by
-  the window's roughness, for jittered pose-estimator input (docs/robustness.md).
+  causal smoothing of the observed frames and of the decoder's start frame and velocity,
+  gated by the window's roughness, for jittered pose-estimator input (docs/robustness.md).
 * ``Generator``: the chains plus aggregation, ``forward(observed, actions, noise)``,
   free of data-dependent control flow so it traces to ONNX. Control ("Action transfer",
   "Fine-grained pose control"): optional ``target_actions`` and a per-chain, per-step
@@ -109,39 +109,47 @@ class ChainGenerator(nn.Module):
 class InputSmoother(nn.Module):
     """A learned, roughness-gated causal smoothing of the observed frames.
 
-    Per feature, two causal filters over the last ``taps`` frames (the first frame
-    repeated before the window): ``k`` for the frames and ``k_v`` for the velocity the
-    decoder starts from. Both start as the least-squares line through those frames
-    (Savitzky and Golay 1964, degree 1, evaluated at the last frame: its value and its
-    slope), which is unbiased for motion at constant speed. What the model reads is
-    ``x + g (k * x - x)`` and, at the last frame, ``d + g (k_v * x - d)``, with ``d`` the
-    last frame-to-frame difference. The gate ``g`` in (0, 1) is a logistic function of
-    the window's log roughness, the mean square of its second differences in
-    unit-variance velocity units: i.i.d. jitter of std s adds 6 s^2 to each squared
-    second difference, which lifts the roughness of mocap by orders of magnitude, so the
-    gate leaves clean input nearly alone (about 0.01 on S11 mocap at initialisation) and
-    smooths estimator input (about 0.97 at 10 mm). Without it the GRUs read the jitter's
-    frame-to-frame differences as motion and extrapolate them.
+    Per feature, causal filters over the last frames (the first frame repeated before
+    the window): ``k`` over ``taps`` frames for what the encoders read, and over
+    ``start_taps`` frames ``k_s`` for the frame the decoder starts from and ``k_v`` for its
+    start velocity. All start as the least-squares line through their frames (Savitzky
+    and Golay 1964, degree 1, evaluated at the last frame: its value and its slope),
+    which is unbiased for motion at constant speed; a short start filter lags less on
+    fast clean motion, a long encoder filter removes more jitter. What the encoders read
+    is ``x + g (k * x - x)``; the decoder starts from ``x_T + g_s (k_s * x - x_T)`` and
+    ``d + g_s (k_v * x - d)``, with ``d`` the last frame-to-frame difference. The gates
+    ``g`` and ``g_s`` in (0, 1) are logistic functions of the window's log roughness, the
+    mean square of its second differences in unit-variance velocity units: i.i.d. jitter
+    of std s adds 6 s^2 to each squared second difference, which lifts the roughness of
+    mocap by orders of magnitude, so the gates leave clean input nearly alone (about 0.01
+    on S11 mocap at initialisation) and smooth estimator input (about 0.97 at 10 mm).
+    Without them the GRUs read the jitter's frame-to-frame differences as motion and
+    extrapolate them.
 
     Args:
         n_features: D.
-        taps: filter length (frames), at least 2.
+        taps: the encoder filter's length (frames), at least 2.
+        start_taps: the start filters' length (frames), at least 2; None = ``taps``.
     """
 
-    def __init__(self, n_features: int, taps: int) -> None:
+    def __init__(self, n_features: int, taps: int, start_taps: int | None = None) -> None:
         super().__init__()
-        value, slope = line_fit_weights(taps)
+        value = line_fit_weights(taps)[0]
+        start_value, start_slope = line_fit_weights(start_taps or taps)
         self.kernel = nn.Parameter(value.expand(n_features, -1).clone())
-        self.velocity_kernel = nn.Parameter(slope.expand(n_features, -1).clone())
+        self.start_kernel = nn.Parameter(start_value.expand(n_features, -1).clone())
+        self.velocity_kernel = nn.Parameter(start_slope.expand(n_features, -1).clone())
         # g = sigmoid(slope * log(roughness) + offset): on S11 windows (docs/robustness.md)
         # about 0.01 for mocap (log roughness ~ -2.2), 0.8 at 5 mm of jitter (~1.7), 0.97 at
         # 10 mm (~3.0)
         self.gate_slope = nn.Parameter(torch.tensor(1.5))
         self.gate_offset = nn.Parameter(torch.tensor(-1.0))
+        self.start_gate_slope = nn.Parameter(torch.tensor(1.5))
+        self.start_gate_offset = nn.Parameter(torch.tensor(-1.0))
 
     def forward(
         self, observed: torch.Tensor, velocity_scale: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Smooth a window.
 
         Args:
@@ -149,8 +157,8 @@ class InputSmoother(nn.Module):
             velocity_scale: (D,) inverse velocity std (normalised units).
 
         Returns:
-            (B, T, D) the frames as the model reads them and (B, D) the velocity at the
-            last frame that the decoder starts from.
+            (B, T, D) the frames as the encoders read them, and (B, D) the frame and the
+            velocity the decoder starts from.
         """
         taps = self.kernel.shape[1]
         length = observed.shape[1]
@@ -158,14 +166,18 @@ class InputSmoother(nn.Module):
         smoothed = padded[:, :length] * self.kernel[:, 0]
         for k in range(1, taps):
             smoothed = smoothed + padded[:, k : k + length] * self.kernel[:, k]
-        recent = padded[:, -taps:]  # (B, taps, D)
+        recent = observed[:, -self.start_kernel.shape[1] :]  # (B, start_taps, D)
+        start = (recent * self.start_kernel.t()).sum(dim=1)
         velocity = (recent * self.velocity_kernel.t()).sum(dim=1)
         accel = (observed[:, 2:] - 2 * observed[:, 1:-1] + observed[:, :-2]) * velocity_scale
-        roughness = accel.square().mean(dim=(1, 2))  # (B,)
-        gate = torch.sigmoid(self.gate_slope * torch.log(roughness + 1e-6) + self.gate_offset)
-        step = observed[:, -1] - observed[:, -2]
-        frames = observed + gate[:, None, None] * (smoothed - observed)
-        return frames, step + gate[:, None] * (velocity - step)
+        log_roughness = torch.log(accel.square().mean(dim=(1, 2)) + 1e-6)  # (B,)
+        gate = torch.sigmoid(self.gate_slope * log_roughness + self.gate_offset)[:, None]
+        start_gate = torch.sigmoid(
+            self.start_gate_slope * log_roughness + self.start_gate_offset
+        )[:, None]
+        last, step = observed[:, -1], observed[:, -1] - observed[:, -2]
+        frames = observed + gate[:, :, None] * (smoothed - observed)
+        return frames, last + start_gate * (start - last), step + start_gate * (velocity - step)
 
 
 def line_fit_weights(taps: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -249,7 +261,9 @@ class Generator(nn.Module):
         self.aggregation = Aggregation(config, n_features, len(self.chain_names))
         self.input_smoother: InputSmoother | None = None
         if config.input_smoothing_taps:
-            self.input_smoother = InputSmoother(n_features, config.input_smoothing_taps)
+            self.input_smoother = InputSmoother(
+                n_features, config.input_smoothing_taps, config.input_smoothing_start_taps or None
+            )
 
     def set_velocity_scale(self, velocity_std: torch.Tensor) -> None:
         """Scale velocity inputs to unit variance: (D,) std of velocities, normalised units."""
@@ -312,7 +326,7 @@ class Generator(nn.Module):
         """
         actions = self._labels(actions, observed)
         targets = actions if target_actions is None else self._labels(target_actions, observed)
-        frames, start_velocity = self._smooth(observed)
+        frames, start = self._smooth(observed)
         observed_chains = self.split(frames)
         encoded = self._encode(observed_chains)  # (C, B, H)
         mus, logvars, codes, contexts, target_contexts = [], [], [], [], []
@@ -335,7 +349,7 @@ class Generator(nn.Module):
                 target_contexts.append(chain.context(z2, targets[:, j]))
                 z = z + blend[:, j, -1:] * (z2 - z)
             codes.append(z)
-        last = self._start(observed_chains, start_velocity)
+        last = self._start(observed_chains, start)
         decoded = self._decode(last, contexts, target_contexts, blend)
         chains = self.merge(decoded)  # (B, T_fut, D)
         z_all = torch.stack(codes, dim=1)  # (B, C, L)
@@ -359,29 +373,30 @@ class Generator(nn.Module):
             )
         return torch.where(actions < 0, torch.full_like(actions, self.no_label), actions)
 
-    def _smooth(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """The observed frames as the model reads them and the decoder's start velocity
-        (None: the last frame-to-frame difference), see ``model.input_smoothing_taps``."""
+    def _smooth(
+        self, observed: torch.Tensor
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
+        """The observed frames as the encoders read them and the decoder's start frame and
+        velocity (None: the last observed frame and frame-to-frame difference), see
+        ``model.input_smoothing_taps``."""
         if self.input_smoother is None:
             return observed, None
         scale = self.merge(
             [self.velocity_scale[j, :, :size] for j, size in enumerate(self.chain_sizes)]
         )
-        return self.input_smoother(observed, scale[0])
+        frames, start, velocity = self.input_smoother(observed, scale[0])
+        return frames, (start, velocity)
 
     def _start(
-        self, observed: list[torch.Tensor], velocity: torch.Tensor | None
+        self, observed: list[torch.Tensor], start: tuple[torch.Tensor, torch.Tensor] | None
     ) -> list[torch.Tensor]:
-        """Per chain (B, 2, d_j): the two frames each decoder starts from, the last observed
-        frame and the frame one start velocity before it."""
-        last = [frames[:, -2:] for frames in observed]
-        if velocity is None:
-            return last
-        steps = self.split(velocity[:, None])
-        return [
-            torch.stack([two[:, 1] - step[:, 0], two[:, 1]], dim=1)
-            for two, step in zip(last, steps, strict=True)
-        ]
+        """Per chain (B, 2, d_j): the two frames each decoder starts from, the start frame
+        and the frame one start velocity before it (no smoother: the last two observed
+        frames)."""
+        if start is None:
+            return [frames[:, -2:] for frames in observed]
+        frame, velocity = start
+        return self.split(torch.stack([frame - velocity, frame], dim=1))
 
     def _encode(self, observed: list[torch.Tensor]) -> torch.Tensor:
         """Run every chain's encoder GRU (eq. 1) over its observed frames, batched.

@@ -70,16 +70,20 @@ def test_untrained_model_is_the_zero_velocity_baseline():
     assert torch.equal(model.generator(observed), expected)  # random noise, no labels
 
 
-def reference_smooth(g: Generator, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The input smoother frame by frame: (frames, start velocity)."""
+def reference_smooth(
+    g: Generator, x: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The input smoother frame by frame: (frames, start frame, start velocity)."""
     smoother = g.input_smoother
-    taps, length = smoother.kernel.shape[1], x.shape[1]
+    taps, start_taps, length = smoother.kernel.shape[1], smoother.start_kernel.shape[1], x.shape[1]
     scale = torch.zeros(x.shape[-1])
     for j, indices in enumerate(g.split(torch.arange(x.shape[-1])[None, None].float())):
         scale[indices[0, 0].long()] = g.velocity_scale[j, 0, : indices.shape[-1]]
     accel = (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]) * scale
-    gate = torch.sigmoid(
-        smoother.gate_slope * torch.log(accel.square().mean((1, 2)) + 1e-6) + smoother.gate_offset
+    log_roughness = torch.log(accel.square().mean((1, 2)) + 1e-6)
+    gate = torch.sigmoid(smoother.gate_slope * log_roughness + smoother.gate_offset)[:, None]
+    start_gate = torch.sigmoid(
+        smoother.start_gate_slope * log_roughness + smoother.start_gate_offset
     )[:, None]
 
     def at(t: int) -> torch.Tensor:
@@ -89,16 +93,22 @@ def reference_smooth(g: Generator, x: torch.Tensor) -> tuple[torch.Tensor, torch
     for t in range(length):
         filtered = sum(smoother.kernel[:, k] * at(t - taps + 1 + k) for k in range(taps))
         frames.append(x[:, t] + gate * (filtered - x[:, t]))
-    slope = sum(smoother.velocity_kernel[:, k] * at(length - taps + k) for k in range(taps))
+    first = length - start_taps
+    value = sum(smoother.start_kernel[:, k] * at(first + k) for k in range(start_taps))
+    slope = sum(smoother.velocity_kernel[:, k] * at(first + k) for k in range(start_taps))
     step = x[:, -1] - x[:, -2]
-    return torch.stack(frames, 1), step + gate * (slope - step)
+    return (
+        torch.stack(frames, 1),
+        x[:, -1] + start_gate * (value - x[:, -1]),
+        step + start_gate * (slope - step),
+    )
 
 
 def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
     """Each chain stepped alone through its own nn.GRUCell modules (the oracle)."""
     start = None
     if g.input_smoother is not None:
-        observed, start = reference_smooth(g, observed)
+        observed, *start = reference_smooth(g, observed)
     parts = g.split(observed)
     futures, codes = [], []
     for j, chain in enumerate(g.chains):
@@ -113,7 +123,8 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
         context = chain.context(z, action)
         frame, step, frames = x[:, -1], x[:, -1] - x[:, -2], []
         if start is not None:
-            step = g.split(start[:, None])[j][:, 0]
+            frame = g.split(start[0][:, None])[j][:, 0]
+            step = g.split(start[1][:, None])[j][:, 0]
         h = torch.tanh(chain.initial_hidden(context))
         for _ in range(g.horizon):
             h = chain.decoder(torch.cat([frame, step * scale, context], -1), h)
@@ -125,10 +136,13 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
     return g.aggregation(g.merge(futures), torch.stack(codes, 1))
 
 
-@pytest.mark.parametrize("taps", [0, 4])
-def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps):
+@pytest.mark.parametrize(("taps", "start_taps"), [(0, 0), (4, 0), (6, 3)])
+def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps, start_taps):
     n, chains = fake_chains()
-    model = AMGAN(dataclasses.replace(TINY, input_smoothing_taps=taps), n, chains)
+    config = dataclasses.replace(
+        TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps
+    )
+    model = AMGAN(config, n, chains)
     perturb(model)
     model.generator.set_velocity_scale(torch.linspace(0.5, 2.0, n))
     observed, actions, noise = inputs(TINY, n)
@@ -138,33 +152,42 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps):
     assert not torch.allclose(batched, observed[:, -1:].expand_as(batched))
 
 
-def test_input_smoother_is_exact_at_constant_speed_and_gates_on_roughness():
+@pytest.mark.parametrize("start_taps", [None, 3])
+def test_input_smoother_is_exact_at_constant_speed_and_gates_on_roughness(start_taps):
     taps, n = 9, 6
-    smoother = AMGAN(dataclasses.replace(TINY, input_smoothing_taps=taps), *fake_chains())
-    smoother = smoother.generator.input_smoother
+    config = dataclasses.replace(
+        TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps or 0
+    )
+    smoother = AMGAN(config, *fake_chains()).generator.input_smoother
     value, slope = line_fit_weights(taps)
     torch.testing.assert_close(value.sum(), torch.tensor(1.0))
     torch.testing.assert_close(slope @ torch.arange(taps).float(), torch.tensor(1.0))
-    small = InputSmoother(n, taps)
+    small = InputSmoother(n, taps, start_taps)
     t = torch.arange(TINY.observed).float()
     speeds = torch.linspace(-0.3, 0.3, n)
     ramp = (t[None, :, None] * speeds).expand(200, -1, -1).contiguous()
     scale = torch.ones(n)
-    frames, velocity = small(ramp, scale)
+    frames, start, velocity = small(ramp, scale)
     torch.testing.assert_close(frames[:, taps - 1 :], ramp[:, taps - 1 :])  # the line itself
+    torch.testing.assert_close(start, ramp[:, -1])
     torch.testing.assert_close(velocity, speeds.expand(200, -1))
     draw = torch.Generator().manual_seed(3)
     jittered = ramp + torch.randn(ramp.shape, generator=draw)  # std 1
-    rough_frames, rough_velocity = small(jittered, scale)
-    # a window's gate: ~0.84 here (log roughness ~log 6), ~0 for the ramp
-    assert (rough_frames[:, -1] - ramp[:, -1]).square().mean() < 0.6  # the noise's variance: 1
-    assert (rough_velocity - speeds).square().mean() < 0.2  # a raw step's: 2
-    with torch.no_grad():
-        small.gate_offset.fill_(-20.0)  # gate closed: the input as it came
-    closed, step = small(jittered, scale)
+    rough_frames, rough_start, rough_velocity = small(jittered, scale)
+    # a window's gate: ~0.84 here (log roughness ~log 6), ~0 for the ramp; a line fit's
+    # noise variance at its last frame: 0.38 over 9 frames, 0.83 over 3 (the raw frame's: 1)
+    assert (rough_frames[:, -1] - ramp[:, -1]).square().mean() < 0.6
+    assert (rough_start - ramp[:, -1]).square().mean() < (0.6 if start_taps is None else 0.95)
+    assert (rough_velocity - speeds).square().mean() < (0.2 if start_taps is None else 0.7)
+    with torch.no_grad():  # gates closed: the input as it came
+        small.gate_offset.fill_(-20.0)
+        small.start_gate_offset.fill_(-20.0)
+    closed, last, step = small(jittered, scale)
     torch.testing.assert_close(closed, jittered, atol=1e-6, rtol=0)
+    torch.testing.assert_close(last, jittered[:, -1], atol=1e-6, rtol=0)
     torch.testing.assert_close(step, jittered[:, -1] - jittered[:, -2], atol=1e-6, rtol=0)
     assert smoother.kernel.shape == (sum(len(v) for v in fake_chains()[1].values()), taps)
+    assert smoother.start_kernel.shape[1] == (start_taps or taps)
 
 
 def test_velocity_scale_is_the_inverse_std_per_chain_and_is_saved():
@@ -269,12 +292,14 @@ def test_chains_must_partition_the_features(chains):
         AMGAN(TINY, 3 if "left_arm" in chains and not chains["left_arm"] else 4, chains)
 
 
-@pytest.mark.parametrize("taps", [0, 3])
-def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, taps):
+@pytest.mark.parametrize(("taps", "start_taps"), [(0, 0), (5, 3)])
+def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, taps, start_taps):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
     n, chains = fake_chains()
-    config = dataclasses.replace(TINY, input_smoothing_taps=taps)
+    config = dataclasses.replace(
+        TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps
+    )
     model = AMGAN(config, n, chains).eval()
     perturb(model)
     observed, actions, noise = inputs(TINY, n)
