@@ -170,11 +170,9 @@ class InputSmoother(nn.Module):
         start = (recent * self.start_kernel.t()).sum(dim=1)
         velocity = (recent * self.velocity_kernel.t()).sum(dim=1)
         accel = (observed[:, 2:] - 2 * observed[:, 1:-1] + observed[:, :-2]) * velocity_scale
-        log_roughness = torch.log(accel.square().mean(dim=(1, 2)) + 1e-6)  # (B,)
-        gate = torch.sigmoid(self.gate_slope * log_roughness + self.gate_offset)[:, None]
-        start_gate = torch.sigmoid(
-            self.start_gate_slope * log_roughness + self.start_gate_offset
-        )[:, None]
+        rough = torch.log(accel.square().mean(dim=(1, 2)) + 1e-6)[:, None]  # (B, 1)
+        gate = torch.sigmoid(self.gate_slope * rough + self.gate_offset)
+        start_gate = torch.sigmoid(self.start_gate_slope * rough + self.start_gate_offset)
         last, step = observed[:, -1], observed[:, -1] - observed[:, -2]
         frames = observed + gate[:, :, None] * (smoothed - observed)
         return frames, last + start_gate * (start - last), step + start_gate * (velocity - step)
