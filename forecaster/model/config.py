@@ -150,6 +150,9 @@ class TrainConfig:
             metric the evaluation reports (``losses.ground_truth``).
         velocity_weight: weight of the ground truth of frame-to-frame motion
             (``losses.velocity_ground_truth``; 0 = off).
+        horizon_weight_power: the ground-truth terms weigh future frame t by
+            ``t ** -power`` (scaled to mean 1, ``losses.horizon_weights``): 0 = every
+            frame alike; larger values favour the near future.
         critic_steps: critic updates per generator update.
         lr: Adam learning rate (generator and critics).
         betas: Adam betas.
@@ -217,6 +220,7 @@ class TrainConfig:
     kl_weight: float = 1e-4
     ground_truth_loss: str = "l1"
     velocity_weight: float = 0.0
+    horizon_weight_power: float = 0.0
     critic_steps: int = 1
     lr: float = 2e-3
     betas: tuple[float, float] = (0.5, 0.9)
@@ -294,8 +298,9 @@ class TrainConfig:
         for name in ("augment_mirror", "augment_speed", "augment_bone_scale", "ema_decay"):
             if not 0 <= getattr(self, name) < 1:
                 raise ForecasterError(f"train.{name} must be in [0, 1), got {getattr(self, name)}")
-        if self.velocity_weight < 0:
-            raise ForecasterError(f"train.velocity_weight must be >= 0, got {self.velocity_weight}")
+        for name in ("velocity_weight", "horizon_weight_power"):
+            if getattr(self, name) < 0:
+                raise ForecasterError(f"train.{name} must be >= 0, got {getattr(self, name)}")
         if self.augment_noise_mm < 0 or self.augment_rotation_deg < 0:
             raise ForecasterError(
                 "train.augment_noise_mm and train.augment_rotation_deg must be >= 0"

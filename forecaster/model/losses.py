@@ -61,6 +61,7 @@ def ground_truth(
     target: torch.Tensor,
     kind: str,
     feature_scale: torch.Tensor | None = None,
+    frame_weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Pose ground-truth loss (eq. 9's L_GroundTruth): mean L1, L2 or joint distance.
 
@@ -73,21 +74,35 @@ def ground_truth(
             mean feature std).
         feature_scale: (D,) multiplier of each feature's difference (``mpjpe`` only):
             the normaliser's std over its mean, see :func:`joint_feature_scale`.
+        frame_weights: (T,) weight of each future frame (:func:`horizon_weights`);
+            None = every frame alike.
 
     Returns:
         () the loss.
     """
     difference = predicted - target
     if kind == "l1":
-        return difference.abs().mean()
-    if kind == "l2":
-        return difference.pow(2).mean()
-    if kind == "mpjpe":
+        error = difference.abs()
+    elif kind == "l2":
+        error = difference.pow(2)
+    elif kind == "mpjpe":
         if feature_scale is None:
             raise ValueError("the mpjpe ground-truth loss needs a feature scale")
-        scaled = difference * feature_scale
-        return scaled.unflatten(-1, (-1, 3)).norm(dim=-1).mean()
-    raise ValueError(f"unknown ground-truth loss {kind!r}")
+        error = (difference * feature_scale).unflatten(-1, (-1, 3)).norm(dim=-1)
+    else:
+        raise ValueError(f"unknown ground-truth loss {kind!r}")
+    if frame_weights is not None:
+        error = error * frame_weights[:, None]
+    return error.mean()
+
+
+def horizon_weights(length: int, power: float) -> torch.Tensor:
+    """(length,) weights ``t ** -power`` of future frames t = 1..length, scaled to mean 1:
+    0 weighs every frame alike; about 0.9 makes each frame's weight inversely
+    proportional to how a forecast's error grows with the horizon (S11: 10.6 mm at
+    80 ms, 48.8 at 400, 94.0 at 1000), so the loss weighs relative errors alike."""
+    weights = torch.arange(1, length + 1, dtype=torch.float32) ** -power
+    return weights / weights.mean()
 
 
 def joint_feature_scale(std: torch.Tensor) -> torch.Tensor:
@@ -104,6 +119,7 @@ def velocity_ground_truth(
     target: torch.Tensor,
     kind: str,
     feature_scale: torch.Tensor | None = None,
+    frame_weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Ground truth of the frame-to-frame motion: :func:`ground_truth` of the predicted
     velocities against the real ones, the first from the last observed frame (the
@@ -114,7 +130,7 @@ def velocity_ground_truth(
         last_observed: (B, D) the last observed frame.
         predicted: (B, T, D) predicted future.
         target: (B, T, D) real future.
-        kind, feature_scale: as :func:`ground_truth`.
+        kind, feature_scale, frame_weights: as :func:`ground_truth`.
 
     Returns:
         () the loss.
@@ -122,7 +138,7 @@ def velocity_ground_truth(
     start = last_observed[:, None]
     predicted_motion = torch.diff(predicted, dim=1, prepend=start)
     real_motion = torch.diff(target, dim=1, prepend=start)
-    return ground_truth(predicted_motion, real_motion, kind, feature_scale)
+    return ground_truth(predicted_motion, real_motion, kind, feature_scale, frame_weights)
 
 
 def chain_ground_truth(
@@ -130,6 +146,7 @@ def chain_ground_truth(
     target: list[torch.Tensor],
     kind: str,
     feature_scale: list[torch.Tensor] | None = None,
+    frame_weights: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Chain ground-truth losses (eq. 6's L^j_GroundTruth), one per chain.
 
@@ -138,13 +155,17 @@ def chain_ground_truth(
         target: per chain (B, T, d_j) the real chain future C_j.
         kind: ``l1``, ``l2`` or ``mpjpe``.
         feature_scale: per chain (d_j,), for ``mpjpe``.
+        frame_weights: (T,) as :func:`ground_truth`.
 
     Returns:
         (C,) the loss of each chain.
     """
     scales = feature_scale if feature_scale is not None else [None] * len(predicted)
     return torch.stack(
-        [ground_truth(p, t, kind, s) for p, t, s in zip(predicted, target, scales, strict=True)]
+        [
+            ground_truth(p, t, kind, s, frame_weights)
+            for p, t, s in zip(predicted, target, scales, strict=True)
+        ]
     )
 
 
@@ -265,8 +286,9 @@ def generator_objective(
 
     ``sum_j (alpha L_chain_j + gamma L_gt_j) + beta L_stability + lambda_ L_pose
     + mu L_consistency + eta L_gt + kl_weight KL`` (+ ``velocity_weight`` times the
-    velocity ground truth, when set); the real-sequence scores enter the Wasserstein
-    terms as constants.
+    velocity ground truth, when set); the ground-truth terms weigh the future frames by
+    ``horizon_weight_power`` (:func:`horizon_weights`); the real-sequence scores enter
+    the Wasserstein terms as constants.
 
     Args:
         model: the network (critics are scored but receive no gradient of use here).
@@ -283,15 +305,19 @@ def generator_objective(
     kind = train.ground_truth_loss
     chain_scale = None if feature_scale is None else split(feature_scale.view(1, 1, -1))
     chain_scale = None if chain_scale is None else [s.view(-1) for s in chain_scale]
+    frames = None
+    if train.horizon_weight_power > 0:
+        frames = horizon_weights(future.shape[1], train.horizon_weight_power).to(future.device)
+    gt_chain = chain_ground_truth(split(out.chains), split(future), kind, chain_scale, frames)
     terms = {
-        "gt_chain": chain_ground_truth(split(out.chains), split(future), kind, chain_scale).sum(),
-        "gt_pose": ground_truth(out.future, future, kind, feature_scale),
+        "gt_chain": gt_chain.sum(),
+        "gt_pose": ground_truth(out.future, future, kind, feature_scale, frames),
         "consistency": consistency(observed[:, -1], out.future),
         "kl": kl_divergence(out.mu, out.logvar),
     }
     if train.velocity_weight > 0:
         terms["gt_velocity"] = velocity_ground_truth(
-            observed[:, -1], out.future, future, kind, feature_scale
+            observed[:, -1], out.future, future, kind, feature_scale, frames
         )
     weights = {
         "gt_velocity": train.velocity_weight,

@@ -46,6 +46,21 @@ def test_mpjpe_ground_truth_is_the_mean_joint_distance_in_scaled_units():
         losses.ground_truth(predicted, target, "mpjpe")
 
 
+def test_horizon_weights_have_mean_one_and_weigh_each_frame_of_the_ground_truth():
+    weights = losses.horizon_weights(4, 1.0)
+    assert weights.mean() == pytest.approx(1.0)
+    torch.testing.assert_close(weights / weights[0], torch.tensor([1.0, 1 / 2, 1 / 3, 1 / 4]))
+    torch.testing.assert_close(losses.horizon_weights(4, 0.0), torch.ones(4))
+    # frame t off by t in one feature: frame t's weighted error is w_t * t
+    predicted = torch.arange(1.0, 5.0)[None, :, None] * torch.tensor([1.0, 0.0])
+    target = torch.zeros_like(predicted)
+    expected = (weights * torch.arange(1.0, 5.0)).sum() / 8  # 4 frames x 2 features
+    got = losses.ground_truth(predicted, target, "l1", frame_weights=weights)
+    assert got == pytest.approx(expected.item())
+    chains = losses.chain_ground_truth([predicted], [target], "l1", frame_weights=weights)
+    torch.testing.assert_close(chains, expected[None])
+
+
 def test_joint_feature_scale_has_mean_one_and_keeps_the_ratios():
     std = torch.tensor([10.0, 20.0, 30.0, 60.0])
     scale = losses.joint_feature_scale(std)
@@ -174,6 +189,13 @@ def test_generator_objective_is_the_weighted_sum_of_eqs_6_and_9():
     with_velocity = dataclasses.replace(weights, velocity_weight=19.0)
     total_v, terms_v = losses.generator_objective(model, observed, future, out, with_velocity)
     torch.testing.assert_close(total_v, expected + 19 * terms_v["gt_velocity"])
+    near = dataclasses.replace(with_velocity, horizon_weight_power=1.0)
+    _, terms_h = losses.generator_objective(model, observed, future, out, near)
+    frames = losses.horizon_weights(future.shape[1], 1.0)
+    weighted = ((out.future - future).abs() * frames[:, None]).mean()
+    torch.testing.assert_close(terms_h["gt_pose"], weighted)
+    assert terms_h["gt_chain"] != terms["gt_chain"]
+    assert terms_h["gt_velocity"] != terms_v["gt_velocity"]
     no_critics = dataclasses.replace(model.config, local_critics=False, global_critic=False)
     bare = AMGAN(no_critics, 6, model.chain_dims)
     _, bare_terms = losses.generator_objective(bare, observed, future, out, weights)
