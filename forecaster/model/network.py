@@ -139,13 +139,14 @@ class InputSmoother(nn.Module):
         self.kernel = nn.Parameter(value.expand(n_features, -1).clone())
         self.start_kernel = nn.Parameter(start_value.expand(n_features, -1).clone())
         self.velocity_kernel = nn.Parameter(start_slope.expand(n_features, -1).clone())
-        # g = sigmoid(slope * log(roughness) + offset): on S11 windows (docs/robustness.md)
-        # about 0.01 for mocap (log roughness ~ -2.2), 0.8 at 5 mm of jitter (~1.7), 0.97 at
-        # 10 mm (~3.0)
-        self.gate_slope = nn.Parameter(torch.tensor(1.5))
-        self.gate_offset = nn.Parameter(torch.tensor(-1.0))
-        self.start_gate_slope = nn.Parameter(torch.tensor(1.5))
-        self.start_gate_offset = nn.Parameter(torch.tensor(-1.0))
+        # g = sigmoid(slope * log roughness + offset), log roughness as in forward(); on
+        # S11 validation windows (docs/robustness.md) the gates start at 0.04 on average
+        # for mocap (median log roughness -2.9, 95th percentile 0.1, gate 0.24 there),
+        # 0.8 at 5 mm of jitter, 1.0 at 10 mm
+        self.gate_slope = nn.Parameter(torch.tensor(3.0))
+        self.gate_offset = nn.Parameter(torch.tensor(-1.5))
+        self.start_gate_slope = nn.Parameter(torch.tensor(3.0))
+        self.start_gate_offset = nn.Parameter(torch.tensor(-1.5))
 
     def forward(
         self, observed: torch.Tensor, velocity_scale: torch.Tensor
@@ -170,7 +171,9 @@ class InputSmoother(nn.Module):
         start = (recent * self.start_kernel.t()).sum(dim=1)
         velocity = (recent * self.velocity_kernel.t()).sum(dim=1)
         accel = (observed[:, 2:] - 2 * observed[:, 1:-1] + observed[:, :-2]) * velocity_scale
-        rough = torch.log(accel.square().mean(dim=(1, 2)) + 1e-6)[:, None]  # (B, 1)
+        # the mean over features of their log mean square: a few joints in fast motion
+        # move it less than jitter on every joint does
+        rough = torch.log(accel.square().mean(dim=1) + 1e-6).mean(dim=1, keepdim=True)  # (B, 1)
         gate = torch.sigmoid(self.gate_slope * rough + self.gate_offset)
         start_gate = torch.sigmoid(self.start_gate_slope * rough + self.start_gate_offset)
         last, step = observed[:, -1], observed[:, -1] - observed[:, -2]

@@ -80,7 +80,9 @@ def reference_smooth(
     for j, indices in enumerate(g.split(torch.arange(x.shape[-1])[None, None].float())):
         scale[indices[0, 0].long()] = g.velocity_scale[j, 0, : indices.shape[-1]]
     accel = (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]) * scale
-    log_roughness = torch.log(accel.square().mean((1, 2)) + 1e-6)
+    log_roughness = torch.stack(
+        [torch.log(accel[:, :, d].square().mean(1) + 1e-6) for d in range(x.shape[-1])]
+    ).mean(0)
     gate = torch.sigmoid(smoother.gate_slope * log_roughness + smoother.gate_offset)[:, None]
     start_gate = torch.sigmoid(
         smoother.start_gate_slope * log_roughness + smoother.start_gate_offset
@@ -174,14 +176,14 @@ def test_input_smoother_is_exact_at_constant_speed_and_gates_on_roughness(start_
     draw = torch.Generator().manual_seed(3)
     jittered = ramp + torch.randn(ramp.shape, generator=draw)  # std 1
     rough_frames, rough_start, rough_velocity = small(jittered, scale)
-    # a window's gate: ~0.84 here (log roughness ~log 6), ~0 for the ramp; a line fit's
+    # a window's gate: ~0.98 here (log roughness ~log 6), ~0 for the ramp; a line fit's
     # noise variance at its last frame: 0.38 over 9 frames, 0.83 over 3 (the raw frame's: 1)
     assert (rough_frames[:, -1] - ramp[:, -1]).square().mean() < 0.6
     assert (rough_start - ramp[:, -1]).square().mean() < (0.6 if start_taps is None else 0.95)
     assert (rough_velocity - speeds).square().mean() < (0.2 if start_taps is None else 0.7)
     with torch.no_grad():  # gates closed: the input as it came
-        small.gate_offset.fill_(-20.0)
-        small.start_gate_offset.fill_(-20.0)
+        small.gate_offset.fill_(-50.0)
+        small.start_gate_offset.fill_(-50.0)
     closed, last, step = small(jittered, scale)
     torch.testing.assert_close(closed, jittered, atol=1e-6, rtol=0)
     torch.testing.assert_close(last, jittered[:, -1], atol=1e-6, rtol=0)
