@@ -66,12 +66,13 @@ class ModelConfig:
             chain holding every feature.
         input_smoothing_taps: a learned smoothing of the observed frames before anything
             reads them (``network.InputSmoother``): per feature a causal filter of this
-            many taps for the frames and one for the velocity the decoder starts from,
-            both starting as the least-squares line through the last taps frames (its
-            value and slope at the last frame), mixed in by a gate on the window's
-            roughness, so clean mocap passes nearly untouched and jittered estimator
-            input is smoothed. 0 = off; otherwise at least 2. Meant for training with
-            ``train.augment_noise_mm`` (docs/robustness.md).
+            many taps for the frames the encoders read, and two for the frame and the
+            velocity the decoder starts from (``input_smoothing_start_taps``), all
+            starting as least-squares line fits (value and slope at the last frame),
+            mixed in by gates on the window's roughness, so clean mocap passes nearly
+            untouched and jittered estimator input is smoothed. 0 = off; otherwise at
+            least 2. Meant for training with ``train.augment_noise_mm``
+            (docs/robustness.md).
         input_smoothing_start_taps: the length of the filters for the frame and the
             velocity the decoder starts from (a shorter one lags less on fast motion);
             0 = ``input_smoothing_taps``; otherwise at least 2.

@@ -118,11 +118,13 @@ class InputSmoother(nn.Module):
     fast clean motion, a long encoder filter removes more jitter. What the encoders read
     is ``x + g (k * x - x)``; the decoder starts from ``x_T + g_s (k_s * x - x_T)`` and
     ``d + g_s (k_v * x - d)``, with ``d`` the last frame-to-frame difference. The gates
-    ``g`` and ``g_s`` in (0, 1) are logistic functions of the window's log roughness, the
-    mean square of its second differences in unit-variance velocity units: i.i.d. jitter
-    of std s adds 6 s^2 to each squared second difference, which lifts the roughness of
-    mocap by orders of magnitude, so the gates leave clean input nearly alone (about 0.01
-    on S11 mocap at initialisation) and smooth estimator input (about 0.97 at 10 mm).
+    ``g`` and ``g_s`` in (0, 1) are logistic functions of the window's log roughness: the
+    mean over features of the log of each feature's mean square second difference, in
+    unit-variance velocity units. I.i.d. jitter of std s adds 6 s^2 to each squared
+    second difference of every feature, which lifts the roughness of mocap by orders of
+    magnitude, while fast motion lifts only the features of the joints that move fast;
+    so the gates leave clean input nearly alone (on average 0.04 on S11 mocap at
+    initialisation) and smooth estimator input (0.8 at 5 mm, 1.0 at 10 mm).
     Without them the GRUs read the jitter's frame-to-frame differences as motion and
     extrapolate them.
 

@@ -65,8 +65,10 @@ class StreamConfig:
         input_filter_enabled: filter every stream's incoming joints with the 1€ filter
             (``forecaster.serving.input_filter``; per coordinate, by capture time) before
             buffering them. Off by default: on clean (mocap) input it doubles the 80 ms
-            error; from about 5 mm of estimator jitter on it lowers the error at every
-            horizon from 160 ms (docs/robustness.md). Turn it on for live pose estimators.
+            error, and the shipped default smooths jittered input itself; with it, the
+            filter helps only on very noisy input (about 20 mm of jitter), while a model
+            without an input smoother gains from it from about 5 mm on
+            (docs/robustness.md).
         input_filter_min_cutoff_hz: the filter's cutoff at rest (Hz; tuned on S11, see
             docs/robustness.md).
         input_filter_beta: cutoff gained per mm/s of joint speed (tuned on S11).
