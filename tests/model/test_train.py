@@ -103,6 +103,9 @@ def test_presets():
         ({"train": {"steps": "many"}}, "config.train.steps must be int"),
         ({"train": {"betas": [0.5]}}, "train.betas"),
         ({"model": {"representation": "quaternion"}}, "model.representation"),
+        ({"model": {"input_smoothing_start_taps": 1}}, "model.input_smoothing_start_taps"),
+        ({"model": {"input_smoothing_taps": 26}}, "model.input_smoothing_taps"),
+        ({"train": {"horizon_weight_power": -1}}, "train.horizon_weight_power must be >= 0"),
     ],
 )
 def test_config_file_rejects_bad_keys_and_values_naming_them(tmp_path, content, message):
