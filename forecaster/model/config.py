@@ -66,8 +66,9 @@ class ModelConfig:
             chain holding every feature.
         input_smoothing_taps: a learned smoothing of the observed frames before anything
             reads them (``network.InputSmoother``): per feature a causal filter of this
-            many taps for the frames the encoders read, and two for the frame and the
-            velocity the decoder starts from (``input_smoothing_start_taps``), all
+            many taps for the frames the encoders read, and two filters of
+            ``input_smoothing_start_taps`` taps for the frame and the velocity the
+            decoder starts from, all
             starting as least-squares line fits (value and slope at the last frame),
             mixed in by gates on the window's roughness, so clean mocap passes nearly
             untouched and jittered estimator input is smoothed. 0 = off; otherwise at
@@ -75,7 +76,8 @@ class ModelConfig:
             (docs/robustness.md).
         input_smoothing_start_taps: the length of the filters for the frame and the
             velocity the decoder starts from (a shorter one lags less on fast motion);
-            0 = ``input_smoothing_taps``; otherwise at least 2.
+            0 = ``input_smoothing_taps``; otherwise at least 2, and only with
+            ``input_smoothing_taps``.
     """
 
     representation: str = "xyz"
@@ -121,8 +123,13 @@ class ModelConfig:
             taps = getattr(self, name)
             if taps == 1 or not 0 <= taps <= self.observed:
                 raise ForecasterError(
-                    f"model.{name} must be 0 or in [2, model.observed], got {taps}"
+                    f"model.{name} must be 0 or in [2, {self.observed}] (model.observed), "
+                    f"got {taps}"
                 )
+        if self.input_smoothing_start_taps and not self.input_smoothing_taps:
+            raise ForecasterError(
+                "model.input_smoothing_start_taps needs model.input_smoothing_taps > 0"
+            )
 
 
 @dataclass(frozen=True)

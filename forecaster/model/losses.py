@@ -92,15 +92,28 @@ def ground_truth(
     else:
         raise ValueError(f"unknown ground-truth loss {kind!r}")
     if frame_weights is not None:
+        if frame_weights.shape != (error.shape[1],):
+            raise ValueError(
+                f"frame_weights must be ({error.shape[1]},), got {tuple(frame_weights.shape)}"
+            )
         error = error * frame_weights[:, None]
     return error.mean()
 
 
 def horizon_weights(length: int, power: float) -> torch.Tensor:
-    """(length,) weights ``t ** -power`` of future frames t = 1..length, scaled to mean 1:
+    """Weights ``t ** -power`` of future frames t = 1..length, scaled to mean 1.
+
     0 weighs every frame alike; about 0.9 makes each frame's weight inversely
     proportional to how a forecast's error grows with the horizon (S11: 10.6 mm at
-    80 ms, 48.8 at 400, 94.0 at 1000), so the loss weighs relative errors alike."""
+    80 ms, 48.8 at 400, 94.0 at 1000), so the loss weighs relative errors alike.
+
+    Args:
+        length: T, future frames.
+        power: p >= 0.
+
+    Returns:
+        (T,) the weights.
+    """
     weights = torch.arange(1, length + 1, dtype=torch.float32) ** -power
     return weights / weights.mean()
 
@@ -305,19 +318,22 @@ def generator_objective(
     kind = train.ground_truth_loss
     chain_scale = None if feature_scale is None else split(feature_scale.view(1, 1, -1))
     chain_scale = None if chain_scale is None else [s.view(-1) for s in chain_scale]
-    frames = None
+    frame_weights = None
     if train.horizon_weight_power > 0:
-        frames = horizon_weights(future.shape[1], train.horizon_weight_power).to(future.device)
-    gt_chain = chain_ground_truth(split(out.chains), split(future), kind, chain_scale, frames)
+        frame_weights = horizon_weights(future.shape[1], train.horizon_weight_power)
+        frame_weights = frame_weights.to(future.device)
+    gt_chain = chain_ground_truth(
+        split(out.chains), split(future), kind, chain_scale, frame_weights
+    )
     terms = {
         "gt_chain": gt_chain.sum(),
-        "gt_pose": ground_truth(out.future, future, kind, feature_scale, frames),
+        "gt_pose": ground_truth(out.future, future, kind, feature_scale, frame_weights),
         "consistency": consistency(observed[:, -1], out.future),
         "kl": kl_divergence(out.mu, out.logvar),
     }
     if train.velocity_weight > 0:
         terms["gt_velocity"] = velocity_ground_truth(
-            observed[:, -1], out.future, future, kind, feature_scale, frames
+            observed[:, -1], out.future, future, kind, feature_scale, frame_weights
         )
     weights = {
         "gt_velocity": train.velocity_weight,

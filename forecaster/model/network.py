@@ -47,6 +47,11 @@ from forecaster.model.config import ModelConfig
 WHOLE_BODY = "body"  # the single chain when sub-GANs are switched off
 LEAKY_SLOPE = 0.2  # of the aggregation and critic activations (DCGAN/WGAN-GP practice)
 MIN_VELOCITY_STD = 1e-6  # guards the velocity scale of (nearly) still features
+MIN_ROUGHNESS = 1e-6  # floor of a feature's mean square second difference before its log
+# InputSmoother's gates start as sigmoid(3 log roughness - 1.5); on S11 validation windows
+# (docs/robustness.md) 0.04 on average for mocap (median log roughness -2.9, 95th
+# percentile 0.1: gate 0.24 there), 0.8 at 5 mm of jitter, 1.0 at 10 mm
+GATE_SLOPE, GATE_OFFSET = 3.0, -1.5
 
 
 class GeneratorOutput(NamedTuple):
@@ -131,7 +136,7 @@ class InputSmoother(nn.Module):
     Args:
         n_features: D.
         taps: the encoder filter's length (frames), at least 2.
-        start_taps: the start filters' length (frames), at least 2; None = ``taps``.
+        start_taps: the start filters' length (frames), at least 2; None or 0 = ``taps``.
     """
 
     def __init__(self, n_features: int, taps: int, start_taps: int | None = None) -> None:
@@ -141,14 +146,10 @@ class InputSmoother(nn.Module):
         self.kernel = nn.Parameter(value.expand(n_features, -1).clone())
         self.start_kernel = nn.Parameter(start_value.expand(n_features, -1).clone())
         self.velocity_kernel = nn.Parameter(start_slope.expand(n_features, -1).clone())
-        # g = sigmoid(slope * log roughness + offset), log roughness as in forward(); on
-        # S11 validation windows (docs/robustness.md) the gates start at 0.04 on average
-        # for mocap (median log roughness -2.9, 95th percentile 0.1, gate 0.24 there),
-        # 0.8 at 5 mm of jitter, 1.0 at 10 mm
-        self.gate_slope = nn.Parameter(torch.tensor(3.0))
-        self.gate_offset = nn.Parameter(torch.tensor(-1.5))
-        self.start_gate_slope = nn.Parameter(torch.tensor(3.0))
-        self.start_gate_offset = nn.Parameter(torch.tensor(-1.5))
+        self.gate_slope = nn.Parameter(torch.tensor(GATE_SLOPE))
+        self.gate_offset = nn.Parameter(torch.tensor(GATE_OFFSET))
+        self.start_gate_slope = nn.Parameter(torch.tensor(GATE_SLOPE))
+        self.start_gate_offset = nn.Parameter(torch.tensor(GATE_OFFSET))
 
     def forward(
         self, observed: torch.Tensor, velocity_scale: torch.Tensor
@@ -175,7 +176,7 @@ class InputSmoother(nn.Module):
         accel = (observed[:, 2:] - 2 * observed[:, 1:-1] + observed[:, :-2]) * velocity_scale
         # the mean over features of their log mean square: a few joints in fast motion
         # move it less than jitter on every joint does
-        rough = torch.log(accel.square().mean(dim=1) + 1e-6).mean(dim=1, keepdim=True)  # (B, 1)
+        rough = torch.log(accel.square().mean(dim=1) + MIN_ROUGHNESS).mean(dim=1, keepdim=True)
         gate = torch.sigmoid(self.gate_slope * rough + self.gate_offset)
         start_gate = torch.sigmoid(self.start_gate_slope * rough + self.start_gate_offset)
         last, step = observed[:, -1], observed[:, -1] - observed[:, -2]
@@ -265,7 +266,7 @@ class Generator(nn.Module):
         self.input_smoother: InputSmoother | None = None
         if config.input_smoothing_taps:
             self.input_smoother = InputSmoother(
-                n_features, config.input_smoothing_taps, config.input_smoothing_start_taps or None
+                n_features, config.input_smoothing_taps, config.input_smoothing_start_taps
             )
 
     def set_velocity_scale(self, velocity_std: torch.Tensor) -> None:
@@ -393,9 +394,9 @@ class Generator(nn.Module):
     def _start(
         self, observed: list[torch.Tensor], start: tuple[torch.Tensor, torch.Tensor] | None
     ) -> list[torch.Tensor]:
-        """Per chain (B, 2, d_j): the two frames each decoder starts from, the start frame
-        and the frame one start velocity before it (no smoother: the last two observed
-        frames)."""
+        """Per chain (B, 2, d_j): the two frames each decoder starts from, the frame one
+        start velocity before the start frame, then the start frame (no smoother: the last
+        two observed frames)."""
         if start is None:
             return [frames[:, -2:] for frames in observed]
         frame, velocity = start
@@ -464,7 +465,7 @@ class Generator(nn.Module):
         """Run every chain's decoder (eq. 2) for ``horizon`` steps, batched over chains.
 
         Args:
-            last: per chain (B, 2, d_j), the last two observed frames.
+            last: per chain (B, 2, d_j), the two frames to start from (:meth:`_start`).
             contexts: per chain (B, K), z_j with the action embedding.
             target_contexts: per chain (B, K), the target's context (read with ``blend``).
             blend: (B, C, T_fut) weight of the target context per step, or None.

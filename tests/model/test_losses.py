@@ -194,8 +194,16 @@ def test_generator_objective_is_the_weighted_sum_of_eqs_6_and_9():
     frames = losses.horizon_weights(future.shape[1], 1.0)
     weighted = ((out.future - future).abs() * frames[:, None]).mean()
     torch.testing.assert_close(terms_h["gt_pose"], weighted)
-    assert terms_h["gt_chain"] != terms["gt_chain"]
-    assert terms_h["gt_velocity"] != terms_v["gt_velocity"]
+    chains = sum(
+        ((p - t).abs() * frames[:, None]).mean()
+        for p, t in zip(split(out.chains), split(future), strict=True)
+    )
+    torch.testing.assert_close(terms_h["gt_chain"], chains)
+    start = observed[:, -1:]
+    motion = torch.diff(out.future, dim=1, prepend=start) - torch.diff(future, dim=1, prepend=start)
+    torch.testing.assert_close(terms_h["gt_velocity"], (motion.abs() * frames[:, None]).mean())
+    with pytest.raises(ValueError, match="frame_weights"):
+        losses.ground_truth(out.future, future, "l1", frame_weights=frames[:3])
     no_critics = dataclasses.replace(model.config, local_critics=False, global_critic=False)
     bare = AMGAN(no_critics, 6, model.chain_dims)
     _, bare_terms = losses.generator_objective(bare, observed, future, out, weights)

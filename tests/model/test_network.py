@@ -12,7 +12,14 @@ from forecaster.data.features import feature_chains, feature_size
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig, preset
-from forecaster.model.network import AMGAN, WHOLE_BODY, Generator, InputSmoother, line_fit_weights
+from forecaster.model.network import (
+    AMGAN,
+    GATE_OFFSET,
+    WHOLE_BODY,
+    Generator,
+    InputSmoother,
+    line_fit_weights,
+)
 from tests.tiny_model import CONFIG as TINY
 
 
@@ -152,6 +159,10 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps, star
     reference = reference_generate(model.generator, observed, actions, noise)
     torch.testing.assert_close(batched, reference, rtol=1e-5, atol=1e-5)
     assert not torch.allclose(batched, observed[:, -1:].expand_as(batched))
+    out = model.generator.generate(observed, actions, noise)
+    mu, logvar = model.generator.posterior(observed)  # what the latent bank reads
+    torch.testing.assert_close(mu, out.mu)
+    torch.testing.assert_close(logvar, out.logvar)
 
 
 @pytest.mark.parametrize("start_taps", [None, 3])
@@ -169,10 +180,18 @@ def test_input_smoother_is_exact_at_constant_speed_and_gates_on_roughness(start_
     speeds = torch.linspace(-0.3, 0.3, n)
     ramp = (t[None, :, None] * speeds).expand(200, -1, -1).contiguous()
     scale = torch.ones(n)
+    with torch.no_grad():  # gates wide open: the line fits themselves (a ramp has no roughness)
+        small.gate_offset.fill_(50.0)
+        small.start_gate_offset.fill_(50.0)
     frames, start, velocity = small(ramp, scale)
-    torch.testing.assert_close(frames[:, taps - 1 :], ramp[:, taps - 1 :])  # the line itself
+    torch.testing.assert_close(frames[:, taps - 1 :], ramp[:, taps - 1 :])
     torch.testing.assert_close(start, ramp[:, -1])
     torch.testing.assert_close(velocity, speeds.expand(200, -1))
+    torch.testing.assert_close(small.start_kernel[0], line_fit_weights(start_taps or taps)[0])
+    torch.testing.assert_close(small.velocity_kernel[0], line_fit_weights(start_taps or taps)[1])
+    with torch.no_grad():
+        small.gate_offset.fill_(GATE_OFFSET)
+        small.start_gate_offset.fill_(GATE_OFFSET)
     draw = torch.Generator().manual_seed(3)
     jittered = ramp + torch.randn(ramp.shape, generator=draw)  # std 1
     rough_frames, rough_start, rough_velocity = small(jittered, scale)

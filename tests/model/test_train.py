@@ -105,6 +105,7 @@ def test_presets():
         ({"model": {"representation": "quaternion"}}, "model.representation"),
         ({"model": {"input_smoothing_start_taps": 1}}, "model.input_smoothing_start_taps"),
         ({"model": {"input_smoothing_taps": 26}}, "model.input_smoothing_taps"),
+        ({"model": {"input_smoothing_start_taps": 3}}, "needs model.input_smoothing_taps > 0"),
         ({"train": {"horizon_weight_power": -1}}, "train.horizon_weight_power must be >= 0"),
     ],
 )
