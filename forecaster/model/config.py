@@ -307,7 +307,7 @@ class TrainConfig:
             if not 0 <= getattr(self, name) < 1:
                 raise ForecasterError(f"train.{name} must be in [0, 1), got {getattr(self, name)}")
         for name in ("velocity_weight", "horizon_weight_power"):
-            if getattr(self, name) < 0:
+            if not getattr(self, name) >= 0:  # NaN too
                 raise ForecasterError(f"train.{name} must be >= 0, got {getattr(self, name)}")
         if self.augment_noise_mm < 0 or self.augment_rotation_deg < 0:
             raise ForecasterError(
