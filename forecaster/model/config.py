@@ -68,12 +68,11 @@ class ModelConfig:
             reads them (``network.InputSmoother``): per feature a causal filter of this
             many taps for the frames the encoders read, and two filters of
             ``input_smoothing_start_taps`` taps for the frame and the velocity the
-            decoder starts from, all
-            starting as least-squares line fits (value and slope at the last frame),
-            mixed in by gates on the window's roughness, so clean mocap passes nearly
-            untouched and jittered estimator input is smoothed. 0 = off; otherwise at
-            least 2. Meant for training with ``train.augment_noise_mm``
-            (docs/robustness.md).
+            decoder starts from, all starting as least-squares line fits (value and
+            slope at the last frame), mixed in by gates on the window's roughness, so
+            clean mocap passes nearly untouched and jittered estimator input is
+            smoothed. 0 = off; otherwise at least 2. Meant for training with
+            ``train.augment_noise_mm`` (docs/robustness.md).
         input_smoothing_start_taps: the length of the filters for the frame and the
             velocity the decoder starts from (a shorter one lags less on fast motion);
             0 = ``input_smoothing_taps``; otherwise at least 2, and only with

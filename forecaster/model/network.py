@@ -136,10 +136,10 @@ class InputSmoother(nn.Module):
     Args:
         n_features: D.
         taps: the encoder filter's length (frames), at least 2.
-        start_taps: the start filters' length (frames), at least 2; None or 0 = ``taps``.
+        start_taps: the start filters' length (frames), at least 2; 0 = ``taps``.
     """
 
-    def __init__(self, n_features: int, taps: int, start_taps: int | None = None) -> None:
+    def __init__(self, n_features: int, taps: int, start_taps: int = 0) -> None:
         super().__init__()
         value = line_fit_weights(taps)[0]
         start_value, start_slope = line_fit_weights(start_taps or taps)

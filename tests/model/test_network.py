@@ -165,11 +165,11 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps, star
     torch.testing.assert_close(logvar, out.logvar)
 
 
-@pytest.mark.parametrize("start_taps", [None, 3])
+@pytest.mark.parametrize("start_taps", [0, 3])
 def test_input_smoother_is_exact_at_constant_speed_and_gates_on_roughness(start_taps):
     taps, n = 9, 6
     config = dataclasses.replace(
-        TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps or 0
+        TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps
     )
     smoother = AMGAN(config, *fake_chains()).generator.input_smoother
     value, slope = line_fit_weights(taps)
@@ -198,8 +198,8 @@ def test_input_smoother_is_exact_at_constant_speed_and_gates_on_roughness(start_
     # a window's gate: ~0.98 here (log roughness ~log 6), ~0 for the ramp; a line fit's
     # noise variance at its last frame: 0.38 over 9 frames, 0.83 over 3 (the raw frame's: 1)
     assert (rough_frames[:, -1] - ramp[:, -1]).square().mean() < 0.6
-    assert (rough_start - ramp[:, -1]).square().mean() < (0.6 if start_taps is None else 0.95)
-    assert (rough_velocity - speeds).square().mean() < (0.2 if start_taps is None else 0.7)
+    assert (rough_start - ramp[:, -1]).square().mean() < (0.6 if start_taps == 0 else 0.95)
+    assert (rough_velocity - speeds).square().mean() < (0.2 if start_taps == 0 else 0.7)
     with torch.no_grad():  # gates closed: the input as it came
         small.gate_offset.fill_(-50.0)
         small.start_gate_offset.fill_(-50.0)
