@@ -65,7 +65,7 @@ class ModelConfig:
         sub_gans: ablation switch: False = one GAN over the whole pose, i.e. a single
             chain holding every feature.
         input_smoothing_taps: a learned smoothing of the observed frames before anything
-            reads them (``network.InputSmoother``): per feature a causal filter of this
+            reads them (``smoothing.InputSmoother``): per feature a causal filter of this
             many taps for the frames the encoders read, and two filters of
             ``input_smoothing_start_taps`` taps for the frame and the velocity the
             decoder starts from, all starting as least-squares line fits (value and

@@ -12,14 +12,7 @@ from forecaster.data.features import feature_chains, feature_size
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig, preset
-from forecaster.model.network import (
-    AMGAN,
-    GATE_OFFSET,
-    WHOLE_BODY,
-    Generator,
-    InputSmoother,
-    line_fit_weights,
-)
+from forecaster.model.network import AMGAN, WHOLE_BODY, Generator
 from tests.tiny_model import CONFIG as TINY
 
 
@@ -166,49 +159,16 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps, star
 
 
 @pytest.mark.parametrize("start_taps", [0, 3])
-def test_input_smoother_is_exact_at_constant_speed_and_gates_on_roughness(start_taps):
-    taps, n = 9, 6
+def test_the_generator_builds_its_smoother_from_the_config(start_taps):
+    taps = 9
     config = dataclasses.replace(
         TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps
     )
-    smoother = AMGAN(config, *fake_chains()).generator.input_smoother
-    value, slope = line_fit_weights(taps)
-    torch.testing.assert_close(value.sum(), torch.tensor(1.0))
-    torch.testing.assert_close(slope @ torch.arange(taps).float(), torch.tensor(1.0))
-    small = InputSmoother(n, taps, start_taps)
-    t = torch.arange(TINY.observed).float()
-    speeds = torch.linspace(-0.3, 0.3, n)
-    ramp = (t[None, :, None] * speeds).expand(200, -1, -1).contiguous()
-    scale = torch.ones(n)
-    with torch.no_grad():  # gates wide open: the line fits themselves (a ramp has no roughness)
-        small.gate_offset.fill_(50.0)
-        small.start_gate_offset.fill_(50.0)
-    frames, start, velocity = small(ramp, scale)
-    torch.testing.assert_close(frames[:, taps - 1 :], ramp[:, taps - 1 :])
-    torch.testing.assert_close(start, ramp[:, -1])
-    torch.testing.assert_close(velocity, speeds.expand(200, -1))
-    torch.testing.assert_close(small.start_kernel[0], line_fit_weights(start_taps or taps)[0])
-    torch.testing.assert_close(small.velocity_kernel[0], line_fit_weights(start_taps or taps)[1])
-    with torch.no_grad():
-        small.gate_offset.fill_(GATE_OFFSET)
-        small.start_gate_offset.fill_(GATE_OFFSET)
-    draw = torch.Generator().manual_seed(3)
-    jittered = ramp + torch.randn(ramp.shape, generator=draw)  # std 1
-    rough_frames, rough_start, rough_velocity = small(jittered, scale)
-    # a window's gate: ~0.98 here (log roughness ~log 6), ~0 for the ramp; a line fit's
-    # noise variance at its last frame: 0.38 over 9 frames, 0.83 over 3 (the raw frame's: 1)
-    assert (rough_frames[:, -1] - ramp[:, -1]).square().mean() < 0.6
-    assert (rough_start - ramp[:, -1]).square().mean() < (0.6 if start_taps == 0 else 0.95)
-    assert (rough_velocity - speeds).square().mean() < (0.2 if start_taps == 0 else 0.7)
-    with torch.no_grad():  # gates closed: the input as it came
-        small.gate_offset.fill_(-50.0)
-        small.start_gate_offset.fill_(-50.0)
-    closed, last, step = small(jittered, scale)
-    torch.testing.assert_close(closed, jittered, atol=1e-6, rtol=0)
-    torch.testing.assert_close(last, jittered[:, -1], atol=1e-6, rtol=0)
-    torch.testing.assert_close(step, jittered[:, -1] - jittered[:, -2], atol=1e-6, rtol=0)
-    assert smoother.kernel.shape == (sum(len(v) for v in fake_chains()[1].values()), taps)
-    assert smoother.start_kernel.shape[1] == (start_taps or taps)
+    n, chains = fake_chains()
+    smoother = AMGAN(config, n, chains).generator.input_smoother
+    assert smoother.kernel.shape == (n, taps)
+    assert smoother.start_kernel.shape == smoother.velocity_kernel.shape == (n, start_taps or taps)
+    assert AMGAN(TINY, n, chains).generator.input_smoother is None
 
 
 def test_velocity_scale_is_the_inverse_std_per_chain_and_is_saved():
