@@ -59,16 +59,10 @@ def _at_horizons(per_frame: np.ndarray, horizons_ms: tuple[int, ...]) -> dict[st
     return {str(ms): float(per_frame[f]) for ms, f in zip(horizons_ms, frames, strict=True)}
 
 
-def euler_error(
-    predicted: np.ndarray, truth: np.ndarray, horizons_ms: tuple[int, ...] = HORIZONS_MS
-) -> dict[str, float]:
-    """srnn8's mean Euler-angle error at each horizon.
-
-    Args:
-        predicted, truth: (N, T, 99) expmap frames (unnormalised).
-    """
+def _euler_differences(predicted: np.ndarray, truth: np.ndarray) -> list[np.ndarray]:
+    """Per window, (T, K) true minus predicted Euler angles over the scored dimensions."""
     n, t = truth.shape[:2]
-    per_window = np.empty((n, t))
+    out = []
     for i in range(n):
         pred_e = expmap_to_euler(predicted[i, :, 3:].reshape(t, 32, 3)).reshape(t, 96)
         true_e = expmap_to_euler(truth[i, :, 3:].reshape(t, 32, 3)).reshape(t, 96)
@@ -77,8 +71,42 @@ def euler_error(
         pred_e[:, :6] = 0.0
         true_e[:, :6] = 0.0
         use = np.std(true_e, axis=0) > 1e-4
-        per_window[i] = np.sqrt(np.sum((true_e[:, use] - pred_e[:, use]) ** 2, axis=1))
+        out.append(true_e[:, use] - pred_e[:, use])
+    return out
+
+
+def euler_error(
+    predicted: np.ndarray, truth: np.ndarray, horizons_ms: tuple[int, ...] = HORIZONS_MS
+) -> dict[str, float]:
+    """srnn8's mean Euler-angle error at each horizon.
+
+    Args:
+        predicted, truth: (N, T, 99) expmap frames (unnormalised).
+    """
+    per_window = np.stack(
+        [np.sqrt(np.sum(d**2, axis=1)) for d in _euler_differences(predicted, truth)]
+    )
     return _at_horizons(per_window.mean(0), horizons_ms)
+
+
+def euler_wraps(
+    predicted: np.ndarray, truth: np.ndarray, horizons_ms: tuple[int, ...] = HORIZONS_MS
+) -> dict[str, int]:
+    """Windows whose srnn8 error at each horizon includes an angle off by more than pi.
+
+    The protocol compares Euler angles without unwrapping them, so a prediction a little
+    to one side of +-pi, where the true angle is a little to the other, scores nearly
+    2 pi; one such window lifts an 8-window cell by ~0.8 rad. These counts say which
+    cells that happened to (the error itself stays the protocol's).
+
+    Args:
+        predicted, truth: (N, T, 99) expmap frames (unnormalised).
+    """
+    wrapped = np.stack(
+        [(np.abs(d) > np.pi).any(axis=1) for d in _euler_differences(predicted, truth)]
+    )
+    frames = horizon_frames(horizons_ms)
+    return {str(ms): int(wrapped[:, f].sum()) for ms, f in zip(horizons_ms, frames, strict=True)}
 
 
 def mpjpe(

@@ -41,6 +41,8 @@ class Evaluation:
     indices: dict[str, list[list[int]]] = field(default_factory=dict)
     predictions: dict[str, np.ndarray] = field(default_factory=dict)
     scored_joints: int | None = None
+    wraps: dict[str, dict[str, int]] = field(default_factory=dict)
+    windows: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> dict:
         out = {
@@ -55,6 +57,8 @@ class Evaluation:
             out["skipped"] = self.skipped
         if self.scored_joints is not None:
             out["scored_joints"] = self.scored_joints
+        if self.wraps:
+            out["euler_wraps"] = self.wraps
         return out
 
 
@@ -160,8 +164,12 @@ def evaluate_predictor(
         if keep_predictions:
             ev.predictions[action] = pred
         truth = raw[:, observed:]
+        ev.windows[action] = len(windows)
         if metric == "euler":
             ev.results[action] = protocols.euler_error(pred, truth)
+            wraps = {h: n for h, n in protocols.euler_wraps(pred, truth).items() if n}
+            if wraps:
+                ev.wraps[action] = wraps
             continue
         pred_xyz = _positions(pred, rep, layout)
         true_xyz = forward_kinematics(truth, remove_global=True)
@@ -186,6 +194,16 @@ def format_table(ev: Evaluation) -> str:
         lines.append(f"{action:<16}" + "".join(f"{row[h]:>8.{digits}f}" for h in horizons))
     if ev.skipped:
         lines.append(f"skipped (a subaction is missing): {', '.join(ev.skipped)}")
+    if ev.wraps:
+        cells = ", ".join(
+            f"{action} {h} ms ({n} of {ev.windows[action]})"
+            for action, row in ev.wraps.items()
+            for h, n in row.items()
+        )
+        lines.append(
+            "windows with an Euler angle off by more than pi, scored across the wrap as "
+            f"the protocol does: {cells}"
+        )
     return "\n".join(lines)
 
 

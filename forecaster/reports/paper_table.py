@@ -81,8 +81,13 @@ def format_table(
     zero: dict[str, dict[str, float]],
     subject: str,
     label: str = "ours",
+    wraps: dict[str, dict[str, int]] | None = None,
 ) -> str:
-    """The markdown table (docs/results.md's layout) and the two counts under it."""
+    """The markdown table (docs/results.md's layout) and the two counts under it.
+
+    ``wraps`` (``Evaluation.wraps``): the model's cells that hold a window scored across an
+    Euler angle's +-pi wrap (``protocols.euler_wraps``), named under the counts.
+    """
     from forecaster.evaluation.protocols import average
 
     lines = [
@@ -107,6 +112,12 @@ def format_table(
         f"{counts['paper_cells']}; cells worse than zero-velocity on {subject}: "
         f"{counts['worse_than_zero']} of {counts['cells']} (two decimals, as the paper).",
     ]
+    named = [f"{a} {h}" for a, row in (wraps or {}).items() for h in row if h in HORIZONS]
+    if named:
+        lines.append(
+            "Cells holding a window with an Euler angle off by more than pi (scored across "
+            f"the wrap, about +0.8 rad on an 8-window cell): {', '.join(named)}."
+        )
     return "\n".join(lines)
 
 
@@ -132,13 +143,11 @@ def _run(args: argparse.Namespace) -> int:
     predictor = load_predictor(args.checkpoint)
     if getattr(predictor, "representation", "expmap") != "expmap":
         raise ForecasterError(f"{args.checkpoint} is not an expmap model (srnn8 needs one)")
-    scored = evaluate_predictor(
-        predictor, "srnn8", args.data_dir, args.subject, progress=True
-    ).results
+    scored = evaluate_predictor(predictor, "srnn8", args.data_dir, args.subject, progress=True)
     zero = evaluate_predictor(
         make_baseline("zero-velocity"), "srnn8", args.data_dir, args.subject
     ).results
-    table = format_table(scored, zero, args.subject, args.label)
+    table = format_table(scored.results, zero, args.subject, args.label, scored.wraps)
     if args.out is not None:
         args.out.write_text(table + "\n")
     print(table)

@@ -53,3 +53,22 @@ def test_constant_velocity_extrapolates():
     obs = np.stack([np.arange(5.0)[:, None] * np.ones((5, 2))])
     pred = ConstantVelocity().predict(obs, 3)
     assert np.allclose(pred[0, :, 0], [5.0, 6.0, 7.0])
+
+
+def test_euler_wraps_count_the_windows_scored_across_plus_minus_pi():
+    truth = np.zeros((3, 25, 99))
+    truth[:, :, 6] = np.linspace(3.0, 3.12, 25)  # one joint turning about x, towards pi
+    predicted = truth.copy()
+    predicted[0, :, 6] += 0.05  # crosses pi from the frame where truth passes 3.0916
+    predicted[1, :, 6] -= 0.05  # the same miss on the other side: never wraps
+    wraps = protocols.euler_wraps(predicted, truth)
+    crossing = np.linspace(3.0, 3.12, 25) + 0.05 > np.pi
+    frames = protocols.horizon_frames()
+    horizons = zip(protocols.HORIZONS_MS, frames, strict=True)
+    assert wraps == {str(ms): int(crossing[f]) for ms, f in horizons}
+    assert wraps["80"] == 0 and wraps["1000"] == 1
+    error = protocols.euler_error(predicted, truth)
+    # window 0 scores 2 pi - 0.05 across the wrap, window 1 scores 0.05, window 2 nothing
+    assert error["1000"] == pytest.approx((2 * np.pi - 0.05 + 0.05) / 3, abs=1e-6)
+    assert error["80"] == pytest.approx(0.1 / 3, abs=1e-6)
+    assert all(n == 0 for n in protocols.euler_wraps(truth, truth).values())

@@ -61,6 +61,11 @@ def test_table_has_three_rows_per_action_and_the_counts():
     assert lines[2] == "| walking | **ours, S11** | 0.20 | 0.40 | 0.60 | 0.60 | 0.80 |"
     assert lines[4] == "| | AM-GAN paper, S5 | 0.23 | 0.51 | 0.62 | 0.66 | 0.84 |"
     assert "5 of 5" in lines[-1] and "0 of 5" in lines[-1]
+    wrapped = paper_table.format_table(model, zero, "S11", wraps={"walking": {"160": 1, "560": 1}})
+    assert wrapped.splitlines()[:-1] == lines
+    assert wrapped.splitlines()[-1].endswith(
+        "scored across the wrap, about +0.8 rad on an 8-window cell): walking 160."
+    )
 
 
 def test_an_xyz_model_is_refused_in_one_line(capsys):

@@ -1,0 +1,19 @@
+"""The evaluation's table and JSON: what they say besides the numbers."""
+
+import json
+
+from forecaster.evaluation import protocols
+from forecaster.evaluation.scoring import Evaluation, format_table
+
+ROW = {str(h): 0.5 for h in protocols.HORIZONS_MS}
+
+
+def test_wrapped_cells_are_named_in_the_table_and_the_json():
+    ev = Evaluation("srnn8", "S11", "model", "euler", {"posing": dict(ROW), "eating": dict(ROW)})
+    ev.windows = {"posing": 8, "eating": 8}
+    assert "pi" not in format_table(ev)
+    assert "euler_wraps" not in ev.to_json()
+    ev.wraps = {"posing": {"160": 1, "320": 2}}
+    table = format_table(ev)
+    assert table.splitlines()[-1].endswith("posing 160 ms (1 of 8), posing 320 ms (2 of 8)")
+    assert json.loads(json.dumps(ev.to_json()))["euler_wraps"] == {"posing": {"160": 1, "320": 2}}
