@@ -194,17 +194,26 @@ def format_table(ev: Evaluation) -> str:
         lines.append(f"{action:<16}" + "".join(f"{row[h]:>8.{digits}f}" for h in horizons))
     if ev.skipped:
         lines.append(f"skipped (a subaction is missing): {', '.join(ev.skipped)}")
-    if ev.wraps:
-        cells = ", ".join(
-            f"{action} {h} ms ({n} of {ev.windows[action]})"
-            for action, row in ev.wraps.items()
-            for h, n in row.items()
-        )
-        lines.append(
-            "windows with an Euler angle off by more than pi, scored across the wrap as "
-            f"the protocol does: {cells}"
-        )
+    note = wrap_note(ev)
+    if note:
+        lines.append(note)
     return "\n".join(lines)
+
+
+def wrap_note(ev: Evaluation) -> str:
+    """One line naming the srnn8 cells that hold windows scored across an Euler angle's
+    +-pi wrap (``protocols.euler_wraps``), or "" when none do."""
+    if not ev.wraps:
+        return ""
+    cells = ", ".join(
+        f"{action} {h} ms ({n} of {ev.windows[action]})"
+        for action, row in ev.wraps.items()
+        for h, n in row.items()
+    )
+    return (
+        "windows with an Euler angle off by more than pi, scored across the wrap as the "
+        f"protocol does: {cells}"
+    )
 
 
 def save_predictions(ev: Evaluation, path: str | Path) -> None:

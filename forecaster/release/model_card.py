@@ -16,7 +16,7 @@ from pathlib import Path
 from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation.protocols import HORIZONS_MS
-from forecaster.evaluation.scoring import Evaluation, evaluate_predictor
+from forecaster.evaluation.scoring import Evaluation, evaluate_predictor, wrap_note
 from forecaster.model.shipped import MODELS_DIR, resolve
 from forecaster.reports.evaluate import load_predictor
 
@@ -141,7 +141,8 @@ def _table(ev: Evaluation) -> list[str]:
     for action, row in [*rows["results"].items(), ("**average**", rows["average"])]:
         cells = " | ".join(f"{row[str(h)]:.{digits}f}" for h in HORIZONS_MS)
         lines.append(f"| {action} | {cells} |")
-    return lines
+    note = wrap_note(ev)
+    return [*lines, "", note[0].upper() + note[1:] + "."] if note else lines
 
 
 def _data_line(train: dict) -> str:

@@ -96,3 +96,22 @@ def test_card_names_a_start_outside_run_folders_and_weights_that_saw_s11(tmp_pat
         and "saw S11" not in unseen
         and "S5 (the test subject) is never read" in unseen
     )
+
+
+def test_a_cards_srnn8_table_names_its_wrapped_cells():
+    from forecaster.evaluation.protocols import HORIZONS_MS
+    from forecaster.evaluation.scoring import Evaluation
+    from forecaster.release.model_card import _table
+
+    row = {str(h): 0.5 for h in HORIZONS_MS}
+    ev = Evaluation("srnn8", "S11", "m", "euler", {"posing": dict(row)}, windows={"posing": 8})
+    plain = _table(ev)
+    assert plain[-1].startswith("| **average** |")
+    ev.wraps = {"posing": {"1000": 2}}
+    wrapped = _table(ev)
+    assert wrapped[: len(plain)] == plain
+    assert wrapped[-2:] == [
+        "",
+        "Windows with an Euler angle off by more than pi, scored across the wrap as the "
+        "protocol does: posing 1000 ms (2 of 8).",
+    ]
