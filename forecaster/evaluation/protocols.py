@@ -83,10 +83,7 @@ def euler_error(
     Args:
         predicted, truth: (N, T, 99) expmap frames (unnormalised).
     """
-    per_window = np.stack(
-        [np.sqrt(np.sum(d**2, axis=1)) for d in _euler_differences(predicted, truth)]
-    )
-    return _at_horizons(per_window.mean(0), horizons_ms)
+    return euler_error_and_wraps(predicted, truth, horizons_ms)[0]
 
 
 def euler_wraps(
@@ -102,11 +99,19 @@ def euler_wraps(
     Args:
         predicted, truth: (N, T, 99) expmap frames (unnormalised).
     """
-    wrapped = np.stack(
-        [(np.abs(d) > np.pi).any(axis=1) for d in _euler_differences(predicted, truth)]
-    )
+    return euler_error_and_wraps(predicted, truth, horizons_ms)[1]
+
+
+def euler_error_and_wraps(
+    predicted: np.ndarray, truth: np.ndarray, horizons_ms: tuple[int, ...] = HORIZONS_MS
+) -> tuple[dict[str, float], dict[str, int]]:
+    """:func:`euler_error` and :func:`euler_wraps` from one conversion to Euler angles."""
+    differences = _euler_differences(predicted, truth)
+    per_window = np.stack([np.sqrt(np.sum(d**2, axis=1)) for d in differences])
+    wrapped = np.stack([(np.abs(d) > np.pi).any(axis=1) for d in differences])
     frames = horizon_frames(horizons_ms)
-    return {str(ms): int(wrapped[:, f].sum()) for ms, f in zip(horizons_ms, frames, strict=True)}
+    wraps = {str(ms): int(wrapped[:, f].sum()) for ms, f in zip(horizons_ms, frames, strict=True)}
+    return _at_horizons(per_window.mean(0), horizons_ms), wraps
 
 
 def mpjpe(

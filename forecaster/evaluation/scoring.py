@@ -42,7 +42,6 @@ class Evaluation:
     predictions: dict[str, np.ndarray] = field(default_factory=dict)
     scored_joints: int | None = None
     wraps: dict[str, dict[str, int]] = field(default_factory=dict)
-    windows: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> dict:
         out = {
@@ -164,10 +163,9 @@ def evaluate_predictor(
         if keep_predictions:
             ev.predictions[action] = pred
         truth = raw[:, observed:]
-        ev.windows[action] = len(windows)
         if metric == "euler":
-            ev.results[action] = protocols.euler_error(pred, truth)
-            wraps = {h: n for h, n in protocols.euler_wraps(pred, truth).items() if n}
+            ev.results[action], wraps = protocols.euler_error_and_wraps(pred, truth)
+            wraps = {h: n for h, n in wraps.items() if n}
             if wraps:
                 ev.wraps[action] = wraps
             continue
@@ -206,7 +204,7 @@ def wrap_note(ev: Evaluation) -> str:
     if not ev.wraps:
         return ""
     cells = ", ".join(
-        f"{action} {h} ms ({n} of {ev.windows[action]})"
+        f"{action} {h} ms ({n} of {len(ev.indices[action])})"
         for action, row in ev.wraps.items()
         for h, n in row.items()
     )

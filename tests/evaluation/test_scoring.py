@@ -10,7 +10,7 @@ ROW = {str(h): 0.5 for h in protocols.HORIZONS_MS}
 
 def test_wrapped_cells_are_named_in_the_table_and_the_json():
     ev = Evaluation("srnn8", "S11", "model", "euler", {"posing": dict(ROW), "eating": dict(ROW)})
-    ev.windows = {"posing": 8, "eating": 8}
+    ev.indices = {action: [[1, 100 + i] for i in range(8)] for action in ("posing", "eating")}
     assert "pi" not in format_table(ev)
     assert "euler_wraps" not in ev.to_json()
     ev.wraps = {"posing": {"160": 1, "320": 2}}

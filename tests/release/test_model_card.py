@@ -104,7 +104,8 @@ def test_a_cards_srnn8_table_names_its_wrapped_cells():
     from forecaster.release.model_card import _table
 
     row = {str(h): 0.5 for h in HORIZONS_MS}
-    ev = Evaluation("srnn8", "S11", "m", "euler", {"posing": dict(row)}, windows={"posing": 8})
+    windows = {"posing": [[1, 100 + i] for i in range(8)]}
+    ev = Evaluation("srnn8", "S11", "m", "euler", {"posing": dict(row)}, indices=windows)
     plain = _table(ev)
     assert plain[-1].startswith("| **average** |")
     ev.wraps = {"posing": {"1000": 2}}
