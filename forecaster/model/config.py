@@ -163,6 +163,9 @@ class TrainConfig:
         critic_steps: critic updates per generator update.
         lr: Adam learning rate (generator and critics).
         betas: Adam betas.
+        weight_decay: decoupled weight decay of the generator's weights (AdamW,
+            Loshchilov and Hutter 2019: each step shrinks every weight by ``lr *
+            weight_decay`` of itself; 0 = plain Adam); the critics are not decayed.
         lr_min_ratio: cosine decay of the learning rate to ``lr * lr_min_ratio`` at the
             last step (1.0 = constant).
         grad_clip: generator gradient-norm clip (0 = off).
@@ -231,6 +234,7 @@ class TrainConfig:
     critic_steps: int = 1
     lr: float = 2e-3
     betas: tuple[float, float] = (0.5, 0.9)
+    weight_decay: float = 0.0
     lr_min_ratio: float = 0.05
     grad_clip: float = 1.0
     batch_size: int = 64
@@ -305,7 +309,7 @@ class TrainConfig:
         for name in ("augment_mirror", "augment_speed", "augment_bone_scale", "ema_decay"):
             if not 0 <= getattr(self, name) < 1:
                 raise ForecasterError(f"train.{name} must be in [0, 1), got {getattr(self, name)}")
-        for name in ("velocity_weight", "horizon_weight_power"):
+        for name in ("velocity_weight", "horizon_weight_power", "weight_decay"):
             if not getattr(self, name) >= 0:  # NaN too
                 raise ForecasterError(f"train.{name} must be >= 0, got {getattr(self, name)}")
         if self.augment_noise_mm < 0 or self.augment_rotation_deg < 0:

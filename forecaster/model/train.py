@@ -81,8 +81,11 @@ class Trainer:
         if train.init_from:
             _load_initial_weights(self.model, train.init_from)
         self.steering = Steering(config, data, self.model) if train.steer_weight > 0 else None
-        self.generator_optimizer = torch.optim.Adam(
-            self.model.generator.parameters(), lr=train.lr, betas=train.betas
+        self.generator_optimizer = torch.optim.AdamW(
+            self.model.generator.parameters(),
+            lr=train.lr,
+            betas=train.betas,
+            weight_decay=train.weight_decay,
         )
         self.critic_params = self.model.critic_parameters()
         self.critic_optimizer = (

@@ -200,6 +200,33 @@ def test_default_config_trains_one_step_and_validates():
     assert np.isfinite(metrics["val_err_mean"]) and "val_err_80" in metrics
 
 
+def test_weight_decay_shrinks_each_generator_weight_by_lr_times_decay_of_itself():
+    data = synthetic_data(TINY)
+    plain, decayed = (
+        Trainer(apply_overrides(TINY, [f"weight_decay={wd}"]), data) for wd in (0, 0.5)
+    )
+    before = {k: v.clone() for k, v in plain.model.generator.state_dict().items()}
+    critics = {k: v.clone() for k, v in plain.model.state_dict().items() if "critic" in k}
+    lr = plain.learning_rate(0)
+    plain.train_step()
+    decayed.train_step()
+    after_plain, after_decayed = (
+        plain.model.generator.state_dict(),
+        decayed.model.generator.state_dict(),
+    )
+    params = {name for name, _ in plain.model.generator.named_parameters()}
+    assert params
+    for name in params:  # same gradients at the first step: AdamW only adds -lr*wd*w
+        torch.testing.assert_close(
+            after_plain[name] - after_decayed[name], lr * 0.5 * before[name], atol=1e-6, rtol=1e-4
+        )
+    for name, value in decayed.model.state_dict().items():
+        if name in critics:  # the critics are not decayed
+            torch.testing.assert_close(value, plain.model.state_dict()[name])
+    with pytest.raises(ForecasterError, match="weight_decay"):
+        apply_overrides(TINY, ["weight_decay=-1"])
+
+
 @pytest.mark.parametrize(
     "switches",
     [
