@@ -15,6 +15,9 @@ per-dimension normalisation), and :func:`mirror_expmap`, on 99-value expmap fram
   rotations as well, forward kinematics gives the mirrored positions wherever the
   skeleton's rest offsets are themselves mirror images (every joint of Human3.6M's tree
   except the two wrist-end markers, 100 and 137.5 mm).
+- :func:`mirror_features`: either of the two on a model's flat features, by representation.
+- :func:`mirror_chain_order`: the chain order of a mirror image (left and right chains
+  swap places).
 - :func:`rotate_vertical`: rotation about the vertical axis through the root.
 - :func:`resample_speed`: the same motion played 0.9-1.1x as fast.
 - :func:`scale_bones` and :func:`add_noise`: what a pose estimator does to proportions
@@ -88,6 +91,33 @@ def mirror_expmap(frames: np.ndarray) -> np.ndarray:
     rotations = rotations[..., list(mirror_order("h36m32")), :] * -1.0
     rotations[..., lateral] *= -1.0
     return np.concatenate([translation, rotations.reshape(frames.shape[:-1] + (96,))], -1)
+
+
+def mirror_features(frames: np.ndarray, representation: str, layout: str) -> np.ndarray:
+    """Left/right mirror image of (..., D) features: expmap (99 values) or xyz (J * 3 in mm)."""
+    frames = np.asarray(frames, dtype=np.float64)
+    if representation == "expmap":
+        return mirror_expmap(frames)
+    joints = frames.reshape(frames.shape[:-1] + (-1, 3))
+    return mirror(joints, layout).reshape(frames.shape)
+
+
+def mirror_chain_order(chain_names: tuple[str, ...] | list[str]) -> tuple[int, ...]:
+    """Index of each chain's mirror chain (``left_*`` <-> ``right_*``; others map to themselves).
+
+    Raises:
+        ForecasterError: a left or right chain without its mirror chain.
+    """
+    names = list(chain_names)
+    order = []
+    for name in names:
+        side, _, rest = name.partition("_")
+        other = {"left": "right", "right": "left"}.get(side)
+        twin = f"{other}_{rest}" if other else name
+        if twin not in names:
+            raise ForecasterError(f"chain {name!r} has no mirror chain {twin!r}")
+        order.append(names.index(twin))
+    return tuple(order)
 
 
 def rotate_vertical(frames: np.ndarray, angle: np.ndarray | float) -> np.ndarray:

@@ -86,6 +86,21 @@ def euler_error(
     return euler_error_and_wraps(predicted, truth, horizons_ms)[0]
 
 
+def euler_error_wrapped(
+    predicted: np.ndarray, truth: np.ndarray, horizons_ms: tuple[int, ...] = HORIZONS_MS
+) -> dict[str, float]:
+    """srnn8's Euler-angle error with each angle difference wrapped to [-pi, pi].
+
+    Not the protocol (which compares the angles as they are, see :func:`euler_wraps`): a
+    diagnostic for A/B comparisons, where one window on either side of +-pi moves an
+    8-window cell by about 0.8 rad.
+    """
+    differences = _euler_differences(predicted, truth)
+    wrapped = [np.angle(np.exp(1j * d)) for d in differences]
+    per_window = np.stack([np.sqrt(np.sum(d**2, axis=1)) for d in wrapped])
+    return _at_horizons(per_window.mean(0), horizons_ms)
+
+
 def euler_wraps(
     predicted: np.ndarray, truth: np.ndarray, horizons_ms: tuple[int, ...] = HORIZONS_MS
 ) -> dict[str, int]:

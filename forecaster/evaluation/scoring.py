@@ -25,7 +25,7 @@ from forecaster.evaluation import protocols
 from forecaster.evaluation.baselines import Predictor
 
 FUTURE = 25
-METRICS = {"srnn8": ("euler",), "dense256": ("mpjpe", "mpjpe-literature")}
+METRICS = {"srnn8": ("euler", "euler-wrapped"), "dense256": ("mpjpe", "mpjpe-literature")}
 
 
 @dataclass
@@ -168,6 +168,9 @@ def evaluate_predictor(
             wraps = {h: n for h, n in wraps.items() if n}
             if wraps:
                 ev.wraps[action] = wraps
+            continue
+        if metric == "euler-wrapped":
+            ev.results[action] = protocols.euler_error_wrapped(pred, truth)
             continue
         pred_xyz = _positions(pred, rep, layout)
         true_xyz = forward_kinematics(truth, remove_global=True)

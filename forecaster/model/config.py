@@ -77,6 +77,14 @@ class ModelConfig:
             velocity the decoder starts from (a shorter one lags less on fast motion);
             0 = ``input_smoothing_taps``; otherwise at least 2, and only with
             ``input_smoothing_taps``.
+        mirror_average: the model's point forecast (latent z at its posterior mean) is the
+            mean of two: the forecast of the window and the mirror image of the forecast of
+            its left/right mirror image (chains and their controls swapped with it),
+            computed in one batch of twice the rows. Inference only (``forecaster.model.
+            runtime``: evaluation, serving, the protocol columns of training validation);
+            training and the model-space validation error see the network alone; sampled
+            forecasts (explicit latent draws) stay single forecasts. Meant for models
+            trained with ``train.augment_mirror``; measured in docs/results.md.
     """
 
     representation: str = "xyz"
@@ -99,6 +107,7 @@ class ModelConfig:
     sub_gans: bool = True
     input_smoothing_taps: int = 0
     input_smoothing_start_taps: int = 0
+    mirror_average: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("model.representation", self.representation, REPRESENTATIONS)

@@ -11,7 +11,9 @@ Dimensions the model does not predict (constant in training) repeat the last obs
 frame. Horizons beyond the model's 25 frames are rolled out by feeding predictions back
 as observations. Per-chain action labels: ``predict(..., actions=...)``, see
 :func:`chain_action_indices`; action transfer and chain control: ``target_actions`` and
-``blend`` (built by ``forecaster.model.control_inputs``).
+``blend`` (built by ``forecaster.model.control_inputs``). A model with
+``mirror_average`` (``forecaster.model.config.ModelConfig``) averages its point forecast
+with the mirror image of the forecast of the mirrored window.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from forecaster.data.augmentation import mirror_chain_order, mirror_features
 from forecaster.data.features import Normalizer
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig
@@ -101,11 +104,7 @@ class _RawPredictor:
             )
         if horizon < 1:
             raise ForecasterError(f"horizon must be >= 1, got {horizon}")
-        batch, t_obs = observed.shape[:2]
-        window = self.normalizer.normalize(observed[:, -self.config.observed :])
-        if t_obs < self.config.observed:
-            pad = np.repeat(window[:, :1], self.config.observed - t_obs, axis=1)
-            window = np.concatenate([pad, window], axis=1)
+        batch = observed.shape[0]
         n_actions = self.config.n_actions
         codes = chain_action_indices(actions, self.chain_names, batch, n_actions)
         shape = (batch, len(self.chain_names), self.config.latent)
@@ -124,8 +123,29 @@ class _RawPredictor:
                 raise ForecasterError(
                     f"blend must have shape {(*shape[:2], horizon)}, got {weights.shape}"
                 )
-        future = self._roll_out(window, horizon, codes, draws, targets, weights)
-        return self.normalizer.denormalize(future, fill=observed[:, -1:])
+        if not self.config.mirror_average or noise is not None:
+            future = self._roll_out(self._window(observed), horizon, codes, draws, targets, weights)
+            return self.normalizer.denormalize(future, fill=observed[:, -1:])
+        flipped = mirror_features(observed, self.representation, self.layout)
+        swap = list(mirror_chain_order(self.chain_names))
+
+        def both(rows: np.ndarray | None) -> np.ndarray | None:
+            return None if rows is None else np.concatenate([rows, rows[:, swap]])
+
+        window = np.concatenate([self._window(observed), self._window(flipped)])
+        future = self._roll_out(window, horizon, both(codes), both(draws), both(targets),
+                                both(weights))  # fmt: skip
+        plain = self.normalizer.denormalize(future[:batch], fill=observed[:, -1:])
+        mirrored = self.normalizer.denormalize(future[batch:], fill=flipped[:, -1:])
+        return 0.5 * (plain + mirror_features(mirrored, self.representation, self.layout))
+
+    def _window(self, observed: np.ndarray) -> np.ndarray:
+        """(B, T, D_raw) raw frames -> (B, T_obs, n_used) normalised, padded with the first."""
+        window = self.normalizer.normalize(observed[:, -self.config.observed :])
+        if window.shape[1] < self.config.observed:
+            pad = np.repeat(window[:, :1], self.config.observed - window.shape[1], axis=1)
+            window = np.concatenate([pad, window], axis=1)
+        return window
 
     def _roll_out(
         self,

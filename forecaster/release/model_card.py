@@ -18,7 +18,7 @@ from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation.protocols import HORIZONS_MS
 from forecaster.evaluation.scoring import Evaluation, evaluate_predictor, wrap_note
 from forecaster.model.shipped import MODELS_DIR, resolve
-from forecaster.reports.evaluate import load_predictor
+from forecaster.reports.evaluate import load_predictor, set_mirror_average
 
 
 def _time_forecast(name: str, runtimes: tuple[str, ...]) -> dict[str, dict[str, float]]:
@@ -175,14 +175,18 @@ def _start_line(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
     ]
 
 
-def _validated_lines(validated: Path, protocols: list[str]) -> list[str]:
-    """S11 tables of the run that chose the schedule (its best.pt), for weights that saw S11."""
+def _validated_lines(validated: Path, protocols: list[str], mirror_average: bool) -> list[str]:
+    """S11 tables of the run that chose the schedule (its best.pt), for weights that saw S11,
+    scored with the shipped model's ``mirror_average``."""
     from forecaster.model.checkpoint import read_checkpoint
 
     checkpoint = validated / "best.pt"
     step = int(read_checkpoint(checkpoint)["step"])
     predictor = load_predictor("model", str(checkpoint), "torch")
+    set_mirror_average(predictor, "on" if mirror_average else "off")
     lines = ["", f"## Schedule run `{validated}`", ""]
+    if mirror_average:
+        lines += ["Scored as the shipped model is, with mirror averaging on.", ""]
     lines += ["Rebuild (the shipped run repeats it with `train.train_on_validation=true`):", ""]
     lines += ["```bash", *train_commands(lineage(validated)), "```"]
     for protocol in protocols:
@@ -249,6 +253,14 @@ def write_card(
     if len(chain) > 1:
         total = float(last["wall_s"]) + sum(float(r[-1]["wall_s"]) for _, _, r in chain[1:])
         lines.append(f"- training time in all: {total / 60:.1f} min")
+    if predictor.config.mirror_average:
+        lines.append(
+            "- served with mirror averaging (`model.mirror_average`, set by `forecaster "
+            "package-model --mirror-average`): each point forecast is the mean of the window's "
+            "forecast and the mirror image of the forecast of its mirror image, one batch of "
+            "twice the rows (the latency below includes it); `forecaster evaluate "
+            "--mirror-average off` scores the network alone"
+        )
     lines += [f"- {note}" for note in notes]
     lines += _start_line(chain)
     lines += _steering_classifier_lines(chain)
@@ -268,7 +280,7 @@ def write_card(
         lines += ["", f"## Validation on S11: {protocol} ({ev.metric})", ""]
         lines += _table(ev)
     if validated is not None:
-        lines += _validated_lines(validated, protocols)
+        lines += _validated_lines(validated, protocols, predictor.config.mirror_average)
     if model["representation"] == "xyz":
         lines += _control_lines(name)
     lines += [

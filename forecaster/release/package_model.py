@@ -13,6 +13,7 @@ From ``RUN_DIR/best.pt`` it writes, into ``forecaster/assets/models`` (or ``--ou
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
         "last.pt, or a copy of last.pt taken at the step a schedule run chose "
         "(default: %(default)s)",
     )  # fmt: skip
+    parser.add_argument(
+        "--mirror-average", action="store_true",
+        help="ship with model.mirror_average on: the point forecast averages the window's "
+        "forecast with the mirrored forecast of its mirror image (for runs trained with "
+        "train.augment_mirror; docs/results.md)",
+    )  # fmt: skip
     return parser
 
 
@@ -48,8 +55,12 @@ def package(
     data_dir: str | None,
     windows: int | None,
     checkpoint: str = BEST,
+    mirror_average: bool = False,
 ) -> dict[str, Any]:
     """Write ``<name>.pt``, ``<name>.onnx`` and the manifest; return the manifest entries.
+
+    ``mirror_average`` turns ``model.mirror_average`` on in the shipped config (an
+    inference setting: the weights are the run's).
 
     Raises:
         ForecasterError: a missing or damaged checkpoint, data that does not match the
@@ -65,6 +76,9 @@ def package(
 
     model, meta = load_checkpoint(run / checkpoint)
     config = meta["config"]
+    if mirror_average:
+        config = replace(config, model=replace(config.model, mirror_average=True))
+        meta = {**meta, "config": config}
     data = load_data(config, data_dir)
     if not np.allclose(data.normalizer.mean, np.asarray(meta["normalizer"]["mean"])):
         raise ForecasterError(
@@ -95,8 +109,9 @@ def _run(args: argparse.Namespace) -> int:
     if Path(args.checkpoint).name != args.checkpoint:
         raise ForecasterError(f"--checkpoint names a file in RUN_DIR, got {args.checkpoint!r}")
     entries = package(
-        Path(args.run), args.name, out_dir, args.data_dir, args.bank_windows, args.checkpoint
-    )
+        Path(args.run), args.name, out_dir, args.data_dir, args.bank_windows, args.checkpoint,
+        args.mirror_average,
+    )  # fmt: skip
     for file, entry in entries.items():
         print(f"{PROG}: {out_dir / file}  {entry['bytes']} bytes  sha256 {entry['sha256'][:16]}")
     return 0

@@ -43,6 +43,24 @@ def load_predictor(name: str, checkpoint: str | None, runtime: str = "torch") ->
     return load_model(checkpoint, runtime=runtime)
 
 
+def add_mirror_average_argument(parser: argparse.ArgumentParser, scope: str = "") -> None:
+    """``--mirror-average {model,on,off}``: override a model's ``mirror_average``."""
+    parser.add_argument(
+        "--mirror-average",
+        choices=("model", "on", "off"),
+        default="model",
+        help=f"{scope}average the forecast with the mirrored forecast of the mirrored window "
+        "(model.mirror_average; default: as the model was shipped or trained)",
+    )
+
+
+def set_mirror_average(predictor: Predictor, choice: str) -> None:
+    """Apply ``--mirror-average``: ``model`` keeps the model's setting, ``on``/``off`` set it."""
+    if choice != "model":
+        on = choice == "on"
+        predictor.config = replace(predictor.config, mirror_average=on)  # type: ignore[attr-defined]
+
+
 def service_input(
     perturbation: Perturbation, layout: str, config: StreamConfig
 ) -> Callable[[str, np.ndarray], np.ndarray]:
@@ -100,6 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("torch", "onnx"),
         help="for --predictor model: run the checkpoint in torch or its ONNX graph",
     )
+    add_mirror_average_argument(parser, "for --predictor model: ")
     parser.add_argument(
         "--actions",
         nargs="+",
@@ -109,9 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--observed", type=int, default=25, help="observed frames (<= 50)")
     parser.add_argument(
-        "--metric", choices=("euler", "mpjpe", "mpjpe-literature"),
-        help="euler (srnn8), mpjpe or mpjpe-literature (dense256; only to compare with "
-        "published tables)",
+        "--metric", choices=("euler", "euler-wrapped", "mpjpe", "mpjpe-literature"),
+        help="euler or euler-wrapped (srnn8; the latter wraps each angle difference to "
+        "[-pi, pi], a diagnostic for A/Bs, not the protocol), mpjpe or mpjpe-literature "
+        "(dense256; only to compare with published tables)",
     )  # fmt: skip
     parser.add_argument(
         "--layout", choices=("h36m32", "h36m17"),
@@ -161,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         note_test_subject(args.subject)
         predictor = load_predictor(args.predictor, args.checkpoint, args.runtime)
+        if args.mirror_average != "model" and args.predictor != "model":
+            raise ForecasterError("--mirror-average is for --predictor model")
+        set_mirror_average(predictor, args.mirror_average)
         if args.layout:
             if args.predictor == "model" or args.protocol not in (None, "dense256"):
                 raise ForecasterError("--layout is for a baseline with --protocol dense256")

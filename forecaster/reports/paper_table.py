@@ -130,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data-dir", help="Human3.6M folder (default: as forecaster evaluate)")
     parser.add_argument("--label", default="ours", help="the model's row label")
     parser.add_argument("--out", type=Path, help="also write the table to this file")
+    from forecaster.reports.evaluate import add_mirror_average_argument
+
+    add_mirror_average_argument(parser)
     return parser
 
 
@@ -138,11 +141,13 @@ def _run(args: argparse.Namespace) -> int:
     from forecaster.evaluation.baselines import make_baseline
     from forecaster.evaluation.scoring import evaluate_predictor
     from forecaster.model.runtime import load_predictor
+    from forecaster.reports.evaluate import set_mirror_average
 
     note_test_subject(args.subject)
     predictor = load_predictor(args.checkpoint)
     if getattr(predictor, "representation", "expmap") != "expmap":
         raise ForecasterError(f"{args.checkpoint} is not an expmap model (srnn8 needs one)")
+    set_mirror_average(predictor, args.mirror_average)
     scored = evaluate_predictor(predictor, "srnn8", args.data_dir, args.subject, progress=True)
     zero = evaluate_predictor(
         make_baseline("zero-velocity"), "srnn8", args.data_dir, args.subject

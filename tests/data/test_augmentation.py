@@ -10,7 +10,9 @@ import pytest
 from forecaster.data.augmentation import (
     axes,
     mirror,
+    mirror_chain_order,
     mirror_expmap,
+    mirror_features,
     mirror_order,
     resample_speed,
     rotate_vertical,
@@ -19,6 +21,7 @@ from forecaster.data.augmentation import (
 )
 from forecaster.data.features import to_features
 from forecaster.data.skeleton import (
+    CHAIN_NAMES,
     chains,
     forward_kinematics,
     layout_edges,
@@ -64,6 +67,21 @@ def test_mirroring_swaps_the_left_and_right_chains() -> None:
     lateral = axes()[0]
     mirrored = mirror(poses, layout)
     np.testing.assert_array_equal(mirrored[..., lateral], -poses[..., list(order), lateral])
+
+
+def test_mirrored_features_follow_the_representation_and_chains_swap_sides() -> None:
+    poses = _poses("h36m17")
+    flat = poses.reshape(poses.shape[:-2] + (-1,))
+    np.testing.assert_array_equal(
+        mirror_features(flat, "xyz", "h36m17"), mirror(poses, "h36m17").reshape(flat.shape)
+    )
+    angles = np.random.default_rng(3).normal(0, 0.5, (2, 4, 99))
+    np.testing.assert_array_equal(mirror_features(angles, "expmap", "h36m32"),
+                                  mirror_expmap(angles))  # fmt: skip
+    assert mirror_chain_order(CHAIN_NAMES) == (0, 2, 1, 4, 3)
+    assert mirror_chain_order(("body",)) == (0,)
+    with pytest.raises(ForecasterError, match="left_arm"):
+        mirror_chain_order(("torso", "left_arm"))
 
 
 @pytest.mark.parametrize("remove_global", [True, False])

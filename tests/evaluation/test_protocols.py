@@ -72,3 +72,7 @@ def test_euler_wraps_count_the_windows_scored_across_plus_minus_pi():
     assert error["1000"] == pytest.approx((2 * np.pi - 0.05 + 0.05) / 3, abs=1e-6)
     assert error["80"] == pytest.approx(0.1 / 3, abs=1e-6)
     assert all(n == 0 for n in protocols.euler_wraps(truth, truth).values())
+    # the wrapped diagnostic scores the same miss alike on either side of the wrap
+    wrapped = protocols.euler_error_wrapped(predicted, truth)
+    assert wrapped["1000"] == pytest.approx(0.1 / 3, abs=1e-6)
+    assert wrapped["80"] == pytest.approx(error["80"], abs=1e-9)

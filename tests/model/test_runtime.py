@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
+from forecaster.data.augmentation import mirror_chain_order, mirror_features
 from forecaster.data.features import Normalizer, feature_chains, used_chains
 from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
@@ -15,7 +18,7 @@ from forecaster.model.config import RunConfig
 from forecaster.model.control_inputs import chain_action_indices
 from forecaster.model.network import AMGAN
 from forecaster.model.runtime import TorchPredictor, load_predictor
-from tests.tiny_model import CONFIG
+from tests.tiny_model import CONFIG, synthetic_frames, tiny_model
 
 
 def make_predictor(perturbed: bool) -> tuple[TorchPredictor, np.ndarray, AMGAN]:
@@ -103,3 +106,50 @@ def test_load_predictor_from_a_checkpoint_path(tmp_path):
     np.testing.assert_allclose(loaded.predict(observed, 25), predictor.predict(observed, 25))
     with pytest.raises(ForecasterError, match="runtime"):
         load_predictor(str(path), runtime="tensorrt")
+
+
+def flip(frames: np.ndarray) -> np.ndarray:
+    return mirror_features(frames, "xyz", "h36m17")
+
+
+def test_mirror_average_is_the_mean_with_the_mirrored_forecast_of_the_mirror_image():
+    plain, observed, _ = make_predictor(perturbed=True)
+    averaged = TorchPredictor(
+        plain.generator, plain.normalizer, replace(CONFIG, mirror_average=True)
+    )
+    expected = 0.5 * (plain.predict(observed, 30) + flip(plain.predict(flip(observed), 30)))
+    np.testing.assert_allclose(averaged.predict(observed, 30), expected, atol=1e-9)
+    assert not np.allclose(expected, plain.predict(observed, 30))
+    # so it is mirror-equivariant, controls included: the mirror image of a window with a
+    # left-arm control forecasts the mirror image with the same control on the right arm
+    names = averaged.chain_names
+    blend = np.zeros((4, len(names), 30))
+    blend[:, names.index("left_arm"), 5:] = 1.0
+    swapped = blend[:, list(mirror_chain_order(names))]
+    assert (
+        swapped[:, names.index("right_arm")].any() and not swapped[:, names.index("left_arm")].any()
+    )
+    left = averaged.predict(observed, 30, target_actions={"left_arm": "eating"}, blend=blend)
+    right = averaged.predict(
+        flip(observed), 30, target_actions={"right_arm": "eating"}, blend=swapped
+    )
+    np.testing.assert_allclose(right, flip(left), atol=1e-9)
+    # a sample (explicit latent draws) stays one forecast of the network
+    noise = np.random.RandomState(1).randn(4, 5, CONFIG.latent)
+    np.testing.assert_array_equal(
+        averaged.predict(observed, 5, noise=noise), plain.predict(observed, 5, noise=noise)
+    )
+
+
+def test_mirror_average_is_the_same_on_onnx_and_travels_in_the_graph(tmp_path):
+    model, normalizer = tiny_model()
+    path = tmp_path / "tiny.pt"
+    config = RunConfig(model=replace(CONFIG, mirror_average=True))
+    save_checkpoint(path, model, config, 3, normalizer.to_dict())
+    observed = synthetic_frames(3, 25, seed=2)
+    onnx_predictor = load_predictor(str(path), runtime="onnx")
+    assert onnx_predictor.config.mirror_average
+    torch_predictor = load_predictor(str(path), runtime="torch")
+    np.testing.assert_allclose(
+        onnx_predictor.predict(observed, 25), torch_predictor.predict(observed, 25), atol=1e-3
+    )

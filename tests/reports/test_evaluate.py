@@ -33,3 +33,9 @@ def test_help_shows_the_defaults(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "(default: zero-velocity)" in text and "(default: torch)" in text
     assert "(default: 25)" in text and "srnn8 for baselines" in text
+
+
+def test_mirror_average_is_for_models_only(capsys):
+    assert evaluate.main(["--predictor", "zero-velocity", "--mirror-average", "on"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["forecaster evaluate: error: --mirror-average is for --predictor model"]
