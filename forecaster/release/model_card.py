@@ -175,6 +175,17 @@ def _start_line(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
     ]
 
 
+def _package_lines(name: str, packaged_from: dict | None) -> list[str]:
+    """The ``forecaster package-model`` command that shipped the weights (when recorded)."""
+    if not packaged_from:
+        return []
+    command = (
+        f"forecaster package-model --run {packaged_from['run']} --name {name} "
+        f"--checkpoint {packaged_from['checkpoint']}"
+    )
+    return [command + (" --mirror-average" if packaged_from.get("mirror_average") else "")]
+
+
 def _validated_lines(validated: Path, protocols: list[str], mirror_average: bool) -> list[str]:
     """S11 tables of the run that chose the schedule (its best.pt), for weights that saw S11,
     scored with the shipped model's ``mirror_average``."""
@@ -213,7 +224,8 @@ def write_card(
     checkpoint = resolve(name, ".pt")
     from forecaster.model.checkpoint import read_checkpoint
 
-    shipped_step = int(read_checkpoint(checkpoint)["step"])
+    shipped = read_checkpoint(checkpoint)
+    shipped_step = int(shipped["step"])
     last = next(r for r in rows if int(r["step"]) == shipped_step)
     final = rows[-1]
     predictor = load_predictor("model", name, "torch")
@@ -264,7 +276,8 @@ def write_card(
     lines += [f"- {note}" for note in notes]
     lines += _start_line(chain)
     lines += _steering_classifier_lines(chain)
-    lines += ["- rebuild, oldest run first:", "", "```bash", *train_commands(chain), "```"]
+    lines += ["- rebuild, oldest run first:", "", "```bash", *train_commands(chain)]
+    lines += [*_package_lines(name, shipped.get("packaged_from")), "```"]
     lines += [
         "",
         "## Size and latency",

@@ -2,7 +2,8 @@
 
 From ``RUN_DIR/best.pt`` it writes, into ``forecaster/assets/models`` (or ``--out-dir``):
 
-* ``<name>.pt``: a slim checkpoint (no optimiser or RNG state) with the latent bank
+* ``<name>.pt``: a slim checkpoint (no optimiser or RNG state) with the latent bank, what
+  it was packaged from (``packaged_from``: run, checkpoint file, ``--mirror-average``)
   (``forecaster.control.forecast.build_latent_bank``, training subjects S1, S6, S7, S8, S9 only)
   and, for xyz models, the template of the canonical frame (``forecaster.data.canonical_frame``);
 * ``<name>.onnx``: the same model as one ONNX graph carrying its metadata
@@ -87,7 +88,15 @@ def package(
         )
     bank = build_latent_bank(model.generator, data, windows or BANK_WINDOWS)
     model.generator.set_latent_bank(bank)
-    extra: dict[str, Any] = {"latent_bank": bank}
+    extra: dict[str, Any] = {
+        "latent_bank": bank,
+        # how it was packaged, so the model card can print the command
+        "packaged_from": {
+            "run": str(run),
+            "checkpoint": checkpoint,
+            "mirror_average": mirror_average,
+        },
+    }
     if config.model.representation == "xyz":
         layout = config.model.layout
         extra["torso_template"] = Template.from_normalizer(data.normalizer, layout).to_dict(layout)

@@ -116,3 +116,16 @@ def test_a_cards_srnn8_table_names_its_wrapped_cells():
         "Windows with an Euler angle off by more than pi, scored across the wrap as the "
         "protocol does: posing 1000 ms (2 of 8).",
     ]
+
+
+def test_the_package_command_is_printed_as_it_was_recorded():
+    from forecaster.release.model_card import _package_lines
+
+    assert _package_lines("default", None) == []
+    recorded = {"run": "runs/r", "checkpoint": "step5000.pt", "mirror_average": True}
+    assert _package_lines("benchmark", recorded) == [
+        "forecaster package-model --run runs/r --name benchmark --checkpoint step5000.pt "
+        "--mirror-average"
+    ]
+    plain = _package_lines("default", {**recorded, "mirror_average": False})
+    assert plain[0].endswith("--checkpoint step5000.pt")
