@@ -183,8 +183,8 @@ def evaluate_predictor(
 
 def format_table(ev: Evaluation) -> str:
     """The paper's Table 1/2 layout: actions x horizons, then the mean over actions."""
-    unit = "rad" if ev.metric == "euler" else "mm"
-    digits = 3 if ev.metric == "euler" else 1
+    angles = ev.metric.startswith("euler")
+    unit, digits = ("rad", 3) if angles else ("mm", 1)
     horizons = [str(h) for h in protocols.HORIZONS_MS]
     head = f"{ev.protocol} on {ev.subject}, {ev.predictor}, {ev.metric} ({unit})"
     if ev.scored_joints is not None:

@@ -134,7 +134,7 @@ def _control_lines(name: str) -> list[str]:
 
 
 def _table(ev: Evaluation) -> list[str]:
-    digits = 3 if ev.metric == "euler" else 1
+    digits = 3 if ev.metric.startswith("euler") else 1
     head = "| action | " + " | ".join(str(h) for h in HORIZONS_MS) + " |"
     lines = [head, "|---" * (len(HORIZONS_MS) + 1) + "|"]
     rows = ev.to_json()
@@ -267,8 +267,8 @@ def write_card(
         lines.append(f"- training time in all: {total / 60:.1f} min")
     if predictor.config.mirror_average:
         lines.append(
-            "- served with mirror averaging (`model.mirror_average`, set by `forecaster "
-            "package-model --mirror-average`): each point forecast is the mean of the window's "
+            "- served with mirror averaging (`model.mirror_average`; `forecaster package-model "
+            "--mirror-average` turns it on): each point forecast is the mean of the window's "
             "forecast and the mirror image of the forecast of its mirror image, one batch of "
             "twice the rows (the latency below includes it); `forecaster evaluate "
             "--mirror-average off` scores the network alone"

@@ -3,7 +3,7 @@
 From ``RUN_DIR/best.pt`` it writes, into ``forecaster/assets/models`` (or ``--out-dir``):
 
 * ``<name>.pt``: a slim checkpoint (no optimiser or RNG state) with the latent bank, what
-  it was packaged from (``packaged_from``: run, checkpoint file, ``--mirror-average``)
+  it was packaged from (``packaged_from``: run, checkpoint file, mirror averaging)
   (``forecaster.control.forecast.build_latent_bank``, training subjects S1, S6, S7, S8, S9 only)
   and, for xyz models, the template of the canonical frame (``forecaster.data.canonical_frame``);
 * ``<name>.onnx``: the same model as one ONNX graph carrying its metadata
@@ -94,7 +94,7 @@ def package(
         "packaged_from": {
             "run": str(run),
             "checkpoint": checkpoint,
-            "mirror_average": mirror_average,
+            "mirror_average": config.model.mirror_average,
         },
     }
     if config.model.representation == "xyz":

@@ -153,3 +153,34 @@ def test_mirror_average_is_the_same_on_onnx_and_travels_in_the_graph(tmp_path):
     np.testing.assert_allclose(
         onnx_predictor.predict(observed, 25), torch_predictor.predict(observed, 25), atol=1e-3
     )
+
+
+def test_mirror_average_of_an_expmap_model_keeps_unmodelled_angles_and_is_equivariant():
+    rng = np.random.RandomState(4)
+    frames = rng.normal(0, 0.3, (4, 60, 99))
+    frames[..., :6] = 0.0  # global translation and rotation: not modelled
+    frames[..., 3 * 8 : 3 * 9] = 0.2  # one joint's angles constant in training: not modelled
+    normalizer = Normalizer.fit(list(frames))
+    config = replace(CONFIG, representation="expmap", layout="h36m32")
+    chains = used_chains(feature_chains("expmap", "h36m32"), normalizer.used)
+    model = AMGAN(config, normalizer.n_used, chains).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(1)))
+    plain = TorchPredictor(model.generator, normalizer, config)
+    averaged = TorchPredictor(model.generator, normalizer, replace(config, mirror_average=True))
+    observed = frames[:, :25]
+    swap = lambda x: mirror_features(x, "expmap", "h36m32")  # noqa: E731
+    expected = 0.5 * (plain.predict(observed, 25) + swap(plain.predict(swap(observed), 25)))
+    future = averaged.predict(observed, 25)
+    np.testing.assert_allclose(future, expected, atol=1e-9)
+    np.testing.assert_allclose(averaged.predict(swap(observed), 25), swap(future), atol=1e-9)
+    unmodelled = ~normalizer.used & ~normalizer.used[list(_mirror_dims())]
+    np.testing.assert_allclose(future[..., unmodelled], observed[:, -1:, unmodelled].repeat(25, 1))
+
+
+def _mirror_dims() -> list[int]:
+    """Where each expmap value goes under the mirror (from a probe of distinct values)."""
+    probe = np.arange(1, 100, dtype=float)
+    image = mirror_features(probe, "expmap", "h36m32")
+    return [int(np.flatnonzero(np.abs(image) == v)[0]) for v in probe]
