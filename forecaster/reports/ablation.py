@@ -19,8 +19,11 @@ one core each) and scored together with ``--no-train``:
   paper's single-GAN baseline.
 
 Writes ``OUT/ablation.json`` (every run's results), ``OUT/ablation.md`` (walking,
-discussion, and the mean over every action, as mean ± spread) and ``OUT/ablation.png``
-(the same as curves with error bars) and prints the table.
+discussion, and the mean over every action, as mean ± spread; then, as a diagnostic, the
+same mean with each Euler angle difference wrapped to [-pi, pi] and the count of windows
+scored across a wrap, which move an 8-window cell by about 0.8 rad) and
+``OUT/ablation.png`` (the protocol's columns as curves with error bars) and prints the
+table.
 """
 
 from __future__ import annotations
@@ -40,6 +43,14 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "single_gan": ("model.sub_gans=false", "model.local_critics=false"),
 }
 TABLE_ACTIONS = ("walking", "discussion")  # the paper's Table 3
+# a diagnostic beside the protocol's mean: the mean over actions with each Euler angle
+# difference wrapped to [-pi, pi], and the windows per run scored across a wrap
+WRAPPED, WRAPS = "euler-wrapped", "wrapped_windows"
+TITLES = {
+    "average": "mean over actions",
+    WRAPPED: "mean over actions, angle differences wrapped to [-pi, pi] (diagnostic)",
+    WRAPS: "windows scored across an Euler wrap, all actions (per run)",
+}
 DEFAULT_STEPS = 4000
 DEFAULT_SEEDS = (0, 1, 2)
 VALIDATE_EVERY = 2000
@@ -127,9 +138,15 @@ def score(
 
     def columns(predictor) -> dict[str, dict[str, float]]:
         ev = evaluate_predictor(predictor, "srnn8", sequences=sequences)
+        wrapped = evaluate_predictor(predictor, "srnn8", sequences=sequences, metric=WRAPPED)
         return {
             **{action: ev.results[action] for action in TABLE_ACTIONS},
             "average": average(ev.results),
+            WRAPPED: average(wrapped.results),
+            WRAPS: {
+                h: sum(row.get(h, 0) for row in ev.wraps.values())
+                for h in ev.results[TABLE_ACTIONS[0]]
+            },
         }
 
     table = {"zero-velocity": _summary([columns(make_baseline("zero-velocity"))], [], [])}
@@ -167,19 +184,24 @@ def format_markdown(table: dict[str, dict]) -> str:
     """Table 3's layout: a block per action (walking, discussion, then the mean over all
     actions), a row per variant (with its number of seeds), a column per horizon, each cell
     ``mean ± spread`` over the seeds."""
-    horizons = list(next(iter(table.values()))["mean"]["walking"])
+    first = next(iter(table.values()))["mean"]
+    horizons = list(first["walking"])
     lines = []
-    for column in (*TABLE_ACTIONS, "average"):
-        title = "mean over actions" if column == "average" else column
+    for column in (*TABLE_ACTIONS, "average", WRAPPED, WRAPS):
+        if column not in first:  # a table scored before the diagnostic columns
+            continue
+        digits = 1 if column == WRAPS else 3
+        title = TITLES.get(column, column)
         lines += [f"| {title} (S11) | seeds | " + " | ".join(horizons) + " |"]
         lines += ["|---|---:|" + "---:|" * len(horizons)]
         for name, row in table.items():
             mean, spread = row["mean"][column], row["spread"][column]
             if name == "zero-velocity":
-                cells = " | ".join(f"{mean[h]:.3f}" for h in horizons)
+                cells = " | ".join(f"{mean[h]:.{digits}f}" for h in horizons)
                 seeds = "-"
             else:
-                cells = " | ".join(f"{mean[h]:.3f} ± {spread[h]:.3f}" for h in horizons)
+                cells = " | ".join(f"{mean[h]:.{digits}f} ± {spread[h]:.{digits}f}"
+                                   for h in horizons)  # fmt: skip
                 seeds = str(len(row["seeds"]))
             lines.append(f"| {LABELS.get(name, name)} | {seeds} | {cells} |")
         lines.append("")

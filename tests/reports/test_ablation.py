@@ -76,6 +76,22 @@ def test_markdown_table_has_a_row_per_variant_and_every_horizon():
     assert "| zero-velocity | - | 0.900 |" in markdown
 
 
+def test_markdown_adds_the_wrap_free_mean_and_the_wrap_count_when_scored():
+    def scored(value: float, wraps: float) -> dict:
+        run = _run(value)
+        run[ablation.WRAPPED] = {h: value - 0.1 for h in run["average"]}
+        run[ablation.WRAPS] = {h: wraps for h in run["average"]}
+        return run
+
+    table = {"zero-velocity": ablation._summary([scored(0.9, 0)], [], [])}
+    table["full"] = ablation._summary([scored(0.4, 1), scored(0.6, 2)], [0, 1], [10, 10])
+    blocks = ablation.format_markdown(table).split("\n\n")
+    assert len(blocks) == 5
+    assert "wrapped to [-pi, pi] (diagnostic)" in blocks[3]
+    assert "| AM-GAN (complete) | 2 | 0.400 ± 0.141 |" in blocks[3]
+    assert "| AM-GAN (complete) | 2 | 1.5 ± 0.7 |" in blocks[4]
+
+
 def test_scoring_nothing_is_one_clear_error(tmp_path, capsys):
     code = ablation.main(["--out", str(tmp_path), "--no-train"])
     assert code != 0
