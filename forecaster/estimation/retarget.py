@@ -7,6 +7,7 @@ directions and takes the bone lengths from that template: walking the tree of
 :func:`forecaster.data.skeleton.layout_edges` from the hip,
 ``joint = parent + length_template * unit(estimated joint - estimated parent)``.
 The hip stays where it was estimated, so the retargeted pose differs only in proportions.
+The template (``rest_pose``, ``template_lengths``) lives in ``forecaster.data.proportions``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from functools import cache
 
 import numpy as np
 
-from forecaster.data.skeleton import forward_kinematics, layout_edges, layout_joints
+from forecaster.data.proportions import rest_pose, template_lengths
+from forecaster.data.skeleton import layout_edges
 from forecaster.errors import ForecasterError
 
 MIN_BONE_MM = 1e-6  # shorter: the direction is undefined
@@ -27,22 +29,6 @@ def _tree(layout: str) -> tuple[tuple[int, int], ...]:
     if any(parent >= child for parent, child in edges):  # walked in order below
         raise AssertionError(f"layout {layout}: a bone's parent comes after its child")
     return edges
-
-
-@cache
-def rest_pose(layout: str = "h36m17") -> np.ndarray:
-    """The template skeleton at rest (all rotations zero), (J, 3) mm, hip at the origin."""
-    return forward_kinematics(np.zeros(99))[list(layout_joints(layout))]
-
-
-@cache
-def template_lengths(layout: str = "h36m17") -> np.ndarray:
-    """(J,) the template's length of the bone ending at each joint (0 at the root), mm."""
-    rest = rest_pose(layout)
-    lengths = np.zeros(len(rest))
-    for parent, child in _tree(layout):
-        lengths[child] = np.linalg.norm(rest[child] - rest[parent])
-    return lengths
 
 
 def bone_directions(joints: np.ndarray, layout: str = "h36m17") -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 
 from forecaster.arguments import command_parser
 from forecaster.data.h36m import ACTIONS, note_test_subject
+from forecaster.data.proportions import normalize_proportions
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation import protocols
 from forecaster.evaluation.baselines import BASELINES, Predictor, make_baseline
@@ -68,7 +69,9 @@ def service_input(
 
     The replay drops the missing frames, filters the rest where ``config`` enables the
     input filter (here on root-relative features; the service filters what arrives) and
-    resamples, all by the service's own :class:`~forecaster.serving.stream_buffer.StreamBuffer`.
+    resamples, all by the service's own :class:`~forecaster.serving.stream_buffer.StreamBuffer`;
+    then, where ``config.normalize_proportions`` says so, each window's chains are brought to
+    the model's bone lengths, as the service does before each forecast.
 
     Args:
         perturbation: what happens to the frames before they reach the service.
@@ -83,7 +86,10 @@ def service_input(
         frames = frames.reshape(n, t, -1, 3)
         times = np.arange(t) * config.frame_period_s
         windows = [replay(frames[i][kept[i]], times[kept[i]], config) for i in range(n)]
-        return np.stack(windows).astype(np.float64).reshape(observed.shape)
+        windows = np.stack(windows).astype(np.float64)
+        if config.normalize_proportions:
+            windows = normalize_proportions(windows.reshape(n, t, -1, 3), layout)
+        return windows.reshape(observed.shape)
 
     return transform
 
@@ -149,6 +155,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="each observed frame missing with probability P")  # fmt: skip
     robust.add_argument("--perturb-seed", type=int, default=0, help="seeds the perturbation")
     service = StreamConfig()
+    robust.add_argument(
+        "--normalize-proportions",
+        action="store_true",
+        help="bring each observed window's chains to the model's bone lengths "
+        "first, as the service's normalize_proportions setting does",
+    )
     robust.add_argument("--input-filter", choices=("none", "one-euro"), default="none",
                         help="filter the observed frames as the service does "
                         "(StreamConfig.input_filter_*)")  # fmt: skip
@@ -195,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
             args.input_noise_mm, args.bone_scale, args.drop_frames, args.perturb_seed
         )
         transform = None
-        if perturbation.active or args.input_filter != "none":
+        if perturbation.active or args.input_filter != "none" or args.normalize_proportions:
             layout = _xyz_layout(predictor, protocol)
             config = replace(
                 StreamConfig(), layout=layout, buffer_frames=args.observed,
@@ -203,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                 input_filter_min_cutoff_hz=args.filter_min_cutoff,
                 input_filter_beta=args.filter_beta,
                 input_filter_d_cutoff_hz=args.filter_d_cutoff,
+                normalize_proportions=args.normalize_proportions,
             )  # fmt: skip
             transform = service_input(perturbation, layout, config)
         ev = evaluate_predictor(

@@ -25,6 +25,7 @@ from forecaster.control.requests import (
     parse_command,
 )
 from forecaster.control.stream_controls import Controls
+from forecaster.data.proportions import normalize_proportions
 from forecaster.net.spin import ArrivalClock
 from forecaster.net.wire import (
     STREAM_ID,
@@ -236,6 +237,10 @@ class ForecastService:
         controls = [state.controls for _, state in due]
         start = time.perf_counter()
         try:
+            if config.normalize_proportions:
+                joints = observed.reshape(len(due), config.buffer_frames, -1, 3)
+                normal = normalize_proportions(joints, config.layout)
+                observed = normal.reshape(observed.shape).astype(observed.dtype)
             future = self.predictor.predict(observed, config.horizon, controls)
             if future.shape != (len(due), config.horizon, observed.shape[2]):
                 raise ValueError(f"predictor returned shape {future.shape}")

@@ -73,6 +73,13 @@ class StreamConfig:
             docs/robustness.md).
         input_filter_beta: cutoff gained per mm/s of joint speed (tuned on S11).
         input_filter_d_cutoff_hz: cutoff of the filter's speed estimate (Hz).
+        normalize_proportions: before each forecast, bring every window's chains to the
+            model's bone lengths (``forecaster.data.proportions``: one scale per chain and
+            window, so jitter is not accumulated along the limbs); the forecast then has
+            the model's proportions. Input with the model's proportions (mocap, the camera
+            pipeline's retargeted poses) passes unchanged. Off by default, so a stream's
+            own skeleton comes back as sent; on for estimators whose limb lengths are off
+            (docs/robustness.md).
         stats_window: latencies kept for the percentiles of ``stats``.
         default_transition_frames: ``set_action``'s transition when a request gives none.
         limits: decoder limits for frames and control requests.
@@ -103,6 +110,7 @@ class StreamConfig:
     input_filter_min_cutoff_hz: float = 0.5
     input_filter_beta: float = 0.002
     input_filter_d_cutoff_hz: float = 1.0
+    normalize_proportions: bool = False
     stats_window: int = 2000
     default_transition_frames: int = 10
     limits: WireLimits = field(default_factory=WireLimits)

@@ -280,3 +280,25 @@ def test_waiting_for_frames_only_while_a_ready_stream_lacks_this_ticks_frame() -
     assert not service.waiting_for_frames()
     service.predict(0.0)
     assert len(service.predictor.calls[-1][0]) == 2  # one batch for the burst
+
+
+def test_normalize_proportions_hands_the_predictor_the_models_bone_lengths() -> None:
+    from forecaster.data.augmentation import scale_bones
+    from forecaster.data.features import to_features
+    from forecaster.data.proportions import chain_scales
+
+    angles = np.cumsum(RNG.normal(0, 0.05, (1, 25, 99)), axis=1)
+    mocap = to_features(angles, "xyz", "h36m17").reshape(1, 25, 17, 3)
+    scaled = scale_bones(mocap, "h36m17", 0.2, np.random.default_rng(1))[0].astype(np.float32)
+    for enabled in (False, True):
+        service, predictor = _service(normalize_proportions=enabled)
+        for seq in range(25):
+            _push(service, "a", seq, scaled[seq])
+        (message,) = service.predict(0.0)
+        assert isinstance(decode_message(message, WireLimits()), Prediction)
+        seen = predictor.calls[-1][0].reshape(1, 25, 17, 3)
+        if enabled:
+            np.testing.assert_allclose(seen, mocap, atol=0.05)
+        else:
+            np.testing.assert_array_equal(seen[0], scaled)
+            assert np.abs(chain_scales(seen, "h36m17") - 1).max() > 0.02

@@ -1,0 +1,103 @@
+"""The model's skeleton proportions, and bringing observed windows back to them.
+
+All Human3.6M positions this project trains on come from one skeleton (the expmap
+release's offsets, ``forecaster/assets/h36m_skeleton.json``, through forward kinematics), so
+every training window has that skeleton's bone lengths. A pose estimator's do not: the
+person's proportions and the estimator's errors scale whole limbs.
+:func:`normalize_proportions` estimates, per window and per kinematic chain (torso, two
+arms, two legs), how much longer the chain's bones are than the model's, and divides the
+chain's bone vectors by that factor, rebuilding the skeleton from the root outwards. It is
+the inverse of :func:`forecaster.data.augmentation.scale_bones` (the perturbation of
+``forecaster evaluate --bone-scale``), exactly so on noise-free input, and it leaves input
+that already has the model's proportions (mocap) unchanged.
+
+Unlike retargeting each frame bone by bone (``forecaster.estimation.retarget``), it keeps
+every joint's own position up to one scale per chain: jitter is scaled, not accumulated
+along the chain. Jitter lengthens bones on average (a bone of length ``L`` with noise of
+radial variance ``v`` measures about ``L + v / L``), so each bone's mean length over the
+window is corrected by its variance over the window (zero for a rigid bone without jitter)
+before the ratio is taken.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+
+from forecaster.data.augmentation import tree_order
+from forecaster.data.skeleton import chains, forward_kinematics, layout_joints, layout_size
+from forecaster.errors import ForecasterError
+
+# a chain factor is kept within these bounds (degenerate or hostile input: bones of zero
+# or absurd length must not blow the window up)
+MIN_SCALE, MAX_SCALE = 0.5, 2.0
+
+
+@cache
+def rest_pose(layout: str = "h36m17") -> np.ndarray:
+    """The model's skeleton at rest (all rotations zero), (J, 3) mm, hip at the origin."""
+    return forward_kinematics(np.zeros(99))[list(layout_joints(layout))]
+
+
+@cache
+def template_lengths(layout: str = "h36m17") -> np.ndarray:
+    """(J,) the model's length of the bone ending at each joint (0 at the root), mm."""
+    rest = rest_pose(layout)
+    lengths = np.zeros(len(rest))
+    for parent, child in tree_order(layout):
+        lengths[child] = np.linalg.norm(rest[child] - rest[parent])
+    return lengths
+
+
+@cache
+def _chain_of(layout: str) -> np.ndarray:
+    chain_of = np.zeros(layout_size(layout), dtype=np.int64)
+    for index, joints in enumerate(chains(layout).values()):
+        chain_of[list(joints)] = index
+    return chain_of
+
+
+def chain_scales(windows: np.ndarray, layout: str) -> np.ndarray:
+    """Per window and chain, its bones' length over the model's (1 = the model's proportions).
+
+    Args:
+        windows: (N, T, J, 3) positions in mm of ``layout``'s joints.
+
+    Returns:
+        (N, C) factors in [MIN_SCALE, MAX_SCALE], chains in ``chains(layout)`` order;
+        a chain without a measurable bone gets 1.
+    """
+    windows = np.asarray(windows, dtype=np.float64)
+    if windows.ndim != 4 or windows.shape[2:] != (layout_size(layout), 3):
+        raise ForecasterError(
+            f"windows must be (N, T, {layout_size(layout)}, 3) for layout {layout}, "
+            f"got {windows.shape}"
+        )
+    chain_of, template = _chain_of(layout), template_lengths(layout)
+    n_chains = int(chain_of.max()) + 1
+    measured = np.zeros((windows.shape[0], n_chains))
+    model = np.zeros(n_chains)
+    with np.errstate(all="ignore"):  # absurd input ends as a factor of 1, below
+        for parent, child in tree_order(layout):
+            bone = windows[:, :, child] - windows[:, :, parent]
+            length = np.linalg.norm(bone, axis=-1)  # (N, T)
+            mean = length.mean(axis=1)
+            corrected = mean - length.var(axis=1) / np.maximum(mean, 1e-9)  # jitter's bias
+            measured[:, chain_of[child]] += corrected
+            model[chain_of[child]] += template[child]
+        scales = measured / np.where(model > 0, model, np.nan)
+    scales = np.where(np.isfinite(scales), scales, 1.0)
+    return np.clip(scales, MIN_SCALE, MAX_SCALE)
+
+
+def normalize_proportions(windows: np.ndarray, layout: str) -> np.ndarray:
+    """``windows`` (N, T, J, 3) with each chain's bone vectors divided by its
+    :func:`chain_scales` factor, rebuilt from the root (a new array; the root is kept)."""
+    windows = np.asarray(windows, dtype=np.float64)
+    per_joint = chain_scales(windows, layout)[:, _chain_of(layout)][:, None, :, None]
+    out = windows.copy()
+    for parent, child in tree_order(layout):
+        bone = windows[:, :, child] - windows[:, :, parent]
+        out[:, :, child] = out[:, :, parent] + bone / per_joint[:, :, child]
+    return out
