@@ -20,6 +20,8 @@ per-dimension normalisation), and :func:`mirror_expmap`, on 99-value expmap fram
   swap places).
 - :func:`rotate_vertical`: rotation about the vertical axis through the root.
 - :func:`resample_speed`: the same motion played 0.9-1.1x as fast.
+- :func:`scale_chains`: every bone of a chain scaled by a given factor (what
+  :func:`scale_bones` draws at random, and ``forecaster.data.proportions`` undoes).
 - :func:`scale_bones` and :func:`add_noise`: what a pose estimator does to proportions
   and positions; ``forecaster evaluate``'s input perturbation
   (:mod:`forecaster.evaluation.perturbation`) uses these same functions.
@@ -188,15 +190,22 @@ def scale_bones(
     Returns:
         A new (N, T, J, 3) array; the root joint is unchanged.
     """
-    out = np.array(frames, dtype=np.float64)
     if half_width == 0:
-        return out
+        return np.array(frames, dtype=np.float64)
+    factors = rng.uniform(1 - half_width, 1 + half_width, (len(frames), len(chains(layout))))
+    return scale_chains(frames, layout, factors)
+
+
+def scale_chains(frames: np.ndarray, layout: str, factors: np.ndarray) -> np.ndarray:
+    """Multiply every bone vector of (N, T, J, 3) ``frames`` by its child's chain factor,
+    ``factors`` (N, C) in ``chains(layout)`` order, rebuilding from the root outwards (a
+    new array; the root joint is unchanged)."""
+    frames = np.asarray(frames, dtype=np.float64)
+    out = frames.copy()
     chain_of = np.empty(layout_size(layout), dtype=np.int64)
-    groups = chains(layout)
-    for index, joints in enumerate(groups.values()):
+    for index, joints in enumerate(chains(layout).values()):
         chain_of[list(joints)] = index
-    factors = rng.uniform(1 - half_width, 1 + half_width, (len(out), len(groups)))
-    per_joint = factors[:, chain_of][:, None, :, None]  # (N, 1, J, 1)
+    per_joint = np.asarray(factors, dtype=np.float64)[:, chain_of][:, None, :, None]
     for parent, child in tree_order(layout):
         bone = frames[:, :, child] - frames[:, :, parent]
         out[:, :, child] = out[:, :, parent] + per_joint[:, :, child] * bone

@@ -9,7 +9,9 @@ arms, two legs), how much longer the chain's bones are than the model's, and div
 chain's bone vectors by that factor, rebuilding the skeleton from the root outwards. It is
 the inverse of :func:`forecaster.data.augmentation.scale_bones` (the perturbation of
 ``forecaster evaluate --bone-scale``), exactly so on noise-free input, and it leaves input
-that already has the model's proportions (mocap) unchanged.
+that already has the model's proportions (mocap) unchanged. It also returns the factors,
+so that a forecast made from the normalised window can be given the window's own
+proportions back (the service's ``normalize_proportions="stream"``).
 
 Unlike retargeting each frame bone by bone (``forecaster.estimation.retarget``), it keeps
 every joint's own position up to one scale per chain: jitter is scaled, not accumulated
@@ -21,14 +23,19 @@ before the ratio is taken.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import cache
 
 import numpy as np
 
-from forecaster.data.augmentation import tree_order
+from forecaster.data.augmentation import scale_chains, tree_order
 from forecaster.data.skeleton import chains, forward_kinematics, layout_joints, layout_size
 from forecaster.errors import ForecasterError
 
+# what a forecast does with proportions: "off" (windows as they are), "model" (windows
+# normalised, the forecast in the model's proportions), "stream" (normalised, then the
+# window's factors applied to the forecast: the stream's proportions)
+PROPORTION_MODES = ("off", "model", "stream")
 # a chain factor is kept within these bounds (degenerate or hostile input: bones of zero
 # or absurd length must not blow the window up)
 MIN_SCALE, MAX_SCALE = 0.5, 2.0
@@ -91,13 +98,31 @@ def chain_scales(windows: np.ndarray, layout: str) -> np.ndarray:
     return np.clip(scales, MIN_SCALE, MAX_SCALE)
 
 
-def normalize_proportions(windows: np.ndarray, layout: str) -> np.ndarray:
+def normalize_proportions(windows: np.ndarray, layout: str) -> tuple[np.ndarray, np.ndarray]:
     """``windows`` (N, T, J, 3) with each chain's bone vectors divided by its
-    :func:`chain_scales` factor, rebuilt from the root (a new array; the root is kept)."""
-    windows = np.asarray(windows, dtype=np.float64)
-    per_joint = chain_scales(windows, layout)[:, _chain_of(layout)][:, None, :, None]
-    out = windows.copy()
-    for parent, child in tree_order(layout):
-        bone = windows[:, :, child] - windows[:, :, parent]
-        out[:, :, child] = out[:, :, parent] + bone / per_joint[:, :, child]
-    return out
+    :func:`chain_scales` factor, rebuilt from the root (a new array; the root is kept), and
+    the (N, C) factors, which :func:`~forecaster.data.augmentation.scale_chains` applies
+    again (to a forecast, say) to bring it back to the window's own proportions."""
+    scales = chain_scales(windows, layout)
+    return scale_chains(windows, layout, 1.0 / scales), scales
+
+
+def forecast_in_proportions(
+    predict: Callable[[np.ndarray], np.ndarray], observed: np.ndarray, layout: str, mode: str
+) -> np.ndarray:
+    """``predict`` (B, T, J * 3) -> (B, H, J * 3) applied as ``mode`` (one of
+    :data:`PROPORTION_MODES`) says: on the windows as they are, on the normalised windows,
+    or on the normalised windows with the forecast brought back to their proportions.
+    The forecast keeps ``predict``'s dtype."""
+    if mode not in PROPORTION_MODES:
+        raise ForecasterError(f"proportions mode must be one of {', '.join(PROPORTION_MODES)}")
+    if mode == "off":
+        return predict(observed)
+    n, t = observed.shape[:2]
+    normal, scales = normalize_proportions(observed.reshape(n, t, -1, 3), layout)
+    future = predict(normal.reshape(observed.shape).astype(observed.dtype, copy=False))
+    if mode == "model":
+        return future
+    joints = np.asarray(future).reshape(future.shape[0], future.shape[1], -1, 3)
+    restored = scale_chains(joints, layout, scales).reshape(future.shape)
+    return restored.astype(future.dtype, copy=False)

@@ -18,7 +18,7 @@ import numpy as np
 
 from forecaster.arguments import command_parser
 from forecaster.data.h36m import ACTIONS, note_test_subject
-from forecaster.data.proportions import normalize_proportions
+from forecaster.data.proportions import PROPORTION_MODES, forecast_in_proportions
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation import protocols
 from forecaster.evaluation.baselines import BASELINES, Predictor, make_baseline
@@ -62,6 +62,23 @@ def set_mirror_average(predictor: Predictor, choice: str) -> None:
         predictor.config = replace(predictor.config, mirror_average=on)  # type: ignore[attr-defined]
 
 
+class InProportions:
+    """A predictor of xyz windows called as the service calls it under
+    ``StreamConfig.normalize_proportions`` (``model`` or ``stream``)."""
+
+    representation = "xyz"
+
+    def __init__(self, predictor: Predictor, layout: str, mode: str) -> None:
+        self.inner, self.layout, self.mode = predictor, layout, mode
+        self.name = predictor.name
+
+    def predict(self, observed: np.ndarray, horizon: int) -> np.ndarray:
+        """Forecast ``horizon`` frames of (B, T, J * 3) windows."""
+        return forecast_in_proportions(
+            lambda windows: self.inner.predict(windows, horizon), observed, self.layout, self.mode
+        )
+
+
 def service_input(
     perturbation: Perturbation, layout: str, config: StreamConfig
 ) -> Callable[[str, np.ndarray], np.ndarray]:
@@ -70,14 +87,7 @@ def service_input(
     The replay drops the missing frames, filters the rest where ``config`` enables the
     input filter (here on root-relative features; the service filters what arrives) and
     resamples, all by the service's own :class:`~forecaster.serving.stream_buffer.StreamBuffer`;
-    then, where ``config.normalize_proportions`` says so, each window's chains are brought to
-    the model's bone lengths, as the service does before each forecast.
-
-    Args:
-        perturbation: what happens to the frames before they reach the service.
-        layout: the xyz layout of the observed features.
-        config: the service settings the arrived frames are replayed with
-            (``buffer_frames`` = observed frames, ``rate_hz`` = the data's 25 Hz).
+    (``--normalize-proportions`` acts on the forecast call: :class:`InProportions`.)
     """
 
     def transform(action: str, observed: np.ndarray) -> np.ndarray:
@@ -86,10 +96,7 @@ def service_input(
         frames = frames.reshape(n, t, -1, 3)
         times = np.arange(t) * config.frame_period_s
         windows = [replay(frames[i][kept[i]], times[kept[i]], config) for i in range(n)]
-        windows = np.stack(windows).astype(np.float64)
-        if config.normalize_proportions:
-            windows = normalize_proportions(windows.reshape(n, t, -1, 3), layout)
-        return windows.reshape(observed.shape)
+        return np.stack(windows).astype(np.float64).reshape(observed.shape)
 
     return transform
 
@@ -156,11 +163,11 @@ def build_parser() -> argparse.ArgumentParser:
     robust.add_argument("--perturb-seed", type=int, default=0, help="seeds the perturbation")
     service = StreamConfig()
     robust.add_argument(
-        "--normalize-proportions",
-        action="store_true",
-        help="bring each observed window's chains to the model's bone lengths "
-        "first, as the service's normalize_proportions setting does",
-    )
+        "--normalize-proportions", choices=PROPORTION_MODES, default="off",
+        help="as the service's setting: bring each observed window's chains to the model's "
+        "bone lengths first; 'stream' gives the forecast the window's proportions back "
+        "(default: %(default)s)",
+    )  # fmt: skip
     robust.add_argument("--input-filter", choices=("none", "one-euro"), default="none",
                         help="filter the observed frames as the service does "
                         "(StreamConfig.input_filter_*)")  # fmt: skip
@@ -207,7 +214,10 @@ def main(argv: list[str] | None = None) -> int:
             args.input_noise_mm, args.bone_scale, args.drop_frames, args.perturb_seed
         )
         transform = None
-        if perturbation.active or args.input_filter != "none" or args.normalize_proportions:
+        if args.normalize_proportions != "off":
+            layout = _xyz_layout(predictor, protocol)
+            predictor = InProportions(predictor, layout, args.normalize_proportions)
+        if perturbation.active or args.input_filter != "none":
             layout = _xyz_layout(predictor, protocol)
             config = replace(
                 StreamConfig(), layout=layout, buffer_frames=args.observed,
@@ -215,7 +225,6 @@ def main(argv: list[str] | None = None) -> int:
                 input_filter_min_cutoff_hz=args.filter_min_cutoff,
                 input_filter_beta=args.filter_beta,
                 input_filter_d_cutoff_hz=args.filter_d_cutoff,
-                normalize_proportions=args.normalize_proportions,
             )  # fmt: skip
             transform = service_input(perturbation, layout, config)
         ev = evaluate_predictor(

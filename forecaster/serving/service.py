@@ -25,7 +25,7 @@ from forecaster.control.requests import (
     parse_command,
 )
 from forecaster.control.stream_controls import Controls
-from forecaster.data.proportions import normalize_proportions
+from forecaster.data.proportions import forecast_in_proportions
 from forecaster.net.spin import ArrivalClock
 from forecaster.net.wire import (
     STREAM_ID,
@@ -237,11 +237,7 @@ class ForecastService:
         controls = [state.controls for _, state in due]
         start = time.perf_counter()
         try:
-            if config.normalize_proportions:
-                joints = observed.reshape(len(due), config.buffer_frames, -1, 3)
-                normal = normalize_proportions(joints, config.layout)
-                observed = normal.reshape(observed.shape).astype(observed.dtype)
-            future = self.predictor.predict(observed, config.horizon, controls)
+            future = self._forecast(observed, controls)
             if future.shape != (len(due), config.horizon, observed.shape[2]):
                 raise ValueError(f"predictor returned shape {future.shape}")
         except Exception as error:  # a failing model must not stop the service
@@ -291,6 +287,15 @@ class ForecastService:
         state.latency_ms.add(latency)
         self._latency_ms.add(latency)
         return encode_prediction(prediction)
+
+    def _forecast(self, observed: np.ndarray, controls: list[Controls]) -> np.ndarray:
+        """The predictor's forecast of (B, T, J * 3) windows, through the proportion
+        normalisation that ``StreamConfig.normalize_proportions`` asks for."""
+        config = self.config
+        return forecast_in_proportions(
+            lambda windows: self.predictor.predict(windows, config.horizon, controls),
+            observed, config.layout, config.normalize_proportions,
+        )  # fmt: skip
 
     def _inference_failed(self, name: str, state: StreamState, error: Exception) -> list[bytes]:
         state.pending = 0

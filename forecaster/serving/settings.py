@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from forecaster.config_files import read_json_file, replace_fields
+from forecaster.data.proportions import PROPORTION_MODES
 from forecaster.errors import ForecasterError
 from forecaster.net.endpoints import DEFAULT_ENDPOINTS, DEFAULT_SOCKET_HWM, Endpoints
 from forecaster.net.server_sockets import DEFAULT_MAX_TRANSPORT_BYTES
@@ -74,12 +75,13 @@ class StreamConfig:
         input_filter_beta: cutoff gained per mm/s of joint speed (tuned on S11).
         input_filter_d_cutoff_hz: cutoff of the filter's speed estimate (Hz).
         normalize_proportions: before each forecast, bring every window's chains to the
-            model's bone lengths (``forecaster.data.proportions``: one scale per chain and
-            window, so jitter is not accumulated along the limbs); the forecast then has
-            the model's proportions. Input with the model's proportions (mocap, the camera
-            pipeline's retargeted poses) passes unchanged. Off by default, so a stream's
-            own skeleton comes back as sent; on for estimators whose limb lengths are off
-            (docs/robustness.md).
+            model's bone lengths (``forecaster.data.proportions``: one factor per chain and
+            window, so jitter is not accumulated along the limbs). ``off`` (the default: a
+            stream's skeleton goes to the model as sent), ``model`` (the forecast keeps the
+            model's proportions) or ``stream`` (each chain's factor is applied to the
+            forecast again, so it has the stream's proportions). Input with the model's
+            proportions (mocap, the camera pipeline's retargeted poses) passes unchanged
+            either way (docs/robustness.md).
         stats_window: latencies kept for the percentiles of ``stats``.
         default_transition_frames: ``set_action``'s transition when a request gives none.
         limits: decoder limits for frames and control requests.
@@ -110,7 +112,7 @@ class StreamConfig:
     input_filter_min_cutoff_hz: float = 0.5
     input_filter_beta: float = 0.002
     input_filter_d_cutoff_hz: float = 1.0
-    normalize_proportions: bool = False
+    normalize_proportions: str = "off"
     stats_window: int = 2000
     default_transition_frames: int = 10
     limits: WireLimits = field(default_factory=WireLimits)
@@ -145,6 +147,11 @@ class StreamConfig:
         ):
             if not getattr(self, name) > 0:
                 raise ForecasterError(f"StreamConfig.{name} must be > 0")
+        if self.normalize_proportions not in PROPORTION_MODES:
+            raise ForecasterError(
+                "StreamConfig.normalize_proportions must be one of "
+                f"{', '.join(PROPORTION_MODES)}, got {self.normalize_proportions!r}"
+            )
         if not 0 <= self.spin_budget <= 1:
             raise ForecasterError("StreamConfig.spin_budget must be in [0, 1]")
         if self.interpolate_gap_s < self.frame_period_s:

@@ -39,3 +39,19 @@ def test_mirror_average_is_for_models_only(capsys):
     assert evaluate.main(["--predictor", "zero-velocity", "--mirror-average", "on"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["forecaster evaluate: error: --mirror-average is for --predictor model"]
+
+
+def test_normalize_proportions_wraps_the_forecast_call_and_needs_dense256(capsys, data_dir):
+    argv = ["--data-dir", str(data_dir), "--predictor", "zero-velocity", "--layout", "h36m17"]
+    argv += ["--protocol", "dense256", "--actions", "walking", "--bone-scale", "0.1", "--json"]
+    results = {}
+    for mode in ("off", "model"):
+        assert evaluate.main([*argv, "--normalize-proportions", mode]) == 0
+        results[mode] = json.loads(capsys.readouterr().out)["average"]["80"]
+    assert (
+        evaluate.main([*argv[:6], "--protocol", "dense256", "--actions", "walking", "--json"]) == 0
+    )
+    clean = json.loads(capsys.readouterr().out)["average"]["80"]
+    assert results["model"] == pytest.approx(clean, abs=0.05) and results["off"] > clean + 5
+    code = evaluate.main(["--data-dir", str(data_dir), "--normalize-proportions", "model"])
+    assert code != 0 and "dense256" in capsys.readouterr().err

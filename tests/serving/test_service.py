@@ -283,22 +283,32 @@ def test_waiting_for_frames_only_while_a_ready_stream_lacks_this_ticks_frame() -
 
 
 def test_normalize_proportions_hands_the_predictor_the_models_bone_lengths() -> None:
-    from forecaster.data.augmentation import scale_bones
+    from forecaster.data.augmentation import scale_bones, scale_chains
     from forecaster.data.features import to_features
     from forecaster.data.proportions import chain_scales
 
     angles = np.cumsum(RNG.normal(0, 0.05, (1, 25, 99)), axis=1)
     mocap = to_features(angles, "xyz", "h36m17").reshape(1, 25, 17, 3)
     scaled = scale_bones(mocap, "h36m17", 0.2, np.random.default_rng(1))[0].astype(np.float32)
-    for enabled in (False, True):
-        service, predictor = _service(normalize_proportions=enabled)
+    published = {}
+    for mode in ("off", "model", "stream"):
+        service, predictor = _service(normalize_proportions=mode)
         for seq in range(25):
             _push(service, "a", seq, scaled[seq])
         (message,) = service.predict(0.0)
-        assert isinstance(decode_message(message, WireLimits()), Prediction)
+        prediction = decode_message(message, WireLimits())
+        assert isinstance(prediction, Prediction)
+        published[mode] = prediction.joints[None]
         seen = predictor.calls[-1][0].reshape(1, 25, 17, 3)
-        if enabled:
-            np.testing.assert_allclose(seen, mocap, atol=0.05)
-        else:
+        if mode == "off":
             np.testing.assert_array_equal(seen[0], scaled)
-            assert np.abs(chain_scales(seen, "h36m17") - 1).max() > 0.02
+        else:
+            np.testing.assert_allclose(seen, mocap, atol=0.05)
+    factors = chain_scales(scaled[None].astype(np.float64), "h36m17")
+    assert np.abs(factors - 1).max() > 0.02  # the stream's own proportions
+    assert np.abs(published["model"] - published["off"]).max() > 1.0
+    back = scale_chains(published["model"].reshape(1, 25, 17, 3), "h36m17", factors)
+    np.testing.assert_allclose(published["stream"], back.reshape(published["stream"].shape),
+                               atol=1e-3)  # fmt: skip
+    with pytest.raises(ForecasterError, match="normalize_proportions"):
+        _service(normalize_proportions="yes")
