@@ -57,6 +57,27 @@ def template_lengths(layout: str = "h36m17") -> np.ndarray:
     return lengths
 
 
+# a bone is measured when the model's skeleton holds its length to within this (mm) over
+# random poses and it is at least MIN_BONE_MM long: an edge of a sparse layout can span a
+# joint (h36m22's spine to knee) and change length with the pose, and a zero-length edge
+# (h36m32's hand sites) measures jitter only
+RIGID_MM, MIN_BONE_MM = 0.5, 1.0
+
+
+@cache
+def measured_bones(layout: str) -> tuple[tuple[int, int], ...]:
+    """The (parent, child) edges of ``layout`` whose lengths :func:`chain_scales` measures."""
+    poses = forward_kinematics(np.random.default_rng(0).normal(0.0, 0.5, (64, 99)))
+    joints = poses[:, list(layout_joints(layout))]
+    template = template_lengths(layout)
+    return tuple(
+        (parent, child)
+        for parent, child in tree_order(layout)
+        if template[child] >= MIN_BONE_MM
+        and np.linalg.norm(joints[:, child] - joints[:, parent], axis=-1).std() <= RIGID_MM
+    )
+
+
 @cache
 def _chain_of(layout: str) -> np.ndarray:
     chain_of = np.zeros(layout_size(layout), dtype=np.int64)
@@ -66,14 +87,16 @@ def _chain_of(layout: str) -> np.ndarray:
 
 
 def chain_scales(windows: np.ndarray, layout: str) -> np.ndarray:
-    """Per window and chain, its bones' length over the model's (1 = the model's proportions).
+    """Per window and chain, its measured bones' length over the model's (1 = the model's
+    proportions; :func:`measured_bones` says which bones are measured).
 
     Args:
         windows: (N, T, J, 3) positions in mm of ``layout``'s joints.
 
     Returns:
-        (N, C) factors in [MIN_SCALE, MAX_SCALE], chains in ``chains(layout)`` order;
-        a chain without a measurable bone gets 1.
+        (N, C) factors in [MIN_SCALE, MAX_SCALE], chains in ``chains(layout)`` order; a
+        chain without a measured bone, or with non-finite lengths, gets 1 (collapsed input,
+        every joint in one place, gets MIN_SCALE).
     """
     windows = np.asarray(windows, dtype=np.float64)
     if windows.ndim != 4 or windows.shape[2:] != (layout_size(layout), 3):
@@ -86,7 +109,7 @@ def chain_scales(windows: np.ndarray, layout: str) -> np.ndarray:
     measured = np.zeros((windows.shape[0], n_chains))
     model = np.zeros(n_chains)
     with np.errstate(all="ignore"):  # absurd input ends as a factor of 1, below
-        for parent, child in tree_order(layout):
+        for parent, child in measured_bones(layout):
             bone = windows[:, :, child] - windows[:, :, parent]
             length = np.linalg.norm(bone, axis=-1)  # (N, T)
             mean = length.mean(axis=1)

@@ -187,10 +187,14 @@ def build_parser() -> argparse.ArgumentParser:
 def _xyz_layout(predictor: Predictor, protocol: str) -> str:
     """The layout of an xyz predictor's input; the perturbation needs xyz dense256."""
     if protocol != "dense256":
-        raise ForecasterError("input perturbation and filtering are for --protocol dense256")
+        raise ForecasterError(
+            "input perturbation, filtering and --normalize-proportions are for --protocol dense256"
+        )
     rep = getattr(predictor, "representation", None) or "xyz"
     if rep != "xyz":
-        raise ForecasterError(f"input perturbation needs an xyz predictor, not {rep}")
+        raise ForecasterError(
+            f"input perturbation and --normalize-proportions need an xyz predictor, not {rep}"
+        )
     return getattr(predictor, "layout", None) or "h36m32"
 
 

@@ -12,6 +12,7 @@ from forecaster.data.proportions import (
     MAX_SCALE,
     chain_scales,
     forecast_in_proportions,
+    measured_bones,
     normalize_proportions,
     rest_pose,
     template_lengths,
@@ -94,8 +95,9 @@ def test_a_forecast_sees_the_normalised_window_and_comes_back_as_asked() -> None
         seen.append(observed)
         return np.repeat(observed[:, -1:], 10, axis=1)
 
-    assert forecast_in_proportions(last_frame, flat, LAYOUT, "off") is not None
+    off = forecast_in_proportions(last_frame, flat, LAYOUT, "off")
     np.testing.assert_array_equal(seen[-1], flat)
+    np.testing.assert_array_equal(off, flat[:, -1:].repeat(10, axis=1))
     model = forecast_in_proportions(last_frame, flat, LAYOUT, "model")
     np.testing.assert_allclose(seen[-1].reshape(3, 25, 17, 3), windows, atol=0.05)
     stream = forecast_in_proportions(last_frame, flat, LAYOUT, "stream")
@@ -105,3 +107,15 @@ def test_a_forecast_sees_the_normalised_window_and_comes_back_as_asked() -> None
     assert np.abs(model - last).max() > 5.0
     with pytest.raises(ForecasterError, match="off, model, stream"):
         forecast_in_proportions(last_frame, flat, LAYOUT, "sometimes")
+
+
+@pytest.mark.parametrize("layout", ["h36m22", "h36m32"])
+def test_other_layouts_measure_only_rigid_bones_so_mocap_passes_unchanged(layout: str) -> None:
+    rng = np.random.default_rng(8)
+    angles = np.cumsum(rng.normal(0, 0.05, (4, 25, 99)), axis=1) + rng.normal(0, 0.4, (4, 1, 99))
+    windows = to_features(angles, "xyz", layout).reshape(4, 25, -1, 3)
+    np.testing.assert_allclose(chain_scales(windows, layout), 1.0, atol=1e-3)
+    scaled = scale_bones(windows, layout, 0.2, np.random.default_rng(9))
+    np.testing.assert_allclose(normalize_proportions(scaled, layout)[0], windows, atol=0.5)
+    measured = measured_bones(layout)
+    assert len(measured) < len(layout_edges(layout))  # spanning and zero-length edges left out
