@@ -199,17 +199,33 @@ def scale_bones(
 def scale_chains(frames: np.ndarray, layout: str, factors: np.ndarray) -> np.ndarray:
     """Multiply every bone vector of (N, T, J, 3) ``frames`` by its child's chain factor,
     ``factors`` (N, C) in ``chains(layout)`` order, rebuilding from the root outwards (a
-    new array; the root joint is unchanged)."""
+    new array; the root joint is unchanged). Vectorised: each joint is the root plus the
+    scaled bones on its path (:func:`tree_paths`), one product for the whole batch."""
     frames = np.asarray(frames, dtype=np.float64)
-    out = frames.copy()
+    parents, children, paths = tree_paths(layout)
     chain_of = np.empty(layout_size(layout), dtype=np.int64)
     for index, joints in enumerate(chains(layout).values()):
         chain_of[list(joints)] = index
-    per_joint = np.asarray(factors, dtype=np.float64)[:, chain_of][:, None, :, None]
-    for parent, child in tree_order(layout):
-        bone = frames[:, :, child] - frames[:, :, parent]
-        out[:, :, child] = out[:, :, parent] + per_joint[:, :, child] * bone
-    return out
+    per_bone = np.asarray(factors, dtype=np.float64)[:, chain_of[children]][:, None, :, None]
+    bones = (frames[:, :, children] - frames[:, :, parents]) * per_bone  # (N, T, E, 3)
+    root = int(np.flatnonzero(~paths.any(axis=1))[0])
+    return frames[:, :, root : root + 1] + np.einsum("je,nted->ntjd", paths, bones)
+
+
+@cache
+def tree_paths(layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``layout``'s edges as (E,) parent and child indices in :func:`tree_order`, and the
+    (J, E) matrix whose row j marks the edges on the path from the root to joint j."""
+    edges = tree_order(layout)
+    parents = np.array([p for p, _ in edges], dtype=np.int64)
+    children = np.array([c for _, c in edges], dtype=np.int64)
+    paths = np.zeros((layout_size(layout), len(edges)))
+    for k, (parent, child) in enumerate(edges):  # parents come first: copy their path
+        paths[child] = paths[parent]
+        paths[child, k] = 1.0
+    for array in (parents, children, paths):
+        array.setflags(write=False)
+    return parents, children, paths
 
 
 def add_noise(

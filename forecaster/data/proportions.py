@@ -79,6 +79,13 @@ def measured_bones(layout: str) -> tuple[tuple[int, int], ...]:
 
 
 @cache
+def _measured_arrays(layout: str) -> tuple[np.ndarray, np.ndarray]:
+    bones = measured_bones(layout)
+    return (np.array([p for p, _ in bones], dtype=np.int64),
+            np.array([c for _, c in bones], dtype=np.int64))  # fmt: skip
+
+
+@cache
 def _chain_of(layout: str) -> np.ndarray:
     chain_of = np.zeros(layout_size(layout), dtype=np.int64)
     for index, joints in enumerate(chains(layout).values()):
@@ -104,19 +111,17 @@ def chain_scales(windows: np.ndarray, layout: str) -> np.ndarray:
             f"windows must be (N, T, {layout_size(layout)}, 3) for layout {layout}, "
             f"got {windows.shape}"
         )
-    chain_of, template = _chain_of(layout), template_lengths(layout)
-    n_chains = int(chain_of.max()) + 1
-    measured = np.zeros((windows.shape[0], n_chains))
-    model = np.zeros(n_chains)
+    parents, children = _measured_arrays(layout)
+    template = template_lengths(layout)[children]  # (E,)
+    owner = np.zeros((len(children), len(chains(layout))))  # (E, C): the bone's chain
+    owner[np.arange(len(children)), _chain_of(layout)[children]] = 1.0
     with np.errstate(all="ignore"):  # absurd input ends as a factor of 1, below
-        for parent, child in measured_bones(layout):
-            bone = windows[:, :, child] - windows[:, :, parent]
-            length = np.linalg.norm(bone, axis=-1)  # (N, T)
-            mean = length.mean(axis=1)
-            corrected = mean - length.var(axis=1) / np.maximum(mean, 1e-9)  # jitter's bias
-            measured[:, chain_of[child]] += corrected
-            model[chain_of[child]] += template[child]
-        scales = measured / np.where(model > 0, model, np.nan)
+        bones = windows[:, :, children] - windows[:, :, parents]
+        length = np.linalg.norm(bones, axis=-1)  # (N, T, E)
+        mean = length.mean(axis=1)
+        corrected = mean - length.var(axis=1) / np.maximum(mean, 1e-9)  # jitter's bias
+        model = template @ owner
+        scales = (corrected @ owner) / np.where(model > 0, model, np.nan)
     scales = np.where(np.isfinite(scales), scales, 1.0)
     return np.clip(scales, MIN_SCALE, MAX_SCALE)
 
