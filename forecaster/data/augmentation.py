@@ -36,7 +36,14 @@ from functools import cache
 
 import numpy as np
 
-from forecaster.data.skeleton import chains, layout_edges, layout_joints, layout_size, load_skeleton
+from forecaster.data.skeleton import (
+    chain_index,
+    chains,
+    layout_edges,
+    layout_joints,
+    layout_size,
+    load_skeleton,
+)
 from forecaster.errors import ForecasterError
 
 
@@ -202,20 +209,17 @@ def scale_chains(frames: np.ndarray, layout: str, factors: np.ndarray) -> np.nda
     new array; the root joint is unchanged). Vectorised: each joint is the root plus the
     scaled bones on its path (:func:`tree_paths`), one product for the whole batch."""
     frames = np.asarray(frames, dtype=np.float64)
-    parents, children, paths = tree_paths(layout)
-    chain_of = np.empty(layout_size(layout), dtype=np.int64)
-    for index, joints in enumerate(chains(layout).values()):
-        chain_of[list(joints)] = index
-    per_bone = np.asarray(factors, dtype=np.float64)[:, chain_of[children]][:, None, :, None]
-    bones = (frames[:, :, children] - frames[:, :, parents]) * per_bone  # (N, T, E, 3)
-    root = int(np.flatnonzero(~paths.any(axis=1))[0])
+    root, parents, children, paths = tree_paths(layout)
+    per_bone = np.asarray(factors, dtype=np.float64)[:, chain_index(layout)[children]]
+    bones = (frames[:, :, children] - frames[:, :, parents]) * per_bone[:, None, :, None]
     return frames[:, :, root : root + 1] + np.einsum("je,nted->ntjd", paths, bones)
 
 
 @cache
-def tree_paths(layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``layout``'s edges as (E,) parent and child indices in :func:`tree_order`, and the
-    (J, E) matrix whose row j marks the edges on the path from the root to joint j."""
+def tree_paths(layout: str) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """``layout``'s root joint, its edges as (E,) parent and child indices in
+    :func:`tree_order`, and the (J, E) matrix whose row j marks the edges on the path from
+    the root to joint j (arrays read-only)."""
     edges = tree_order(layout)
     parents = np.array([p for p, _ in edges], dtype=np.int64)
     children = np.array([c for _, c in edges], dtype=np.int64)
@@ -225,7 +229,8 @@ def tree_paths(layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         paths[child, k] = 1.0
     for array in (parents, children, paths):
         array.setflags(write=False)
-    return parents, children, paths
+    root = int(np.flatnonzero(~paths.any(axis=1))[0])
+    return root, parents, children, paths
 
 
 def add_noise(

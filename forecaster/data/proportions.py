@@ -29,7 +29,13 @@ from functools import cache
 import numpy as np
 
 from forecaster.data.augmentation import scale_chains, tree_order
-from forecaster.data.skeleton import chains, forward_kinematics, layout_joints, layout_size
+from forecaster.data.skeleton import (
+    chain_index,
+    chains,
+    forward_kinematics,
+    layout_joints,
+    layout_size,
+)
 from forecaster.errors import ForecasterError
 
 # what a forecast does with proportions: "off" (windows as they are), "model" (windows
@@ -79,18 +85,16 @@ def measured_bones(layout: str) -> tuple[tuple[int, int], ...]:
 
 
 @cache
-def _measured_arrays(layout: str) -> tuple[np.ndarray, np.ndarray]:
+def _measured(layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`measured_bones` as (E,) parent and child indices, the (E, C) matrix of each
+    bone's chain, and (C,) the model's summed measured lengths per chain."""
     bones = measured_bones(layout)
-    return (np.array([p for p, _ in bones], dtype=np.int64),
-            np.array([c for _, c in bones], dtype=np.int64))  # fmt: skip
-
-
-@cache
-def _chain_of(layout: str) -> np.ndarray:
-    chain_of = np.zeros(layout_size(layout), dtype=np.int64)
-    for index, joints in enumerate(chains(layout).values()):
-        chain_of[list(joints)] = index
-    return chain_of
+    parents = np.array([p for p, _ in bones], dtype=np.int64)
+    children = np.array([c for _, c in bones], dtype=np.int64)
+    owner = np.zeros((len(children), len(chains(layout))))
+    owner[np.arange(len(children)), chain_index(layout)[children]] = 1.0
+    model = template_lengths(layout)[children] @ owner
+    return parents, children, owner, model
 
 
 def chain_scales(windows: np.ndarray, layout: str) -> np.ndarray:
@@ -111,16 +115,12 @@ def chain_scales(windows: np.ndarray, layout: str) -> np.ndarray:
             f"windows must be (N, T, {layout_size(layout)}, 3) for layout {layout}, "
             f"got {windows.shape}"
         )
-    parents, children = _measured_arrays(layout)
-    template = template_lengths(layout)[children]  # (E,)
-    owner = np.zeros((len(children), len(chains(layout))))  # (E, C): the bone's chain
-    owner[np.arange(len(children)), _chain_of(layout)[children]] = 1.0
+    parents, children, owner, model = _measured(layout)
     with np.errstate(all="ignore"):  # absurd input ends as a factor of 1, below
         bones = windows[:, :, children] - windows[:, :, parents]
         length = np.linalg.norm(bones, axis=-1)  # (N, T, E)
         mean = length.mean(axis=1)
         corrected = mean - length.var(axis=1) / np.maximum(mean, 1e-9)  # jitter's bias
-        model = template @ owner
         scales = (corrected @ owner) / np.where(model > 0, model, np.nan)
     scales = np.where(np.isfinite(scales), scales, 1.0)
     return np.clip(scales, MIN_SCALE, MAX_SCALE)

@@ -144,6 +144,16 @@ def chains(layout: str) -> dict[str, tuple[int, ...]]:
     }
 
 
+@cache
+def chain_index(layout: str) -> np.ndarray:
+    """(J,) each layout joint's chain, as its position in :data:`CHAIN_NAMES` (read-only)."""
+    index = np.zeros(layout_size(layout), dtype=np.int64)
+    for position, joints in enumerate(chains(layout).values()):
+        index[list(joints)] = position
+    index.setflags(write=False)
+    return index
+
+
 def check_chain(name: str) -> str:
     """Return ``name`` if it is a chain name, else raise an error listing them."""
     if name not in CHAIN_NAMES:

@@ -73,3 +73,15 @@ def test_unknown_names_list_valid_choices():
         skeleton.check_chain("tail")
     with pytest.raises(ForecasterError, match="99 values"):
         skeleton.forward_kinematics(np.zeros((2, 98)))
+
+
+def test_chain_index_names_each_joints_chain_and_is_read_only():
+    from forecaster.data.skeleton import CHAIN_NAMES, chain_index, chains
+
+    for layout in ("h36m17", "h36m22", "h36m32"):
+        index = chain_index(layout)
+        for position, joints in enumerate(chains(layout).values()):
+            assert (index[list(joints)] == position).all()
+        assert sorted(set(index.tolist())) == list(range(len(CHAIN_NAMES)))
+        with pytest.raises(ValueError):
+            index[0] = 1
