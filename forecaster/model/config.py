@@ -85,13 +85,6 @@ class ModelConfig:
             training and the model-space validation error see the network alone; sampled
             forecasts (explicit latent draws) stay single forecasts. Meant for models
             trained with ``train.augment_mirror``; measured in docs/results.md.
-        aggregation_reads_observed: the aggregation layer (eq. 3) also reads the observed
-            frames as the encoders read them (after the input smoother): the last frame
-            and every other frame's offset from it, into its hidden layer through weights
-            that start at zero, so a trained model gains the input unchanged. Not in the
-            paper, whose aggregation sees only the chain outputs and latent codes; it
-            gives the one layer that sees every chain the observed motion of all of them
-            (the chain encoders each see their own). Measured in docs/results.md.
     """
 
     representation: str = "xyz"
@@ -115,7 +108,6 @@ class ModelConfig:
     input_smoothing_taps: int = 0
     input_smoothing_start_taps: int = 0
     mirror_average: bool = False
-    aggregation_reads_observed: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("model.representation", self.representation, REPRESENTATIONS)

@@ -111,10 +111,7 @@ class Aggregation(nn.Module):
     """The aggregation layer (eq. 3): chains and latent contexts to the whole pose.
 
     Computes ``P' = scatter(C'_1..C'_5) + FC([C'_1..C'_5, z_1..z_5])``; the last layer
-    starts at zero, so at initialisation P' is exactly the chains' own prediction. With
-    ``model.aggregation_reads_observed`` the hidden layer also reads the observed window
-    (its last frame and the other frames' offsets from it) through weights of their own,
-    ``observed``, that start at zero.
+    starts at zero, so at initialisation P' is exactly the chains' own prediction.
 
     Args:
         config: model sizes.
@@ -126,37 +123,23 @@ class Aggregation(nn.Module):
         super().__init__()
         size = config.predicted * n_features
         self.hidden = nn.Linear(size + n_chains * config.latent, config.agg_hidden)
-        self.observed: nn.Linear | None = None
-        if config.aggregation_reads_observed:
-            window = config.observed * n_features
-            self.observed = nn.Linear(window, config.agg_hidden, bias=False)
-            nn.init.zeros_(self.observed.weight)
         self.activation = nn.LeakyReLU(LEAKY_SLOPE)
         self.correction = nn.Linear(config.agg_hidden, size)
         nn.init.zeros_(self.correction.weight)
         nn.init.zeros_(self.correction.bias)
 
-    def forward(
-        self, chains: torch.Tensor, z: torch.Tensor, observed: torch.Tensor
-    ) -> torch.Tensor:
+    def forward(self, chains: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """Aggregate.
 
         Args:
             chains: (B, T_fut, D) chain outputs scattered into the pose vector.
             z: (B, C, L) latent codes.
-            observed: (B, T_obs, D) the observed frames as the encoders read them (read
-                only with ``model.aggregation_reads_observed``).
 
         Returns:
             (B, T_fut, D) aggregated future poses.
         """
         flat = torch.cat([chains.flatten(1), z.flatten(1)], dim=-1)  # (B, T*D + C*L)
-        hidden = self.hidden(flat)
-        if self.observed is not None:
-            last = observed[:, -1:]
-            window = torch.cat([observed[:, :-1] - last, last], dim=1)  # motion, then pose
-            hidden = hidden + self.observed(window.flatten(1))
-        correction = self.correction(self.activation(hidden))  # (B, T*D)
+        correction = self.correction(self.activation(self.hidden(flat)))  # (B, T*D)
         return chains + correction.view_as(chains)
 
 
@@ -288,7 +271,7 @@ class Generator(nn.Module):
         decoded = self._decode(last, contexts, target_contexts, blend)
         chains = self.merge(decoded)  # (B, T_fut, D)
         z_all = torch.stack(codes, dim=1)  # (B, C, L)
-        future = self.aggregation(chains, z_all, frames)
+        future = self.aggregation(chains, z_all)
         return GeneratorOutput(future, chains, torch.stack(mus, 1), torch.stack(logvars, 1))
 
     def posterior(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

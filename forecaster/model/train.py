@@ -460,21 +460,20 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     return stored
 
 
-# weights that init_from's checkpoint may lack (layers that can be added to a trained model)
-ADDABLE_LAYERS = ("generator.input_smoother.", "generator.aggregation.observed.")
+ADDABLE_LAYER = "generator.input_smoother."  # weights that init_from's checkpoint may lack
 
 
 def _load_initial_weights(model: AMGAN, path: str) -> None:
     """Start from ``train.init_from``'s weights; a layer that can be added to a trained
-    model (``model.input_smoothing_taps``, ``model.aggregation_reads_observed``) and that
-    the checkpoint lacks keeps its initialisation.
+    model (``model.input_smoothing_taps``) and that the checkpoint lacks keeps its
+    initialisation.
 
     Raises:
         ForecasterError: naming the file, when its weights do not fit this model otherwise.
     """
     state = read_checkpoint(path)["model"]
     own = model.state_dict()
-    missing = [key for key in own if key not in state and not key.startswith(ADDABLE_LAYERS)]
+    missing = [key for key in own if key not in state and not key.startswith(ADDABLE_LAYER)]
     foreign = missing + [
         key for key, value in state.items() if key not in own or value.shape != own[key].shape
     ]

@@ -22,6 +22,7 @@ from forecaster.data.proportions import PROPORTION_MODES, forecast_in_proportion
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation import protocols
 from forecaster.evaluation.baselines import BASELINES, Predictor, make_baseline
+from forecaster.evaluation.ensemble import MeanForecast
 from forecaster.evaluation.perturbation import Perturbation, perturb_observed
 from forecaster.evaluation.scoring import (
     evaluate_predictor,
@@ -33,15 +34,24 @@ from forecaster.serving.settings import StreamConfig
 from forecaster.serving.stream_buffer import replay
 
 
-def load_predictor(name: str, checkpoint: str | None, runtime: str = "torch") -> Predictor:
-    """A baseline by name, or ``model`` from a checkpoint name or path."""
+def load_predictor(
+    name: str, checkpoint: str | list[str] | None, runtime: str = "torch"
+) -> Predictor:
+    """A baseline by name, or ``model`` from a checkpoint name or path; several checkpoints
+    give the mean of their forecasts (:class:`forecaster.evaluation.ensemble.MeanForecast`)."""
     if name != "model":
         return make_baseline(name)
-    if not checkpoint:
+    paths = [checkpoint] if isinstance(checkpoint, str) else list(checkpoint or [])
+    if not paths:
         raise ForecasterError("--predictor model needs --checkpoint (a name or a path)")
     from forecaster.model.runtime import load_predictor as load_model
 
-    return load_model(checkpoint, runtime=runtime)
+    models = [load_model(path, runtime=runtime) for path in paths]
+    if len(models) == 1:
+        return models[0]
+    for model, path in zip(models, paths, strict=True):
+        model.name = path  # the members by what was typed: run folders share file names
+    return MeanForecast(models)
 
 
 def add_mirror_average_argument(parser: argparse.ArgumentParser, scope: str = "") -> None:
@@ -56,10 +66,13 @@ def add_mirror_average_argument(parser: argparse.ArgumentParser, scope: str = ""
 
 
 def set_mirror_average(predictor: Predictor, choice: str) -> None:
-    """Apply ``--mirror-average``: ``model`` keeps the model's setting, ``on``/``off`` set it."""
-    if choice != "model":
-        on = choice == "on"
-        predictor.config = replace(predictor.config, mirror_average=on)  # type: ignore[attr-defined]
+    """Apply ``--mirror-average``: ``model`` keeps the model's setting, ``on``/``off`` set it
+    (for a mean forecast, on every member)."""
+    if choice == "model":
+        return
+    on = choice == "on"
+    for model in getattr(predictor, "members", [predictor]):
+        model.config = replace(model.config, mirror_average=on)  # type: ignore[attr-defined]
 
 
 class InProportions:
@@ -123,8 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
         choices=[*sorted(BASELINES), "model"],
         help="a baseline, or 'model' with --checkpoint",
     )
-    parser.add_argument("--checkpoint", help="for --predictor model: 'default', "
-                        "'benchmark' or a path")  # fmt: skip
+    parser.add_argument("--checkpoint", nargs="+", metavar="CHECKPOINT",
+                        help="for --predictor model: 'default', 'benchmark' or a path; "
+                        "several: the mean of their forecasts")  # fmt: skip
     parser.add_argument(
         "--runtime",
         default="torch",

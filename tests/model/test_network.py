@@ -7,7 +7,6 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 
 from forecaster.data.features import feature_chains, feature_size
 from forecaster.data.skeleton import CHAIN_NAMES
@@ -107,21 +106,6 @@ def reference_smooth(
     )
 
 
-def reference_aggregate(g: Generator, chains, codes, observed) -> torch.Tensor:
-    """Eq. 3 written out; with ``aggregation_reads_observed`` the hidden layer adds the
-    observed frames' offsets from the last frame, frame by frame, and the last frame."""
-    agg = g.aggregation
-    hidden = agg.hidden(torch.cat([chains.flatten(1), codes.flatten(1)], -1))
-    if agg.observed is not None:
-        frames, n = observed.shape[1], observed.shape[2]
-        weight = agg.observed.weight.view(-1, frames, n)
-        for t in range(frames):
-            column = observed[:, t] if t == frames - 1 else observed[:, t] - observed[:, -1]
-            hidden = hidden + column @ weight[:, t].t()
-    correction = agg.correction(F.leaky_relu(hidden, 0.2))
-    return chains + correction.view_as(chains)
-
-
 def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
     """Each chain stepped alone through its own nn.GRUCell modules (the oracle)."""
     start = None
@@ -151,22 +135,14 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
             frames.append(frame)
         futures.append(torch.stack(frames, 1))
         codes.append(z)
-    return reference_aggregate(g, g.merge(futures), torch.stack(codes, 1), observed)
+    return g.aggregation(g.merge(futures), torch.stack(codes, 1))
 
 
-@pytest.mark.parametrize(
-    ("taps", "start_taps", "reads_observed"),
-    [(0, 0, False), (4, 0, False), (6, 3, False), (0, 0, True), (6, 3, True)],
-)
-def test_batched_chains_equal_each_chain_run_through_its_own_grucells(
-    taps, start_taps, reads_observed
-):
+@pytest.mark.parametrize(("taps", "start_taps"), [(0, 0), (4, 0), (6, 3)])
+def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps, start_taps):
     n, chains = fake_chains()
     config = dataclasses.replace(
-        TINY,
-        input_smoothing_taps=taps,
-        input_smoothing_start_taps=start_taps,
-        aggregation_reads_observed=reads_observed,
+        TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps
     )
     model = AMGAN(config, n, chains)
     perturb(model)
@@ -297,18 +273,13 @@ def test_chains_must_partition_the_features(chains):
         AMGAN(TINY, 3 if "left_arm" in chains and not chains["left_arm"] else 4, chains)
 
 
-@pytest.mark.parametrize(("taps", "start_taps", "reads_observed"), [(0, 0, False), (5, 3, True)])
-def test_generator_traces_to_onnx_and_onnxruntime_agrees(
-    tmp_path, taps, start_taps, reads_observed
-):
+@pytest.mark.parametrize(("taps", "start_taps"), [(0, 0), (5, 3)])
+def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, taps, start_taps):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
     n, chains = fake_chains()
     config = dataclasses.replace(
-        TINY,
-        input_smoothing_taps=taps,
-        input_smoothing_start_taps=start_taps,
-        aggregation_reads_observed=reads_observed,
+        TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps
     )
     model = AMGAN(config, n, chains).eval()
     perturb(model)
@@ -362,7 +333,7 @@ def controlled_reference(g: Generator, observed, actions, noise, targets, weight
             frames.append(frame)
         futures.append(torch.stack(frames, 1))
         codes.append((1 - weight) * z1 + weight * z2)
-    return reference_aggregate(g, g.merge(futures), torch.stack(codes, 1), observed)
+    return g.aggregation(g.merge(futures), torch.stack(codes, 1))
 
 
 def test_blend_is_the_decoder_run_on_the_blended_context():

@@ -280,34 +280,18 @@ def test_run_directory_and_checkpoint_round_trip(tmp_path):
     assert rows[-1]["loss"] and rows[-1]["val_err_mean"]
 
 
-def test_init_from_may_lack_the_addable_layers_and_refuses_other_mismatches(tmp_path):
+def test_init_from_may_lack_the_input_smoother_and_refuses_other_mismatches(tmp_path):
     data = synthetic_data(TINY)
     fit(TINY, data, tmp_path / "plain", progress=False)
     start = f"init_from={tmp_path / 'plain' / 'last.pt'}"
-    added = ["input_smoothing_taps=3", "aggregation_reads_observed=true"]
-    grown = Trainer(apply_overrides(TINY, [start, *added]), data)
+    smoothed = Trainer(apply_overrides(TINY, [start, "input_smoothing_taps=3"]), data)
     plain = Trainer(apply_overrides(TINY, [start]), data)
-    weights = state(grown.model)
+    weights = state(smoothed.model)
     for key, value in state(plain.model).items():
         assert torch.equal(value, weights.pop(key)), key
-    assert {k.split(".")[1] for k in weights} == {"input_smoother", "aggregation"}
-    assert [k for k in weights if ".aggregation." in k] == ["generator.aggregation.observed.weight"]
+    assert {k.split(".")[1] for k in weights} == {"input_smoother"}
     with pytest.raises(ForecasterError, match="init_from does not fit"):
         Trainer(apply_overrides(TINY, [start, "latent=5"]), data)
-
-
-def test_an_added_aggregation_input_starts_as_the_model_it_was_added_to(tmp_path):
-    data = synthetic_data(TINY)
-    fit(TINY, data, tmp_path / "plain", progress=False)
-    start = f"init_from={tmp_path / 'plain' / 'last.pt'}"
-    grown = Trainer(apply_overrides(TINY, [start, "aggregation_reads_observed=true"]), data)
-    plain = Trainer(apply_overrides(TINY, [start]), data)
-    features = grown.model.generator.aggregation.observed.in_features // TINY.model.observed
-    observed = torch.randn(4, TINY.model.observed, features)
-    grown.model.eval()
-    plain.model.eval()
-    with torch.no_grad():
-        torch.testing.assert_close(grown.model.generator(observed), plain.model.generator(observed))
 
 
 def test_checkpoint_errors_name_the_file(tmp_path):

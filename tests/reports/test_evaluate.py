@@ -55,3 +55,15 @@ def test_normalize_proportions_wraps_the_forecast_call_and_needs_dense256(capsys
     assert results["model"] == pytest.approx(clean, abs=0.05) and results["off"] > clean + 5
     code = evaluate.main(["--data-dir", str(data_dir), "--normalize-proportions", "model"])
     assert code != 0 and "dense256" in capsys.readouterr().err
+
+
+def test_several_checkpoints_are_scored_as_the_mean_of_their_forecasts(capsys, data_dir):
+    argv = ["--data-dir", str(data_dir), "--predictor", "model", "--actions", "walking"]
+    scores = []
+    for checkpoints in (["default"], ["default", "default"]):
+        assert evaluate.main([*argv, "--checkpoint", *checkpoints, "--json"]) == 0
+        scores.append(json.loads(capsys.readouterr().out)["average"])
+    assert scores[1] == pytest.approx(scores[0], abs=1e-6)  # the mean of one model twice
+    code = evaluate.main([*argv, "--checkpoint", "default", "benchmark"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and "different features" in err[0]
