@@ -2,9 +2,9 @@
 
 An ensemble of independently trained models, each called on the same windows and their
 forecasts averaged frame by frame: the usual way to ask what more seeds of a recipe
-would buy (docs/results.md). Feature averaging is exact for xyz positions; for expmap it
-averages rotation vectors, which for forecasts of one window that differ by tenths of a
-radian is within the protocols' rounding of the rotation average.
+would buy (docs/results.md). For xyz this is the mean of the positions; for expmap it
+is the mean of the rotation vectors, which approximates the mean rotation only while the
+members' forecasts are close to each other (not measured against it).
 """
 
 from __future__ import annotations
