@@ -77,6 +77,13 @@ class ModelConfig:
             velocity the decoder starts from (a shorter one lags less on fast motion);
             0 = ``input_smoothing_taps``; otherwise at least 2, and only with
             ``input_smoothing_taps``.
+        input_denoiser_components: a Wiener filter of the whole observed window before
+            anything else reads it (``denoising.WindowDenoiser``): the least-squares
+            linear estimate of the clean window under i.i.d. jitter, from the mean and
+            the leading this many eigenvectors of the training windows' covariance (in
+            mm), with the jitter's level estimated per window; clean mocap passes nearly
+            untouched. xyz only; 0 = off. Can be added to a trained model with
+            ``train.init_from`` (nothing in it is trained; docs/robustness.md).
         mirror_average: the model's point forecast (latent z at its posterior mean) is the
             mean of two: the forecast of the window and the mirror image of the forecast of
             its left/right mirror image (chains and their controls swapped with it),
@@ -107,6 +114,7 @@ class ModelConfig:
     sub_gans: bool = True
     input_smoothing_taps: int = 0
     input_smoothing_start_taps: int = 0
+    input_denoiser_components: int = 0
     mirror_average: bool = False
 
     def __post_init__(self) -> None:
@@ -137,6 +145,16 @@ class ModelConfig:
         if self.input_smoothing_start_taps and not self.input_smoothing_taps:
             raise ForecasterError(
                 "model.input_smoothing_start_taps needs model.input_smoothing_taps > 0"
+            )
+        if self.input_denoiser_components < 0:
+            raise ForecasterError(
+                "model.input_denoiser_components must be >= 0, "
+                f"got {self.input_denoiser_components}"
+            )
+        if self.input_denoiser_components and self.representation != "xyz":
+            raise ForecasterError(
+                "model.input_denoiser_components needs model.representation=xyz "
+                "(jitter in mm is what it removes)"
             )
 
 

@@ -19,6 +19,9 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
 * ``smoothing.InputSmoother`` (optional, ``model.input_smoothing_taps``; not in the paper):
   a learned causal smoothing of the observed frames and of the decoder's start frame and velocity,
   gated by the window's roughness, for jittered pose-estimator input (docs/robustness.md).
+* ``denoising.WindowDenoiser`` (optional, ``model.input_denoiser_components``; not in the
+  paper): a Wiener filter of the whole observed window, fitted on the training windows,
+  ahead of the smoother.
 * ``Generator``: the chains plus aggregation, ``forward(observed, actions, noise)``,
   free of data-dependent control flow so it traces to ONNX. Control ("Action transfer",
   "Fine-grained pose control"): optional ``target_actions`` and a per-chain, per-step
@@ -37,12 +40,14 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig
+from forecaster.model.denoising import WindowDenoiser, WindowPrior
 from forecaster.model.smoothing import InputSmoother
 
 WHOLE_BODY = "body"  # the single chain when sub-GANs are switched off
@@ -177,6 +182,11 @@ class Generator(nn.Module):
         bank = torch.zeros(len(self.chain_sizes), config.n_actions + 1, config.latent)
         self.register_buffer("latent_bank", bank, persistent=False)
         self.aggregation = Aggregation(config, n_features, len(self.chain_names))
+        self.input_denoiser: WindowDenoiser | None = None
+        if config.input_denoiser_components:
+            self.input_denoiser = WindowDenoiser(
+                config.observed, n_features, config.input_denoiser_components
+            )
         self.input_smoother: InputSmoother | None = None
         if config.input_smoothing_taps:
             self.input_smoother = InputSmoother(
@@ -188,6 +198,22 @@ class Generator(nn.Module):
         parts = self.split(velocity_std.to(self.velocity_scale).view(1, 1, -1))
         scale = [_pad_last(1 / part.clamp_min(MIN_VELOCITY_STD), self.width)[0] for part in parts]
         self.velocity_scale.copy_(torch.stack(scale))  # (C, 1, width)
+
+    def set_window_prior(self, prior: WindowPrior, scale: np.ndarray) -> None:
+        """Set the input denoiser's training-window statistics (mm) and the features' mm
+        per normalised unit ``scale`` (D,).
+
+        Raises:
+            ForecasterError: this generator has no denoiser or the prior does not fit it.
+        """
+        if self.input_denoiser is None:
+            raise ForecasterError("this model has no input denoiser")
+        expected = tuple(self.input_denoiser.basis.shape)
+        if prior.basis.shape != expected:
+            raise ForecasterError(
+                f"window prior basis must have shape {expected}, got {prior.basis.shape}"
+            )
+        self.input_denoiser.set_prior(prior, scale)
 
     def set_latent_bank(self, bank: torch.Tensor) -> None:
         """Set the action-transfer targets: (C, n_actions + 1, L) mean z per chain and action.
@@ -246,7 +272,7 @@ class Generator(nn.Module):
         targets = actions if target_actions is None else self._labels(target_actions, observed)
         frames, start = self._smooth(observed)
         observed_chains = self.split(frames)
-        encoded = self._encode(observed_chains)  # (C, B, H)
+        encoded = self._encode(frames)  # (C, B, H)
         mus, logvars, codes, contexts, target_contexts = [], [], [], [], []
         for j, chain in enumerate(self.chains):
             mu, logvar = chain.posterior(encoded[j]).chunk(2, dim=-1)  # (B, L) each
@@ -276,7 +302,7 @@ class Generator(nn.Module):
 
     def posterior(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The posterior of z per chain (eq. 1): (B, T_obs, D) -> mu, logvar (B, C, L)."""
-        encoded = self._encode(self.split(self._smooth(observed)[0]))  # (C, B, H)
+        encoded = self._encode(self._smooth(observed)[0])  # (C, B, H)
         pairs = [chain.posterior(encoded[j]).chunk(2, -1) for j, chain in enumerate(self.chains)]
         return torch.stack([mu for mu, _ in pairs], 1), torch.stack([lv for _, lv in pairs], 1)
 
@@ -296,7 +322,10 @@ class Generator(nn.Module):
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
         """The observed frames as the encoders read them and the decoder's start frame and
         velocity (None: the last observed frame and frame-to-frame difference), see
-        ``model.input_smoothing_taps``."""
+        ``model.input_smoothing_taps``. Where ``model.input_denoiser_components`` is set,
+        the window is denoised first."""
+        if self.input_denoiser is not None:
+            observed = self.input_denoiser(observed)
         if self.input_smoother is None:
             return observed, None
         scale = self.merge(
@@ -316,17 +345,18 @@ class Generator(nn.Module):
         frame, velocity = start
         return self.split(torch.stack([frame - velocity, frame], dim=1))
 
-    def _encode(self, observed: list[torch.Tensor]) -> torch.Tensor:
+    def _encode(self, frames: torch.Tensor) -> torch.Tensor:
         """Run every chain's encoder GRU (eq. 1) over its observed frames, batched.
 
         Args:
-            observed: per chain (B, T_obs, d_j).
+            frames: (B, T_obs, D) the observed frames as the encoders read them.
 
         Returns:
             (C, B, H) each chain's last hidden state.
         """
         if torch.onnx.is_in_onnx_export():
-            return self._encode_gru_nodes(observed)
+            return self._encode_gru_nodes(frames)
+        observed = self.split(frames)
         width = self.width
         cells = [chain.encoder for chain in self.chains]
         frames = torch.stack([_pad_last(x, width) for x in observed])  # (C, B, T, width)
@@ -349,25 +379,32 @@ class Generator(nn.Module):
             h = _gru_update(step_gates, h, w_hh, b_hh, cells[0].hidden_size)
         return h
 
-    def _encode_gru_nodes(self, observed: list[torch.Tensor]) -> torch.Tensor:
+    def _encode_gru_nodes(self, frames: torch.Tensor) -> torch.Tensor:
         """:meth:`_encode` as one ``aten::gru`` per chain: one ONNX ``GRU`` node each.
 
         The same arithmetic as the chain-batched cell loop (the export parity tests hold
         them to 1e-4), in 5 graph nodes instead of ~13 per observed frame, which takes
-        onnxruntime from 1.30 to 1.14 ms per forecast (batch 1, one thread). Eager torch
-        keeps the loop, which is what training differentiates.
+        onnxruntime from 1.30 to 1.14 ms per forecast (batch 1, one thread). The velocities
+        are taken once over all features and each GRU reads its chain's columns of
+        ``[frames, velocities]``. Eager torch keeps the loop, which is what training
+        differentiates.
         """
-        states = []
-        for j, (chain, frames) in enumerate(zip(self.chains, observed, strict=True)):
-            previous = torch.cat([frames[:, :1], frames[:, :-1]], dim=1)
-            scale = self.velocity_scale[j, :, : frames.shape[-1]]  # (1, d_j)
-            inputs = torch.cat([frames, (frames - previous) * scale], dim=-1)  # (B, T, 2 d_j)
+        previous = torch.cat([frames[:, :1], frames[:, :-1]], dim=1)
+        scale = self.merge(
+            [self.velocity_scale[j, :, :size] for j, size in enumerate(self.chain_sizes)]
+        )  # (1, D)
+        inputs = torch.cat([frames, (frames - previous) * scale], dim=-1)  # (B, T, 2 D)
+        h0 = inputs.new_zeros(1, inputs.shape[0], self.chains[0].encoder.hidden_size)
+        n_features, states, offset = frames.shape[-1], [], 0
+        for chain, size in zip(self.chains, self.chain_sizes, strict=True):
+            features = self.order[offset : offset + size]
+            offset += size
+            columns = inputs.index_select(-1, torch.cat([features, features + n_features]))
             cell = chain.encoder
-            h0 = inputs.new_zeros(1, inputs.shape[0], cell.hidden_size)
             weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
-            _, h = torch.gru(inputs, h0, weights, True, 1, 0.0, False, False, True)
-            states.append(h[0])
-        return torch.stack(states)  # (C, B, H)
+            _, h = torch.gru(columns, h0, weights, True, 1, 0.0, False, False, True)
+            states.append(h)  # (1, B, H)
+        return torch.cat(states)  # (C, B, H)
 
     def _decode(
         self,
@@ -421,6 +458,16 @@ class Generator(nn.Module):
         h = torch.stack([torch.tanh(s) for s in start])  # (C, B, H)
         two = torch.stack([_pad_last(x, width) for x in last])  # (C, B, 2, width)
         frame, velocity = two[:, :, 1], two[:, :, 1] - two[:, :, 0]  # (C, B, width) each
+        if torch.onnx.is_in_onnx_export():
+            steps = [gates_context] * self.horizon
+            if blend is not None:
+                steps = list(
+                    (gates_context[:, :, None] + weights * gates_delta[:, :, None]).unbind(2)
+                )
+            stacked = self._decode_folded(
+                frame, velocity, h, steps, (w_motion, w_hh, b_hh, w_out, b_out)
+            )
+            return [chain[..., :size] for chain, size in zip(stacked.unbind(0), sizes, strict=True)]
         outputs = []
         for step in range(self.horizon):
             motion = torch.cat([frame, velocity], dim=-1)  # (C, B, 2 width)
@@ -434,6 +481,61 @@ class Generator(nn.Module):
             outputs.append(frame)
         stacked = torch.stack(outputs, dim=2)  # (C, B, T_fut, width)
         return [chain[..., :size] for chain, size in zip(stacked.unbind(0), sizes, strict=True)]
+
+    def _decode_folded(
+        self,
+        frame: torch.Tensor,
+        velocity: torch.Tensor,
+        h: torch.Tensor,
+        contexts: list[torch.Tensor],
+        weights: tuple[torch.Tensor, ...],
+    ) -> torch.Tensor:
+        """:meth:`_decode`'s steps with one matrix product each, for the ONNX graph.
+
+        The decoder's next input gates are linear in the velocity it just predicted, which is
+        linear in its new hidden state: with ``W_f``, ``W_v`` the input weights of the frame
+        and the velocity, ``v_t = h_t W_o + b_o`` and ``f_t = f_{t-1} + v_t``, the next
+        step's motion gates are ``f_t W_f + v_t W_v = A_{t-1} + v_t (W_f + W_v)`` with the
+        running ``A_t = f_t W_f = A_{t-1} + v_t W_f``. So one product of ``h_t`` with
+        ``[W_hh | W_o (W_f + W_v) | W_o W_f | W_o]`` gives the next hidden gates, both
+        updates and the velocity, where the loop computes three products; the frames are
+        the start frame plus the velocities' running sum. The same arithmetic in another
+        order (the export parity tests hold the two to 1e-4); onnxruntime time per forecast
+        falls by about a fifth (docs/performance.md).
+
+        Args:
+            frame, velocity: (C, B, width) the start frame and velocity.
+            h: (C, B, H) the initial hidden state.
+            contexts: per step (C, B, 3H) the context's share of the input gates, biases in.
+            weights: ``(w_motion, w_hh, b_hh, w_out, b_out)`` as :meth:`_decode` stacks them.
+
+        Returns:
+            (C, B, T_fut, width) the predicted frames.
+        """
+        w_motion, w_hh, b_hh, w_out, b_out = weights
+        width, hidden = self.width, w_hh.shape[1]
+        w_frame, w_velocity = w_motion[:, :width], w_motion[:, width:]  # (C, width, 3H)
+        w_step = w_frame + w_velocity
+        product = torch.cat([w_hh, w_out @ w_step, w_out @ w_frame, w_out], dim=2)
+        bias = torch.cat([b_hh, b_out @ w_step, b_out @ w_frame, b_out], dim=2)
+        parts = [2 * hidden, hidden, 3 * hidden, 3 * hidden, width]
+        motion = frame @ w_frame + velocity @ w_velocity  # (C, B, 3H): step 0's motion gates
+        running = frame @ w_frame  # A_{-1}
+        h_rz, h_n = torch.split(torch.baddbmm(b_hh, h, w_hh), [2 * hidden, hidden], dim=-1)
+        velocities = []
+        for context in contexts:  # _gru_update's equations, the hidden gates given
+            in_rz, in_n = torch.split(context + motion, [2 * hidden, hidden], dim=-1)
+            r, z = torch.split(torch.sigmoid(in_rz + h_rz), [hidden, hidden], dim=-1)
+            n = torch.tanh(in_n + r * h_n)
+            h = n + z * (h - n)
+            h_rz, h_n, step_gates, frame_gates, step = torch.split(
+                torch.baddbmm(bias, h, product), parts, dim=-1
+            )
+            motion = running + step_gates
+            running = running + frame_gates
+            velocities.append(step)
+        steps = torch.cat(velocities, dim=-1).unflatten(-1, (len(contexts), width))
+        return frame[:, :, None] + torch.cumsum(steps, dim=2)
 
     def forward(
         self,

@@ -9,6 +9,7 @@ least-squares line fits (Savitzky and Golay 1964, degree 1).
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 MIN_ROUGHNESS = 1e-6  # floor of a feature's mean square second difference before its log
@@ -72,11 +73,11 @@ class InputSmoother(nn.Module):
             velocity the decoder starts from.
         """
         taps = self.kernel.shape[1]
-        length = observed.shape[1]
         padded = torch.cat([observed[:, :1].expand(-1, taps - 1, -1), observed], dim=1)
-        smoothed = padded[:, :length] * self.kernel[:, 0]
-        for k in range(1, taps):
-            smoothed = smoothed + padded[:, k : k + length] * self.kernel[:, k]
+        # per feature, sum_k padded[t + k] kernel[k]: a depthwise cross-correlation
+        smoothed = F.conv1d(
+            padded.transpose(1, 2), self.kernel[:, None], groups=self.kernel.shape[0]
+        ).transpose(1, 2)  # (B, length, D)
         recent = observed[:, -self.start_kernel.shape[1] :]  # (B, start_taps, D)
         start = (recent * self.start_kernel.t()).sum(dim=1)
         velocity = (recent * self.velocity_kernel.t()).sum(dim=1)

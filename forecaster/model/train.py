@@ -77,6 +77,9 @@ class Trainer:
         torch.manual_seed(config.train.seed)
         self.model = AMGAN(config.model, data.normalizer.n_used, data.chain_dims)
         self.model.generator.set_velocity_scale(torch.from_numpy(data.velocity_std))
+        if data.window_prior is not None:
+            std = data.normalizer.std[data.normalizer.used]
+            self.model.generator.set_window_prior(data.window_prior, std)
         train = config.train
         if train.init_from:
             _load_initial_weights(self.model, train.init_from)
@@ -460,20 +463,23 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     return stored
 
 
-ADDABLE_LAYER = "generator.input_smoother."  # weights that init_from's checkpoint may lack
+# layers that init_from's checkpoint may lack (they keep their initialisation or, for the
+# denoiser, the statistics of this run's training data)
+ADDABLE_LAYERS = ("generator.input_smoother.", "generator.input_denoiser.")
 
 
 def _load_initial_weights(model: AMGAN, path: str) -> None:
     """Start from ``train.init_from``'s weights; a layer that can be added to a trained
-    model (``model.input_smoothing_taps``) and that the checkpoint lacks keeps its
-    initialisation.
+    model (``model.input_smoothing_taps``, ``model.input_denoiser_components``) and that
+    the checkpoint lacks keeps its initialisation (the denoiser: its prior from this run's
+    training data).
 
     Raises:
         ForecasterError: naming the file, when its weights do not fit this model otherwise.
     """
     state = read_checkpoint(path)["model"]
     own = model.state_dict()
-    missing = [key for key in own if key not in state and not key.startswith(ADDABLE_LAYER)]
+    missing = [key for key in own if key not in state and not key.startswith(ADDABLE_LAYERS)]
     foreign = missing + [
         key for key, value in state.items() if key not in own or value.shape != own[key].shape
     ]

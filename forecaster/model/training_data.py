@@ -41,10 +41,12 @@ from forecaster.data.h36m import (
 )
 from forecaster.errors import ForecasterError
 from forecaster.model.config import RunConfig, TrainConfig
+from forecaster.model.denoising import WindowPrior, fit_window_prior
 from forecaster.model.losses import joint_feature_scale
 
 TRAIN_WINDOWS = 1 << 20  # windows of one pass; the training stream wraps around after it
 VALIDATION_SEED = 0  # the S11 windows are the same for every run
+PRIOR_STRIDE = 4  # frames between the training windows the input denoiser's prior reads
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,8 @@ class TrainingData:
         velocity_std: (D,) std of frame-to-frame velocities of the normalised training
             sequences (the model scales its velocity inputs by its inverse).
         protocol_sequences: raw 25 Hz S11 sequences for the benchmark protocol, or None.
+        window_prior: the input denoiser's statistics of observed-length training windows
+            in mm (``model.input_denoiser_components``), or None.
     """
 
     train: WindowDataset
@@ -68,6 +72,20 @@ class TrainingData:
     chain_dims: dict[str, list[int]]
     velocity_std: np.ndarray
     protocol_sequences: dict[tuple[str, str, int], np.ndarray] | None = None
+    window_prior: WindowPrior | None = None
+
+
+def training_window_prior(
+    normalized: list[np.ndarray], std: np.ndarray, frames: int, components: int
+) -> WindowPrior:
+    """The input denoiser's prior: every :data:`PRIOR_STRIDE`-th window of ``frames``
+    frames of the normalised training sequences, in mm (times ``std``, (D,))."""
+    windows = [
+        seq[start : start + frames] * std
+        for seq in normalized
+        for start in range(0, len(seq) - frames + 1, PRIOR_STRIDE)
+    ]
+    return fit_window_prior(np.stack(windows), components)
 
 
 def prepare_data(
@@ -110,7 +128,15 @@ def prepare_data(
         VALIDATION_SEED,
     )
     validation = tuple(torch.stack(column) for column in zip(*fixed, strict=True))
-    return TrainingData(windows, validation, normalizer, chains, velocity_std, protocol_sequences)
+    prior = None
+    if model.input_denoiser_components:
+        std = normalizer.std[normalizer.used]
+        prior = training_window_prior(
+            normalized, std, model.observed, model.input_denoiser_components
+        )
+    return TrainingData(
+        windows, validation, normalizer, chains, velocity_std, protocol_sequences, prior
+    )
 
 
 def load_data(config: RunConfig, data_dir: str | Path | None = None) -> TrainingData:

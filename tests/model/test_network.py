@@ -273,6 +273,21 @@ def test_chains_must_partition_the_features(chains):
         AMGAN(TINY, 3 if "left_arm" in chains and not chains["left_arm"] else 4, chains)
 
 
+def onnx_session(ort, generator: Generator, example: tuple, folder):
+    """An onnxruntime session of ``generator`` traced with (observed, actions, noise)."""
+    path = folder / "generator.onnx"
+    torch.onnx.export(
+        generator,
+        example,
+        str(path),
+        input_names=["observed", "actions", "noise"],
+        output_names=["future"],
+        dynamic_axes={name: {0: "batch"} for name in ("observed", "actions", "noise", "future")},
+        dynamo=False,
+    )
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
 @pytest.mark.parametrize(("taps", "start_taps"), [(0, 0), (5, 3)])
 def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, taps, start_taps):
     ort = pytest.importorskip("onnxruntime")
@@ -284,17 +299,7 @@ def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, taps, start_t
     model = AMGAN(config, n, chains).eval()
     perturb(model)
     observed, actions, noise = inputs(TINY, n)
-    path = tmp_path / "generator.onnx"
-    torch.onnx.export(
-        model.generator,
-        (observed, actions, noise),
-        str(path),
-        input_names=["observed", "actions", "noise"],
-        output_names=["future"],
-        dynamic_axes={name: {0: "batch"} for name in ("observed", "actions", "noise", "future")},
-        dynamo=False,
-    )
-    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    session = onnx_session(ort, model.generator, (observed, actions, noise), tmp_path)
     for batch in (3, 1):
         feed = {
             "observed": observed[:batch].numpy(),
