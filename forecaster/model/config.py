@@ -77,13 +77,13 @@ class ModelConfig:
             velocity the decoder starts from (a shorter one lags less on fast motion);
             0 = ``input_smoothing_taps``; otherwise at least 2, and only with
             ``input_smoothing_taps``.
-        input_denoiser_components: a Wiener filter of the whole observed window before
-            anything else reads it (``denoising.WindowDenoiser``): the least-squares
-            linear estimate of the clean window under i.i.d. jitter, from the mean and
-            the leading this many eigenvectors of the training windows' covariance (in
-            mm), with the jitter's level estimated per window; clean mocap passes nearly
-            untouched. xyz only; 0 = off. Can be added to a trained model with
-            ``train.init_from`` (nothing in it is trained; docs/robustness.md).
+        input_denoiser: a Wiener filter of the whole observed window before anything
+            else reads it (``denoising.WindowDenoiser``): the least-squares linear
+            estimate of the clean window under i.i.d. jitter, in a separable basis of the
+            training windows' covariance (over frames, over features; in mm), with the
+            jitter's level estimated per window; clean mocap passes nearly untouched.
+            xyz only. Can be added to a trained model with ``train.init_from`` (nothing
+            in it is trained; docs/robustness.md).
         mirror_average: the model's point forecast (latent z at its posterior mean) is the
             mean of two: the forecast of the window and the mirror image of the forecast of
             its left/right mirror image (chains and their controls swapped with it),
@@ -114,7 +114,7 @@ class ModelConfig:
     sub_gans: bool = True
     input_smoothing_taps: int = 0
     input_smoothing_start_taps: int = 0
-    input_denoiser_components: int = 0
+    input_denoiser: bool = False
     mirror_average: bool = False
 
     def __post_init__(self) -> None:
@@ -146,14 +146,9 @@ class ModelConfig:
             raise ForecasterError(
                 "model.input_smoothing_start_taps needs model.input_smoothing_taps > 0"
             )
-        if self.input_denoiser_components < 0:
+        if self.input_denoiser and self.representation != "xyz":
             raise ForecasterError(
-                "model.input_denoiser_components must be >= 0, "
-                f"got {self.input_denoiser_components}"
-            )
-        if self.input_denoiser_components and self.representation != "xyz":
-            raise ForecasterError(
-                "model.input_denoiser_components needs model.representation=xyz "
+                "model.input_denoiser needs model.representation=xyz "
                 "(jitter in mm is what it removes)"
             )
 
@@ -197,7 +192,9 @@ class TrainConfig:
             last step (1.0 = constant).
         grad_clip: generator gradient-norm clip (0 = off).
         batch_size: windows per step and per process.
-        steps: generator steps in total.
+        steps: generator steps in total; 0 writes the starting model (``init_from``'s
+            weights with this run's data statistics, e.g. a new input denoiser's prior),
+            validated, as the run's checkpoints.
         seed: seeds initialisation, data order and noise.
         action_dropout: probability of replacing a chain's action label by "no label"
             in training, so the model also works unlabelled.
@@ -297,13 +294,14 @@ class TrainConfig:
         for name in (
             "critic_steps",
             "batch_size",
-            "steps",
             "validate_every",
             "checkpoint_every",
             "log_every",
             "val_windows",
         ):
             _check_positive(f"train.{name}", getattr(self, name))
+        if not isinstance(self.steps, int) or self.steps < 0:
+            raise ForecasterError(f"train.steps must be an integer >= 0, got {self.steps!r}")
         if not self.lr > 0:
             raise ForecasterError(f"train.lr must be > 0, got {self.lr}")
         if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):

@@ -17,8 +17,7 @@ representation, layout, horizon, and the torso template where the model has one.
 
 The chain encoders are written as one ONNX ``GRU`` node each (onnxruntime runs a whole
 sequence in one kernel; ``Generator._encode_gru_nodes``); the decoders feed their output
-back, so they stay matrix products per step, one product per step with the next step's
-input gates folded into it (``Generator._decode_folded``). :func:`check_gru_nodes` rejects any GRU
+back, so they stay matrix products per step. :func:`check_gru_nodes` rejects any GRU
 node whose ``linear_before_reset`` is not 1: PyTorch's GRU applies the reset gate after the hidden
 linear layer, ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``, which is ONNX's
 ``linear_before_reset=1``; with the ONNX default 0 the graph computes something else

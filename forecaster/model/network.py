@@ -19,7 +19,7 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
 * ``smoothing.InputSmoother`` (optional, ``model.input_smoothing_taps``; not in the paper):
   a learned causal smoothing of the observed frames and of the decoder's start frame and velocity,
   gated by the window's roughness, for jittered pose-estimator input (docs/robustness.md).
-* ``denoising.WindowDenoiser`` (optional, ``model.input_denoiser_components``; not in the
+* ``denoising.WindowDenoiser`` (optional, ``model.input_denoiser``; not in the
   paper): a Wiener filter of the whole observed window, fitted on the training windows,
   ahead of the smoother.
 * ``Generator``: the chains plus aggregation, ``forward(observed, actions, noise)``,
@@ -183,10 +183,8 @@ class Generator(nn.Module):
         self.register_buffer("latent_bank", bank, persistent=False)
         self.aggregation = Aggregation(config, n_features, len(self.chain_names))
         self.input_denoiser: WindowDenoiser | None = None
-        if config.input_denoiser_components:
-            self.input_denoiser = WindowDenoiser(
-                config.observed, n_features, config.input_denoiser_components
-            )
+        if config.input_denoiser:
+            self.input_denoiser = WindowDenoiser(config.observed, n_features)
         self.input_smoother: InputSmoother | None = None
         if config.input_smoothing_taps:
             self.input_smoother = InputSmoother(
@@ -208,11 +206,6 @@ class Generator(nn.Module):
         """
         if self.input_denoiser is None:
             raise ForecasterError("this model has no input denoiser")
-        expected = tuple(self.input_denoiser.basis.shape)
-        if prior.basis.shape != expected:
-            raise ForecasterError(
-                f"window prior basis must have shape {expected}, got {prior.basis.shape}"
-            )
         self.input_denoiser.set_prior(prior, scale)
 
     def set_latent_bank(self, bank: torch.Tensor) -> None:
@@ -322,7 +315,7 @@ class Generator(nn.Module):
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
         """The observed frames as the encoders read them and the decoder's start frame and
         velocity (None: the last observed frame and frame-to-frame difference), see
-        ``model.input_smoothing_taps``. Where ``model.input_denoiser_components`` is set,
+        ``model.input_smoothing_taps``. With ``model.input_denoiser``,
         the window is denoised first."""
         if self.input_denoiser is not None:
             observed = self.input_denoiser(observed)
@@ -458,16 +451,6 @@ class Generator(nn.Module):
         h = torch.stack([torch.tanh(s) for s in start])  # (C, B, H)
         two = torch.stack([_pad_last(x, width) for x in last])  # (C, B, 2, width)
         frame, velocity = two[:, :, 1], two[:, :, 1] - two[:, :, 0]  # (C, B, width) each
-        if torch.onnx.is_in_onnx_export():
-            steps = [gates_context] * self.horizon
-            if blend is not None:
-                steps = list(
-                    (gates_context[:, :, None] + weights * gates_delta[:, :, None]).unbind(2)
-                )
-            stacked = self._decode_folded(
-                frame, velocity, h, steps, (w_motion, w_hh, b_hh, w_out, b_out)
-            )
-            return [chain[..., :size] for chain, size in zip(stacked.unbind(0), sizes, strict=True)]
         outputs = []
         for step in range(self.horizon):
             motion = torch.cat([frame, velocity], dim=-1)  # (C, B, 2 width)
@@ -481,61 +464,6 @@ class Generator(nn.Module):
             outputs.append(frame)
         stacked = torch.stack(outputs, dim=2)  # (C, B, T_fut, width)
         return [chain[..., :size] for chain, size in zip(stacked.unbind(0), sizes, strict=True)]
-
-    def _decode_folded(
-        self,
-        frame: torch.Tensor,
-        velocity: torch.Tensor,
-        h: torch.Tensor,
-        contexts: list[torch.Tensor],
-        weights: tuple[torch.Tensor, ...],
-    ) -> torch.Tensor:
-        """:meth:`_decode`'s steps with one matrix product each, for the ONNX graph.
-
-        The decoder's next input gates are linear in the velocity it just predicted, which is
-        linear in its new hidden state: with ``W_f``, ``W_v`` the input weights of the frame
-        and the velocity, ``v_t = h_t W_o + b_o`` and ``f_t = f_{t-1} + v_t``, the next
-        step's motion gates are ``f_t W_f + v_t W_v = A_{t-1} + v_t (W_f + W_v)`` with the
-        running ``A_t = f_t W_f = A_{t-1} + v_t W_f``. So one product of ``h_t`` with
-        ``[W_hh | W_o (W_f + W_v) | W_o W_f | W_o]`` gives the next hidden gates, both
-        updates and the velocity, where the loop computes three products; the frames are
-        the start frame plus the velocities' running sum. The same arithmetic in another
-        order (the export parity tests hold the two to 1e-4); onnxruntime time per forecast
-        falls by about a fifth (docs/performance.md).
-
-        Args:
-            frame, velocity: (C, B, width) the start frame and velocity.
-            h: (C, B, H) the initial hidden state.
-            contexts: per step (C, B, 3H) the context's share of the input gates, biases in.
-            weights: ``(w_motion, w_hh, b_hh, w_out, b_out)`` as :meth:`_decode` stacks them.
-
-        Returns:
-            (C, B, T_fut, width) the predicted frames.
-        """
-        w_motion, w_hh, b_hh, w_out, b_out = weights
-        width, hidden = self.width, w_hh.shape[1]
-        w_frame, w_velocity = w_motion[:, :width], w_motion[:, width:]  # (C, width, 3H)
-        w_step = w_frame + w_velocity
-        product = torch.cat([w_hh, w_out @ w_step, w_out @ w_frame, w_out], dim=2)
-        bias = torch.cat([b_hh, b_out @ w_step, b_out @ w_frame, b_out], dim=2)
-        parts = [2 * hidden, hidden, 3 * hidden, 3 * hidden, width]
-        motion = frame @ w_frame + velocity @ w_velocity  # (C, B, 3H): step 0's motion gates
-        running = frame @ w_frame  # A_{-1}
-        h_rz, h_n = torch.split(torch.baddbmm(b_hh, h, w_hh), [2 * hidden, hidden], dim=-1)
-        velocities = []
-        for context in contexts:  # _gru_update's equations, the hidden gates given
-            in_rz, in_n = torch.split(context + motion, [2 * hidden, hidden], dim=-1)
-            r, z = torch.split(torch.sigmoid(in_rz + h_rz), [hidden, hidden], dim=-1)
-            n = torch.tanh(in_n + r * h_n)
-            h = n + z * (h - n)
-            h_rz, h_n, step_gates, frame_gates, step = torch.split(
-                torch.baddbmm(bias, h, product), parts, dim=-1
-            )
-            motion = running + step_gates
-            running = running + frame_gates
-            velocities.append(step)
-        steps = torch.cat(velocities, dim=-1).unflatten(-1, (len(contexts), width))
-        return frame[:, :, None] + torch.cumsum(steps, dim=2)
 
     def forward(
         self,

@@ -173,7 +173,7 @@ class Trainer:
     def learning_rate(self, step: int) -> float:
         """Cosine decay from ``lr`` to ``lr * lr_min_ratio`` over ``steps``."""
         train = self.config.train
-        progress = min(step / train.steps, 1.0)
+        progress = min(step / train.steps, 1.0) if train.steps else 1.0
         ratio = train.lr_min_ratio + (1 - train.lr_min_ratio) * 0.5 * (
             1 + math.cos(math.pi * progress)
         )
@@ -367,7 +367,12 @@ def fit(
         desc="train",
     )
     if rank == 0 and log.columns is None:  # a new run: its step-0 row is zero-velocity
-        log.validation(trainer.step, trainer.wall_s, trainer.validate(), bar)
+        first = trainer.validate()
+        log.validation(trainer.step, trainer.wall_s, first, bar)
+        if train.steps == 0:  # nothing to train: the starting model is the run's
+            trainer.best = first["val_err_mean"]
+            trainer.save(out_dir / "best.pt", with_training=False)
+            trainer.save(out_dir / "last.pt", with_training=True)
     log.start(trainer.step, trainer.wall_s)
     started = time.perf_counter() - trainer.wall_s
     while trainer.step < train.steps:
@@ -414,10 +419,12 @@ def build_parser() -> argparse.ArgumentParser:
     minutes = steps / REALTIME_STEPS_PER_S / 60
     parser.add_argument(
         "--steps",
-        type=at_least(1),
+        type=at_least(0),
         help=f"total generator steps (train.steps; default: the preset's, {steps}); the "
         f"realtime preset trains at about {REALTIME_STEPS_PER_S:g} steps/s on one CPU core, "
-        f"so {steps} steps take about {minutes:.0f} min",
+        f"so {steps} steps take about {minutes:.0f} min; 0 writes the starting model "
+        "(train.init_from's weights with this run's data statistics, such as a new "
+        "model.input_denoiser prior) as a validated checkpoint",
     )
     parser.add_argument(
         "--data-dir",
@@ -470,7 +477,7 @@ ADDABLE_LAYERS = ("generator.input_smoother.", "generator.input_denoiser.")
 
 def _load_initial_weights(model: AMGAN, path: str) -> None:
     """Start from ``train.init_from``'s weights; a layer that can be added to a trained
-    model (``model.input_smoothing_taps``, ``model.input_denoiser_components``) and that
+    model (``model.input_smoothing_taps``, ``model.input_denoiser``) and that
     the checkpoint lacks keeps its initialisation (the denoiser: its prior from this run's
     training data).
 

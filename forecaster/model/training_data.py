@@ -63,7 +63,7 @@ class TrainingData:
             sequences (the model scales its velocity inputs by its inverse).
         protocol_sequences: raw 25 Hz S11 sequences for the benchmark protocol, or None.
         window_prior: the input denoiser's statistics of observed-length training windows
-            in mm (``model.input_denoiser_components``), or None.
+            in mm (``model.input_denoiser``), or None.
     """
 
     train: WindowDataset
@@ -76,7 +76,7 @@ class TrainingData:
 
 
 def training_window_prior(
-    normalized: list[np.ndarray], std: np.ndarray, frames: int, components: int
+    normalized: list[np.ndarray], std: np.ndarray, frames: int
 ) -> WindowPrior:
     """The input denoiser's prior: every :data:`PRIOR_STRIDE`-th window of ``frames``
     frames of the normalised training sequences, in mm (times ``std``, (D,))."""
@@ -85,7 +85,7 @@ def training_window_prior(
         for seq in normalized
         for start in range(0, len(seq) - frames + 1, PRIOR_STRIDE)
     ]
-    return fit_window_prior(np.stack(windows), components)
+    return fit_window_prior(np.stack(windows))
 
 
 def prepare_data(
@@ -129,11 +129,9 @@ def prepare_data(
     )
     validation = tuple(torch.stack(column) for column in zip(*fixed, strict=True))
     prior = None
-    if model.input_denoiser_components:
+    if model.input_denoiser:
         std = normalizer.std[normalizer.used]
-        prior = training_window_prior(
-            normalized, std, model.observed, model.input_denoiser_components
-        )
+        prior = training_window_prior(normalized, std, model.observed)
     return TrainingData(
         windows, validation, normalizer, chains, velocity_std, protocol_sequences, prior
     )

@@ -10,57 +10,59 @@ import pytest
 import torch
 
 from forecaster.errors import ForecasterError
+from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.config import ModelConfig, apply_overrides
 from forecaster.model.denoising import WindowDenoiser, fit_window_prior
 from forecaster.model.network import AMGAN
 from forecaster.model.train import Trainer, fit
 from tests.model.test_network import fake_chains, inputs, onnx_session, perturb
 from tests.model.test_train import TINY as TINY_RUN
-from tests.model.test_train import state, synthetic_data
+from tests.model.test_train import assert_same_state, state, synthetic_data
 from tests.tiny_model import CONFIG as TINY
 
-FRAMES, FEATURES, RANK = 6, 5, 6  # windows of 30 numbers that move in 6 directions
+FRAMES, FEATURES = 8, 6
 
 
-def low_rank_windows(n: int, seed: int = 0) -> np.ndarray:
-    """(n, FRAMES, FEATURES) windows in mm: a rank-RANK Gaussian (std ~50 mm) around an
-    offset, plus 0.05 mm of isotropic spread (the prior's trailing directions)."""
-    rng = np.random.default_rng(seed)
-    mixing = np.random.default_rng(99).normal(0, 20, (RANK, FRAMES * FEATURES))
-    flat = 100 + rng.normal(size=(n, RANK)) @ mixing + rng.normal(0, 0.05, (n, FRAMES * FEATURES))
-    return flat.reshape(n, FRAMES, FEATURES)
+def separable_windows(n: int, seed: int = 0) -> np.ndarray:
+    """(n, FRAMES, FEATURES) windows in mm around an offset whose covariance is a product
+    of one over frames and one over features, each with a few large and many tiny
+    eigenvalues (motion in few directions, as real windows)."""
+    rng = np.random.default_rng(99)
+    time_axes = np.linalg.qr(rng.normal(size=(FRAMES, FRAMES)))[0]
+    space_axes = np.linalg.qr(rng.normal(size=(FEATURES, FEATURES)))[0]
+    time_std = np.array([40.0, 20.0, 8.0, 0.05, 0.05, 0.05, 0.05, 0.05])
+    space_std = np.array([30.0, 10.0, 3.0, 0.05, 0.05, 0.05])
+    draws = np.random.default_rng(seed).normal(size=(n, FRAMES, FEATURES))
+    scaled = draws * time_std[:, None] * space_std[None, :]
+    return 100 + np.einsum("ti,nij,dj->ntd", time_axes, scaled, space_axes)
 
 
-def denoiser(windows: np.ndarray, scale: np.ndarray, components: int = RANK) -> WindowDenoiser:
-    module = WindowDenoiser(FRAMES, FEATURES, components)
-    module.set_prior(fit_window_prior(windows, components), scale)
-    return module
-
-
-def test_the_prior_is_the_windows_mean_and_leading_eigenbasis():
-    windows = low_rank_windows(4000)
-    prior = fit_window_prior(windows, 4)
-    flat = windows.reshape(len(windows), -1)
-    np.testing.assert_allclose(prior.mean, flat.mean(0))
-    np.testing.assert_allclose(prior.basis.T @ prior.basis, np.eye(4), atol=1e-10)
-    eigenvalues = np.linalg.eigvalsh(np.cov(flat, rowvar=False))[::-1]
-    np.testing.assert_allclose(prior.variance, eigenvalues[:4], rtol=1e-8)
-    assert np.all(np.diff(prior.variance) <= 0)
-    np.testing.assert_allclose(prior.tail_variance, eigenvalues[4:].mean(), rtol=1e-6)
-    with pytest.raises(ValueError, match="components"):
-        fit_window_prior(windows, FRAMES * FEATURES)
+def test_the_prior_holds_orthonormal_bases_and_each_coefficients_variance():
+    windows = separable_windows(5000)
+    prior = fit_window_prior(windows)
+    np.testing.assert_allclose(prior.mean, windows.mean(0))
+    for basis in (prior.time_basis, prior.space_basis):
+        np.testing.assert_allclose(basis.T @ basis, np.eye(len(basis)), atol=1e-10)
+    centred = windows - prior.mean
+    coefficients = np.einsum("ti,ntd,dj->nij", prior.time_basis, centred, prior.space_basis)
+    np.testing.assert_allclose(prior.variance, np.square(coefficients).mean(0), rtol=1e-8)
+    # the jitter is read from the 40 % of coefficients with the least variance
+    assert prior.noise_mask.sum() == round(0.4 * FRAMES * FEATURES)
+    assert (
+        prior.variance[prior.noise_mask == 1].max() <= prior.variance[prior.noise_mask == 0].min()
+    )
 
 
 def test_clean_windows_pass_and_jitter_is_estimated_and_removed():
     scale = np.linspace(20.0, 60.0, FEATURES)  # mm per normalised unit, unlike per feature
-    module = denoiser(low_rank_windows(4000), scale)
-    clean = low_rank_windows(300, seed=1)  # windows the prior has not seen
+    module = WindowDenoiser(FRAMES, FEATURES)
+    module.set_prior(fit_window_prior(separable_windows(5000)), scale)
+    clean = separable_windows(300, seed=1)  # windows the prior has not seen
     noisy = clean + np.random.default_rng(2).normal(0, 3.0, clean.shape)  # 3 mm jitter
     for mm, expected_noise in ((clean, 0.0), (noisy, 9.0)):
         with torch.no_grad():
             normalised = torch.from_numpy(mm / scale).float()
-            centred = (normalised * module.scale).flatten(1) - module.mean
-            variance = module.noise_variance(centred, centred @ module.basis)
+            variance = module.noise_variance(module.coefficients(normalised))
             out = module(normalised).double().numpy() * scale
         assert abs(float(variance.mean()) - expected_noise) < 0.1 * expected_noise + 0.05
         error = np.abs(out - clean).mean()
@@ -70,22 +72,28 @@ def test_clean_windows_pass_and_jitter_is_estimated_and_removed():
             assert error < 0.5 * np.abs(noisy - clean).mean()  # jitter mostly removed
 
 
+def test_a_prior_of_the_wrong_shape_is_refused():
+    prior = fit_window_prior(separable_windows(100))
+    with pytest.raises(ForecasterError, match=r"mean must have shape \(9, 6\), got \(8, 6\)"):
+        WindowDenoiser(FRAMES + 1, FEATURES).set_prior(prior, np.ones(FEATURES))
+
+
 def test_a_window_of_the_wrong_size_is_one_clear_error():
-    module = WindowDenoiser(FRAMES, FEATURES, 3)
-    with pytest.raises(ForecasterError, match="windows of 6 frames of 5 features"):
+    module = WindowDenoiser(FRAMES, FEATURES)
+    with pytest.raises(ForecasterError, match="windows of 8 frames of 6 features"):
         module(torch.zeros(1, FRAMES + 1, FEATURES))
 
 
 def test_a_generator_with_the_denoiser_traces_to_onnx_and_onnxruntime_agrees(tmp_path):
     ort = pytest.importorskip("onnxruntime")
     n, chains = fake_chains()
-    config = dataclasses.replace(TINY, input_denoiser_components=8)
+    config = dataclasses.replace(TINY, input_denoiser=True)
     model = AMGAN(config, n, chains).eval()
     perturb(model)
     rng = np.random.default_rng(3)
     windows = rng.normal(size=(500, 1, n)) * rng.uniform(1, 3, (1, config.observed, n))
     scale = rng.uniform(10, 50, n)
-    model.generator.set_window_prior(fit_window_prior(windows * scale, 8), scale)
+    model.generator.set_window_prior(fit_window_prior(windows * scale), scale)
     observed, actions, noise = inputs(config, n)
     session = onnx_session(ort, model.generator, (observed, actions, noise), tmp_path)
     feed = {"observed": observed.numpy(), "actions": actions.numpy(), "noise": noise.numpy()}
@@ -99,28 +107,35 @@ def test_a_generator_with_the_denoiser_traces_to_onnx_and_onnxruntime_agrees(tmp
     assert np.abs(torch_out - plain_out).max() > 1e-3  # the denoiser is in the graph
 
 
-def test_training_fits_the_prior_and_init_from_may_lack_the_denoiser(tmp_path):
-    config = apply_overrides(TINY_RUN, ["input_denoiser_components=8"])
+def test_training_fits_the_prior_and_init_from_may_lack_the_denoiser_and_0_steps_write_it(tmp_path):
+    config = apply_overrides(TINY_RUN, ["input_denoiser=true"])
     data = synthetic_data(config)
-    assert data.window_prior is not None and data.window_prior.basis.shape[1] == 8
+    assert data.window_prior is not None
     fit(TINY_RUN, synthetic_data(TINY_RUN), tmp_path / "plain", progress=False)
     start = f"init_from={tmp_path / 'plain' / 'last.pt'}"
     denoised = Trainer(apply_overrides(config, [start]), data)
     weights = state(denoised.model)
     assert {k.split(".")[1] for k in weights if "input_denoiser" in k} == {"input_denoiser"}
     np.testing.assert_allclose(
-        weights["generator.input_denoiser.basis"].numpy(), data.window_prior.basis, atol=1e-6
+        weights["generator.input_denoiser.space_basis"].numpy(),
+        data.window_prior.space_basis,
+        atol=1e-6,
     )
     std = data.normalizer.std[data.normalizer.used]
     np.testing.assert_allclose(weights["generator.input_denoiser.scale"].numpy(), std, rtol=1e-6)
+    # a 0-step run writes that starting model, validated, as its checkpoints
+    fit(apply_overrides(config, [start, "steps=0"]), data, tmp_path / "zero", progress=False)
+    for name in ("last.pt", "best.pt"):
+        model, meta = load_checkpoint(tmp_path / "zero" / name)
+        assert meta["step"] == 0
+        assert_same_state(state(model), weights)
 
 
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        ({"input_denoiser_components": -1}, "must be >= 0"),
         (
-            {"input_denoiser_components": 8, "representation": "expmap"},
+            {"input_denoiser": True, "representation": "expmap"},
             "needs model.representation=xyz",
         ),
     ],
@@ -144,8 +159,8 @@ def test_on_real_motion_the_jitter_level_is_read_and_the_last_frame_found(data_d
     ]
     normalizer = Normalizer.fit(train)
     std = normalizer.std[normalizer.used]
-    prior = training_window_prior([normalizer.normalize(f) for f in train], std, 25, 256)
-    module = WindowDenoiser(25, normalizer.n_used, 256)
+    prior = training_window_prior([normalizer.normalize(f) for f in train], std, 25)
+    module = WindowDenoiser(25, normalizer.n_used)
     module.set_prior(prior, std)
     test = [
         to_features(s, "xyz", "h36m17")
@@ -160,8 +175,7 @@ def test_on_real_motion_the_jitter_level_is_read_and_the_last_frame_found(data_d
         noisy_mm = clean_mm + rng.normal(0, sigma, clean_mm.shape)
         with torch.no_grad():
             normalised = torch.from_numpy(noisy_mm / std).float()
-            centred = (normalised * module.scale).flatten(1) - module.mean
-            estimate = module.noise_variance(centred, centred @ module.basis).sqrt().mean()
+            estimate = module.noise_variance(module.coefficients(normalised)).sqrt().mean()
             out = module(normalised).double().numpy() * std
         assert abs(float(estimate) - sigma) < 1.5
         last = np.linalg.norm((out - clean_mm)[:, -1].reshape(len(out), -1, 3), axis=-1).mean()

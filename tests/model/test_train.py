@@ -101,6 +101,7 @@ def test_presets():
         ({"train": {"learning_rate": 1}}, "config.train: unknown key 'learning_rate'"),
         ({"optimiser": {}}, "config: unknown key 'optimiser'"),
         ({"train": {"steps": "many"}}, "config.train.steps must be int"),
+        ({"train": {"steps": -1}}, "train.steps must be an integer >= 0"),
         ({"train": {"betas": [0.5]}}, "train.betas"),
         ({"model": {"representation": "quaternion"}}, "model.representation"),
         ({"model": {"input_smoothing_start_taps": 1}}, "model.input_smoothing_start_taps"),
