@@ -84,6 +84,10 @@ class ModelConfig:
             jitter's level estimated per window; clean mocap passes nearly untouched.
             xyz only. Can be added to a trained model with ``train.init_from`` (nothing
             in it is trained; docs/robustness.md).
+        input_denoiser_recent_frames: with ``input_denoiser``, the last this many frames
+            (what the decoder starts from) are estimated again by the exact Wiener filter
+            of windows of that length (the full covariance over their frames and
+            features); 0 = off, otherwise in [2, observed].
         mirror_average: the model's point forecast (latent z at its posterior mean) is the
             mean of two: the forecast of the window and the mirror image of the forecast of
             its left/right mirror image (chains and their controls swapped with it),
@@ -115,6 +119,7 @@ class ModelConfig:
     input_smoothing_taps: int = 0
     input_smoothing_start_taps: int = 0
     input_denoiser: bool = False
+    input_denoiser_recent_frames: int = 0
     mirror_average: bool = False
 
     def __post_init__(self) -> None:
@@ -145,6 +150,12 @@ class ModelConfig:
         if self.input_smoothing_start_taps and not self.input_smoothing_taps:
             raise ForecasterError(
                 "model.input_smoothing_start_taps needs model.input_smoothing_taps > 0"
+            )
+        recent = self.input_denoiser_recent_frames
+        if recent and (not self.input_denoiser or not 2 <= recent <= self.observed):
+            raise ForecasterError(
+                "model.input_denoiser_recent_frames must be 0 or in "
+                f"[2, {self.observed}] (model.observed) with model.input_denoiser, got {recent}"
             )
         if self.input_denoiser and self.representation != "xyz":
             raise ForecasterError(

@@ -29,6 +29,11 @@ fast changes of still ones), which hold little motion and all the jitter: their 
 square, less their training variance, is ``s^2`` (``tests/model/test_denoising.py``
 checks the estimate on real S11 windows).
 
+The separable basis cannot hold how the joints move together from frame to frame, and the
+last frames are what the decoder starts from. With ``recent_frames = L`` the last L frames
+are estimated again by the exact Wiener filter of L-frame windows (the full eigenbasis of
+their (L D)^2 covariance, 336 x 336 for 8 frames of h36m17), with the same jitter level.
+
 The prior is fitted on the training subjects' windows (:func:`fit_window_prior`), in mm
 (the model's normalised features times their training std), so the noise is isotropic
 where the filter assumes it.
@@ -57,6 +62,9 @@ class WindowPrior(NamedTuple):
         space_basis: (D, D) eigenvectors (columns) of the covariance over features.
         variance: (T, D) mean square of each coefficient over the training windows.
         noise_mask: (T, D) 1 for the coefficients the jitter level is read from, else 0.
+        recent_mean: (L D,) mean of the last L frames (L = 0: empty).
+        recent_basis: (L D, L D) eigenvectors of their covariance.
+        recent_variance: (L D,) its eigenvalues.
     """
 
     mean: np.ndarray
@@ -64,10 +72,14 @@ class WindowPrior(NamedTuple):
     space_basis: np.ndarray
     variance: np.ndarray
     noise_mask: np.ndarray
+    recent_mean: np.ndarray
+    recent_basis: np.ndarray
+    recent_variance: np.ndarray
 
 
-def fit_window_prior(windows_mm: np.ndarray) -> WindowPrior:
-    """The separable prior of (N, T, D) training windows in mm (any offset)."""
+def fit_window_prior(windows_mm: np.ndarray, recent_frames: int = 0) -> WindowPrior:
+    """The prior of (N, T, D) training windows in mm (any offset): separable over the
+    window, and exact over its last ``recent_frames`` frames (0: none)."""
     windows = np.asarray(windows_mm, np.float64)
     n, frames, features = windows.shape
     mean = windows.mean(axis=0)
@@ -81,7 +93,18 @@ def fit_window_prior(windows_mm: np.ndarray) -> WindowPrior:
     quietest = np.argsort(variance, axis=None)[: max(1, round(NOISE_SHARE * variance.size))]
     mask = np.zeros(variance.size)
     mask[quietest] = 1.0
-    return WindowPrior(mean, time_basis, space_basis, variance, mask.reshape(variance.shape))
+    recent = centred[:, frames - recent_frames :].reshape(n, -1)
+    recent_variance, recent_basis = np.linalg.eigh(recent.T @ recent / n)
+    return WindowPrior(
+        mean,
+        time_basis,
+        space_basis,
+        variance,
+        mask.reshape(variance.shape),
+        mean[frames - recent_frames :].reshape(-1),
+        recent_basis,
+        np.maximum(recent_variance, MIN_VARIANCE_MM2),
+    )
 
 
 class WindowDenoiser(nn.Module):
@@ -93,16 +116,23 @@ class WindowDenoiser(nn.Module):
     Args:
         frames: T, observed frames per window.
         n_features: D.
+        recent_frames: L, the last frames estimated again by the exact filter (0: none).
     """
 
-    def __init__(self, frames: int, n_features: int) -> None:
+    def __init__(self, frames: int, n_features: int, recent_frames: int = 0) -> None:
         super().__init__()
+        size = recent_frames * n_features
         self.register_buffer("scale", torch.ones(n_features))  # mm per normalised unit
         self.register_buffer("mean", torch.zeros(frames, n_features))
         self.register_buffer("time_basis", torch.eye(frames))
         self.register_buffer("space_basis", torch.eye(n_features))
         self.register_buffer("variance", torch.ones(frames, n_features))
         self.register_buffer("noise_mask", torch.zeros(frames, n_features))
+        self.recent_frames = recent_frames
+        if recent_frames:  # absent otherwise, so models without them keep their weights
+            self.register_buffer("recent_mean", torch.zeros(size))
+            self.register_buffer("recent_basis", torch.eye(size))
+            self.register_buffer("recent_variance", torch.ones(size))
 
     def set_prior(self, prior: WindowPrior, scale: np.ndarray) -> None:
         """Set the prior (mm) and the features' mm per normalised unit ``scale`` (D,).
@@ -111,6 +141,8 @@ class WindowDenoiser(nn.Module):
             ForecasterError: the prior's shapes do not fit this filter.
         """
         values = {"scale": scale, **prior._asdict()}
+        if not self.recent_frames:
+            values = {k: v for k, v in values.items() if not k.startswith("recent_")}
         for name, value in values.items():
             buffer = getattr(self, name)
             array = np.array(value)
@@ -144,6 +176,14 @@ class WindowDenoiser(nn.Module):
                 f"{expected[1]} features, got {tuple(observed.shape[1:])}"
             )
         coefficients = self.coefficients(observed)
-        keep = self.variance / (self.variance + self.noise_variance(coefficients))
+        noise = self.noise_variance(coefficients)  # (B, 1, 1)
+        keep = self.variance / (self.variance + noise)
         clean = self.time_basis @ (coefficients * keep) @ self.space_basis.t() + self.mean
+        recent = self.recent_frames
+        if recent:  # the last frames again, from the exact filter of their covariance
+            tail = (observed[:, -recent:] * self.scale).flatten(1) - self.recent_mean
+            coded = tail @ self.recent_basis
+            keep = self.recent_variance / (self.recent_variance + noise[:, 0])
+            last = (coded * keep) @ self.recent_basis.t() + self.recent_mean
+            clean = torch.cat([clean[:, :-recent], last.view(-1, recent, clean.shape[2])], 1)
         return clean / self.scale

@@ -184,7 +184,9 @@ class Generator(nn.Module):
         self.aggregation = Aggregation(config, n_features, len(self.chain_names))
         self.input_denoiser: WindowDenoiser | None = None
         if config.input_denoiser:
-            self.input_denoiser = WindowDenoiser(config.observed, n_features)
+            self.input_denoiser = WindowDenoiser(
+                config.observed, n_features, config.input_denoiser_recent_frames
+            )
         self.input_smoother: InputSmoother | None = None
         if config.input_smoothing_taps:
             self.input_smoother = InputSmoother(

@@ -76,16 +76,17 @@ class TrainingData:
 
 
 def training_window_prior(
-    normalized: list[np.ndarray], std: np.ndarray, frames: int
+    normalized: list[np.ndarray], std: np.ndarray, frames: int, recent_frames: int = 0
 ) -> WindowPrior:
     """The input denoiser's prior: every :data:`PRIOR_STRIDE`-th window of ``frames``
-    frames of the normalised training sequences, in mm (times ``std``, (D,))."""
+    frames of the normalised training sequences, in mm (times ``std``, (D,)), exact over
+    the last ``recent_frames``."""
     windows = [
         seq[start : start + frames] * std
         for seq in normalized
         for start in range(0, len(seq) - frames + 1, PRIOR_STRIDE)
     ]
-    return fit_window_prior(np.stack(windows))
+    return fit_window_prior(np.stack(windows), recent_frames)
 
 
 def prepare_data(
@@ -131,7 +132,9 @@ def prepare_data(
     prior = None
     if model.input_denoiser:
         std = normalizer.std[normalizer.used]
-        prior = training_window_prior(normalized, std, model.observed)
+        prior = training_window_prior(
+            normalized, std, model.observed, model.input_denoiser_recent_frames
+        )
     return TrainingData(
         windows, validation, normalizer, chains, velocity_std, protocol_sequences, prior
     )

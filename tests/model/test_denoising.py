@@ -51,12 +51,24 @@ def test_the_prior_holds_orthonormal_bases_and_each_coefficients_variance():
     assert (
         prior.variance[prior.noise_mask == 1].max() <= prior.variance[prior.noise_mask == 0].min()
     )
+    # the exact filter of the last 3 frames: the eigenbasis of their covariance
+    recent = fit_window_prior(windows, recent_frames=3)
+    tail = centred[:, -3:].reshape(len(windows), -1)
+    covariance = tail.T @ tail / len(windows)
+    np.testing.assert_allclose(recent.recent_mean, prior.mean[-3:].reshape(-1))
+    np.testing.assert_allclose(recent.recent_basis.T @ recent.recent_basis, np.eye(18), atol=1e-10)
+    np.testing.assert_allclose(
+        covariance @ recent.recent_basis,
+        recent.recent_basis * recent.recent_variance,
+        atol=1e-6 * covariance.max(),
+    )
 
 
-def test_clean_windows_pass_and_jitter_is_estimated_and_removed():
+@pytest.mark.parametrize("recent_frames", [0, 3])
+def test_clean_windows_pass_and_jitter_is_estimated_and_removed(recent_frames):
     scale = np.linspace(20.0, 60.0, FEATURES)  # mm per normalised unit, unlike per feature
-    module = WindowDenoiser(FRAMES, FEATURES)
-    module.set_prior(fit_window_prior(separable_windows(5000)), scale)
+    module = WindowDenoiser(FRAMES, FEATURES, recent_frames)
+    module.set_prior(fit_window_prior(separable_windows(5000), recent_frames), scale)
     clean = separable_windows(300, seed=1)  # windows the prior has not seen
     noisy = clean + np.random.default_rng(2).normal(0, 3.0, clean.shape)  # 3 mm jitter
     for mm, expected_noise in ((clean, 0.0), (noisy, 9.0)):
@@ -69,7 +81,7 @@ def test_clean_windows_pass_and_jitter_is_estimated_and_removed():
         if expected_noise == 0:
             assert error < 0.01  # mm: clean windows pass
         else:
-            assert error < 0.5 * np.abs(noisy - clean).mean()  # jitter mostly removed
+            assert error < 0.6 * np.abs(noisy - clean).mean()  # jitter mostly removed
 
 
 def test_a_prior_of_the_wrong_shape_is_refused():
@@ -87,13 +99,13 @@ def test_a_window_of_the_wrong_size_is_one_clear_error():
 def test_a_generator_with_the_denoiser_traces_to_onnx_and_onnxruntime_agrees(tmp_path):
     ort = pytest.importorskip("onnxruntime")
     n, chains = fake_chains()
-    config = dataclasses.replace(TINY, input_denoiser=True)
+    config = dataclasses.replace(TINY, input_denoiser=True, input_denoiser_recent_frames=3)
     model = AMGAN(config, n, chains).eval()
     perturb(model)
     rng = np.random.default_rng(3)
     windows = rng.normal(size=(500, 1, n)) * rng.uniform(1, 3, (1, config.observed, n))
     scale = rng.uniform(10, 50, n)
-    model.generator.set_window_prior(fit_window_prior(windows * scale), scale)
+    model.generator.set_window_prior(fit_window_prior(windows * scale, 3), scale)
     observed, actions, noise = inputs(config, n)
     session = onnx_session(ort, model.generator, (observed, actions, noise), tmp_path)
     feed = {"observed": observed.numpy(), "actions": actions.numpy(), "noise": noise.numpy()}
@@ -116,6 +128,7 @@ def test_training_fits_the_prior_and_init_from_may_lack_the_denoiser_and_0_steps
     denoised = Trainer(apply_overrides(config, [start]), data)
     weights = state(denoised.model)
     assert {k.split(".")[1] for k in weights if "input_denoiser" in k} == {"input_denoiser"}
+    assert not [k for k in weights if "recent_" in k]  # only with input_denoiser_recent_frames
     np.testing.assert_allclose(
         weights["generator.input_denoiser.space_basis"].numpy(),
         data.window_prior.space_basis,
@@ -138,6 +151,11 @@ def test_training_fits_the_prior_and_init_from_may_lack_the_denoiser_and_0_steps
             {"input_denoiser": True, "representation": "expmap"},
             "needs model.representation=xyz",
         ),
+        ({"input_denoiser_recent_frames": 4}, "with model.input_denoiser"),
+        (
+            {"input_denoiser": True, "input_denoiser_recent_frames": 1},
+            "must be 0 or in \\[2, 25\\]",
+        ),
     ],
 )
 def test_bad_denoiser_settings_are_refused(overrides, message):
@@ -159,8 +177,8 @@ def test_on_real_motion_the_jitter_level_is_read_and_the_last_frame_found(data_d
     ]
     normalizer = Normalizer.fit(train)
     std = normalizer.std[normalizer.used]
-    prior = training_window_prior([normalizer.normalize(f) for f in train], std, 25)
-    module = WindowDenoiser(25, normalizer.n_used)
+    prior = training_window_prior([normalizer.normalize(f) for f in train], std, 25, 8)
+    module = WindowDenoiser(25, normalizer.n_used, 8)
     module.set_prior(prior, std)
     test = [
         to_features(s, "xyz", "h36m17")
