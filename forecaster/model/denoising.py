@@ -88,7 +88,7 @@ def fit_window_prior(windows_mm: np.ndarray, recent_frames: int = 0) -> WindowPr
     over_space = np.einsum("ntd,nte->de", centred, centred) / (n * frames)
     time_basis = np.linalg.eigh(over_time)[1]
     space_basis = np.linalg.eigh(over_space)[1]
-    coefficients = np.einsum("ti,ntd,dj->nij", time_basis, centred, space_basis)
+    coefficients = time_basis.T @ centred @ space_basis  # (N, T, D)
     variance = np.maximum(np.square(coefficients).mean(axis=0), MIN_VARIANCE_MM2)
     quietest = np.argsort(variance, axis=None)[: max(1, round(NOISE_SHARE * variance.size))]
     mask = np.zeros(variance.size)
@@ -127,7 +127,7 @@ class WindowDenoiser(nn.Module):
         self.register_buffer("time_basis", torch.eye(frames))
         self.register_buffer("space_basis", torch.eye(n_features))
         self.register_buffer("variance", torch.ones(frames, n_features))
-        self.register_buffer("noise_mask", torch.zeros(frames, n_features))
+        self.register_buffer("noise_mask", torch.ones(frames, n_features))  # until set
         self.recent_frames = recent_frames
         if recent_frames:  # absent otherwise, so models without them keep their weights
             self.register_buffer("recent_mean", torch.zeros(size))
