@@ -84,8 +84,8 @@ def fit_window_prior(windows_mm: np.ndarray, recent_frames: int = 0) -> WindowPr
     n, frames, features = windows.shape
     mean = windows.mean(axis=0)
     centred = windows - mean
-    over_time = np.einsum("ntd,nsd->ts", centred, centred) / (n * features)
-    over_space = np.einsum("ntd,nte->de", centred, centred) / (n * frames)
+    over_time = np.tensordot(centred, centred, axes=([0, 2], [0, 2])) / (n * features)
+    over_space = np.tensordot(centred, centred, axes=([0, 1], [0, 1])) / (n * frames)
     time_basis = np.linalg.eigh(over_time)[1]
     space_basis = np.linalg.eigh(over_space)[1]
     coefficients = time_basis.T @ centred @ space_basis  # (N, T, D)

@@ -266,7 +266,6 @@ class Generator(nn.Module):
         actions = self._labels(actions, observed)
         targets = actions if target_actions is None else self._labels(target_actions, observed)
         frames, start = self._smooth(observed)
-        observed_chains = self.split(frames)
         encoded = self._encode(frames)  # (C, B, H)
         mus, logvars, codes, contexts, target_contexts = [], [], [], [], []
         for j, chain in enumerate(self.chains):
@@ -288,7 +287,7 @@ class Generator(nn.Module):
                 target_contexts.append(chain.context(z2, targets[:, j]))
                 z = z + blend[:, j, -1:] * (z2 - z)
             codes.append(z)
-        last = self._start(observed_chains, start)
+        last = self._start(frames, start)
         decoded = self._decode(last, contexts, target_contexts, blend)
         chains = self.merge(decoded)  # (B, T_fut, D)
         z_all = torch.stack(codes, dim=1)  # (B, C, L)
@@ -323,20 +322,23 @@ class Generator(nn.Module):
             observed = self.input_denoiser(observed)
         if self.input_smoother is None:
             return observed, None
-        scale = self.merge(
-            [self.velocity_scale[j, :, :size] for j, size in enumerate(self.chain_sizes)]
-        )
-        frames, start, velocity = self.input_smoother(observed, scale[0])
+        frames, start, velocity = self.input_smoother(observed, self._feature_velocity_scale()[0])
         return frames, (start, velocity)
 
+    def _feature_velocity_scale(self) -> torch.Tensor:
+        """(1, D) the velocity scale of each feature, in feature order (unpadded)."""
+        return self.merge(
+            [self.velocity_scale[j, :, :size] for j, size in enumerate(self.chain_sizes)]
+        )
+
     def _start(
-        self, observed: list[torch.Tensor], start: tuple[torch.Tensor, torch.Tensor] | None
+        self, frames: torch.Tensor, start: tuple[torch.Tensor, torch.Tensor] | None
     ) -> list[torch.Tensor]:
         """Per chain (B, 2, d_j): the two frames each decoder starts from, the frame one
         start velocity before the start frame, then the start frame (no smoother: the last
-        two observed frames)."""
+        two of ``frames``, (B, T_obs, D))."""
         if start is None:
-            return [frames[:, -2:] for frames in observed]
+            return self.split(frames[:, -2:])
         frame, velocity = start
         return self.split(torch.stack([frame - velocity, frame], dim=1))
 
@@ -385,10 +387,8 @@ class Generator(nn.Module):
         differentiates.
         """
         previous = torch.cat([frames[:, :1], frames[:, :-1]], dim=1)
-        scale = self.merge(
-            [self.velocity_scale[j, :, :size] for j, size in enumerate(self.chain_sizes)]
-        )  # (1, D)
-        inputs = torch.cat([frames, (frames - previous) * scale], dim=-1)  # (B, T, 2 D)
+        velocities = (frames - previous) * self._feature_velocity_scale()
+        inputs = torch.cat([frames, velocities], dim=-1)  # (B, T, 2 D)
         h0 = inputs.new_zeros(1, inputs.shape[0], self.chains[0].encoder.hidden_size)
         n_features, states, offset = frames.shape[-1], [], 0
         for chain, size in zip(self.chains, self.chain_sizes, strict=True):
