@@ -175,6 +175,13 @@ class Generator(nn.Module):
         order = torch.tensor([i for indices in chain_dims.values() for i in indices])
         self.register_buffer("order", order, persistent=False)  # chain-major feature order
         self.register_buffer("inverse_order", torch.argsort(order), persistent=False)
+        # chain-major and zero-padded: feature n_features (a zero appended) fills the padding
+        padded = torch.full((len(self.chain_sizes), self.width), n_features)
+        for j, indices in enumerate(chain_dims.values()):
+            padded[j, : len(indices)] = torch.tensor(indices)
+        self.register_buffer("padded_order", padded.flatten(), persistent=False)
+        unpadded = torch.argsort(padded.flatten())[:n_features]  # where each feature sits
+        self.register_buffer("unpadded_order", unpadded, persistent=False)
         # per chain, padded: 1 / std of frame-to-frame velocities (set from the training data)
         self.register_buffer("velocity_scale", torch.ones(len(self.chain_sizes), 1, self.width))
         # per chain and action (row n_actions: no label, zeros): the mean posterior mu over
@@ -232,6 +239,19 @@ class Generator(nn.Module):
         """Inverse of :meth:`split`: [(B, T, d_j)] -> (B, T, D)."""
         return torch.cat(chains, dim=-1).index_select(-1, self.inverse_order)
 
+    def padded(self, poses: torch.Tensor) -> torch.Tensor:
+        """Every chain's features, zero-padded to the widest chain, in one gather:
+        (B, T, D) -> (C, B, T, width)."""
+        flat = F.pad(poses, (0, 1)).index_select(-1, self.padded_order)  # (B, T, C width)
+        return flat.reshape(-1, poses.shape[1], len(self.chain_sizes), self.width).permute(
+            2, 0, 1, 3
+        )
+
+    def unpadded(self, chains: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`padded`, from frames first: (C, T, B, width) -> (B, T, D)."""
+        flat = chains.permute(2, 1, 0, 3).reshape(-1, chains.shape[1], chains.shape[0] * self.width)
+        return flat.index_select(-1, self.unpadded_order)
+
     def generate(
         self,
         observed: torch.Tensor,
@@ -266,39 +286,53 @@ class Generator(nn.Module):
         actions = self._labels(actions, observed)
         targets = actions if target_actions is None else self._labels(target_actions, observed)
         frames, start = self._smooth(observed)
-        encoded = self._encode(frames)  # (C, B, H)
-        mus, logvars, codes, contexts, target_contexts = [], [], [], [], []
-        for j, chain in enumerate(self.chains):
-            mu, logvar = chain.posterior(encoded[j]).chunk(2, dim=-1)  # (B, L) each
-            eps = noise[:, j] if noise is not None else None
-            if eps is None and self.training:
-                eps = torch.randn_like(mu)
-            z = mu if eps is None else mu + torch.exp(0.5 * logvar) * eps
-            mus.append(mu)
-            logvars.append(logvar)
-            contexts.append(chain.context(z, actions[:, j]))
-            if blend is not None:
-                if target_codes is None:
-                    z2 = self.latent_bank[j].index_select(0, targets[:, j])  # (B, L)
-                else:
-                    z2 = target_codes[:, j]
-                if eps is not None:
-                    z2 = z2 + torch.exp(0.5 * logvar) * eps
-                target_contexts.append(chain.context(z2, targets[:, j]))
-                z = z + blend[:, j, -1:] * (z2 - z)
-            codes.append(z)
-        last = self._start(frames, start)
-        decoded = self._decode(last, contexts, target_contexts, blend)
-        chains = self.merge(decoded)  # (B, T_fut, D)
-        z_all = torch.stack(codes, dim=1)  # (B, C, L)
-        future = self.aggregation(chains, z_all)
-        return GeneratorOutput(future, chains, torch.stack(mus, 1), torch.stack(logvars, 1))
+        mu, logvar = self._posterior(self._encode(frames))  # (C, B, L) each
+        eps = None if noise is None else noise.transpose(0, 1)
+        if eps is None and self.training:
+            eps = torch.randn_like(mu)
+        sigma = None if eps is None else torch.exp(0.5 * logvar)
+        z = mu if sigma is None else mu + sigma * eps
+        contexts = self._contexts(z, actions)  # (C, B, K)
+        target_contexts = None
+        if blend is not None:
+            if target_codes is None:  # the latent bank's row of each chain's target
+                rows = self.latent_bank.flatten(0, 1)  # (C (n_actions + 1), L)
+                z2 = rows[self._table_rows(targets)]  # (C, B, L)
+            else:
+                z2 = target_codes.transpose(0, 1)
+            if sigma is not None:
+                z2 = z2 + sigma * eps
+            target_contexts = self._contexts(z2, targets)
+            z = z + blend.transpose(0, 1)[:, :, -1:] * (z2 - z)
+        decoded = self._decode(self._start(frames, start), contexts, target_contexts, blend)
+        future = self.aggregation(decoded, z.transpose(0, 1))
+        return GeneratorOutput(future, decoded, mu.transpose(0, 1), logvar.transpose(0, 1))
 
     def posterior(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The posterior of z per chain (eq. 1): (B, T_obs, D) -> mu, logvar (B, C, L)."""
-        encoded = self._encode(self._smooth(observed)[0])  # (C, B, H)
-        pairs = [chain.posterior(encoded[j]).chunk(2, -1) for j, chain in enumerate(self.chains)]
-        return torch.stack([mu for mu, _ in pairs], 1), torch.stack([lv for _, lv in pairs], 1)
+        mu, logvar = self._posterior(self._encode(self._smooth(observed)[0]))
+        return mu.transpose(0, 1), logvar.transpose(0, 1)
+
+    def _posterior(self, encoded: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every chain's posterior layer at once: (C, B, H) -> mu, logvar (C, B, L)."""
+        weight = torch.stack([chain.posterior.weight.t() for chain in self.chains])
+        bias = torch.stack([chain.posterior.bias for chain in self.chains])[:, None]
+        mu, logvar = torch.baddbmm(bias, encoded, weight).split([self.latent, self.latent], -1)
+        return mu, logvar
+
+    def _table_rows(self, actions: torch.Tensor) -> torch.Tensor:
+        """(B, C) action indices (``n_actions`` = no label) -> (C, B) rows of a per-chain
+        table of ``n_actions + 1`` rows stacked chain after chain."""
+        offsets = torch.arange(len(self.chains), device=actions.device) * (self.no_label + 1)
+        return actions.t() + offsets[:, None]
+
+    def _contexts(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """What every decoder step reads besides its frame (:meth:`ChainGenerator.context`,
+        every chain at once): z (C, B, L) and (B, C) action indices -> (C, B, K)."""
+        if self.chains[0].action_embedding is None:
+            return z
+        table = torch.cat([chain.action_embedding.weight for chain in self.chains])
+        return torch.cat([z, table[self._table_rows(actions)]], dim=-1)
 
     def _labels(self, actions: torch.Tensor | None, observed: torch.Tensor) -> torch.Tensor:
         """(B, C) action indices with -1 (and None: everywhere) mapped to ``n_actions``."""
@@ -333,14 +367,14 @@ class Generator(nn.Module):
 
     def _start(
         self, frames: torch.Tensor, start: tuple[torch.Tensor, torch.Tensor] | None
-    ) -> list[torch.Tensor]:
-        """Per chain (B, 2, d_j): the two frames each decoder starts from, the frame one
+    ) -> torch.Tensor:
+        """(C, B, 2, width) the two frames each decoder starts from, padded: the frame one
         start velocity before the start frame, then the start frame (no smoother: the last
         two of ``frames``, (B, T_obs, D))."""
         if start is None:
-            return self.split(frames[:, -2:])
+            return self.padded(frames[:, -2:])
         frame, velocity = start
-        return self.split(torch.stack([frame - velocity, frame], dim=1))
+        return self.padded(torch.stack([frame - velocity, frame], dim=1))
 
     def _encode(self, frames: torch.Tensor) -> torch.Tensor:
         """Run every chain's encoder GRU (eq. 1) over its observed frames, batched.
@@ -353,10 +387,9 @@ class Generator(nn.Module):
         """
         if torch.onnx.is_in_onnx_export():
             return self._encode_gru_nodes(frames)
-        observed = self.split(frames)
         width = self.width
         cells = [chain.encoder for chain in self.chains]
-        frames = torch.stack([_pad_last(x, width) for x in observed])  # (C, B, T, width)
+        frames = self.padded(frames)  # (C, B, T, width)
         previous = torch.cat([frames[:, :, :1], frames[:, :, :-1]], dim=2)  # first: no motion
         velocities = frames - previous  # (aten::diff does not export to ONNX)
         velocities = velocities * self.velocity_scale[:, None]  # unit variance, like the frames
@@ -369,11 +402,14 @@ class Generator(nn.Module):
         )  # (C, 2 width, 3H)
         b_in = torch.stack([cell.bias_ih for cell in cells])[:, None, None]  # (C, 1, 1, 3H)
         gates_in = torch.matmul(frames, w_in[:, None]) + b_in  # (C, B, T, 3H): all steps at once
+        hidden = cells[0].hidden_size
         w_hh = torch.stack([cell.weight_hh.t() for cell in cells])  # (C, H, 3H)
-        b_hh = torch.stack([cell.bias_hh for cell in cells])[:, None]  # (C, 1, 3H)
-        h = torch.zeros_like(gates_in[:, :, 0, : w_hh.shape[1]])  # (C, B, H); traces batch-free
-        for step_gates in gates_in.unbind(2):  # unbind: one gradient buffer, not T
-            h = _gru_update(step_gates, h, w_hh, b_hh, cells[0].hidden_size)
+        w_hh = _gate_weights(None, w_hh, hidden)  # (C, H, 4H)
+        b_hh = torch.stack([cell.bias_hh for cell in cells])[:, None, None]  # (C, 1, 1, 3H)
+        steps = _step_bias(gates_in, b_hh, hidden)  # (C, B, T, 4H)
+        h = torch.zeros_like(steps[:, :, 0, :hidden])  # (C, B, H)
+        for step_gates in steps.unbind(2):  # unbind: one gradient buffer, not T
+            h = _gru_update(torch.baddbmm(step_gates, h, w_hh), h, hidden)
         return h
 
     def _encode_gru_nodes(self, frames: torch.Tensor) -> torch.Tensor:
@@ -403,25 +439,35 @@ class Generator(nn.Module):
 
     def _decode(
         self,
-        last: list[torch.Tensor],
-        contexts: list[torch.Tensor],
-        target_contexts: list[torch.Tensor],
+        last: torch.Tensor,
+        contexts: torch.Tensor,
+        target_contexts: torch.Tensor | None,
         blend: torch.Tensor | None,
-    ) -> list[torch.Tensor]:
+    ) -> torch.Tensor:
         """Run every chain's decoder (eq. 2) for ``horizon`` steps, batched over chains.
 
+        A step is one product of ``[frame, h]`` with every gate's weights
+        (:func:`_gate_weights`): from the second step on, the velocity the decoder reads is
+        the one it predicted, ``h W_out + b_out``, so its share of the gates is folded into
+        ``h``'s weights and the gates' bias, exactly; the first step adds what the start
+        velocity differs by. The loop keeps a unit axis before the batch, so the frames
+        stack in one concatenation: 17 ONNX nodes a step, which bound onnxruntime's time
+        at batch 1 (a tensor of every step's bias, sliced per step, was fewer nodes but
+        copies that cost more at batch 32).
+
         Args:
-            last: per chain (B, 2, d_j), the two frames to start from (:meth:`_start`).
-            contexts: per chain (B, K), z_j with the action embedding.
-            target_contexts: per chain (B, K), the target's context (read with ``blend``).
+            last: (C, B, 2, width) the two frames to start from (:meth:`_start`).
+            contexts: (C, B, K) z_j with the action embedding.
+            target_contexts: (C, B, K) the target's context (read with ``blend``).
             blend: (B, C, T_fut) weight of the target context per step, or None.
 
         Returns:
-            per chain (B, T_fut, d_j), the predicted frames.
+            (B, T_fut, D) the chains' predicted frames, scattered into the pose vector.
         """
         width = self.width
         cells = [chain.decoder for chain in self.chains]
         sizes = self.chain_sizes
+        hidden = cells[0].hidden_size
         w_motion = torch.stack(
             [
                 _stack_inputs(c.weight_ih, size, 2, width)
@@ -431,41 +477,45 @@ class Generator(nn.Module):
         w_motion = torch.cat(
             [w_motion[:, :width], w_motion[:, width:] * self.velocity_scale.transpose(1, 2)], 1
         )  # the velocity scale folded into the weights
+        w_frame, w_velocity = w_motion[:, :width], w_motion[:, width:]  # (C, width, 3H)
+        w_hh = torch.stack([cell.weight_hh.t() for cell in cells])  # (C, H, 3H)
+        w_out = torch.stack([_pad_last(c.velocity.weight.t(), width) for c in self.chains])
+        b_out = torch.stack([_pad_last(c.velocity.bias, width) for c in self.chains])[:, None]
+        w_step = _gate_weights(w_frame, w_hh, hidden, w_out @ w_velocity)[:, None]
         w_context = torch.stack(
             [c.weight_ih[:, 2 * size :].t() for c, size in zip(cells, sizes, strict=True)]
         )  # (C, K, 3H)
-        w_hh = torch.stack([cell.weight_hh.t() for cell in cells])  # (C, H, 3H)
-        b_hh = torch.stack([cell.bias_hh for cell in cells])[:, None]  # (C, 1, 3H)
-        w_out = torch.stack([_pad_last(c.velocity.weight.t(), width) for c in self.chains])
-        b_out = torch.stack([_pad_last(c.velocity.bias, width) for c in self.chains])[:, None]
-        # the context's share of the input gates is the same at every step
         b_ih = torch.stack([cell.bias_ih for cell in cells])[:, None]  # (C, 1, 3H)
-        gates_context = torch.baddbmm(b_ih, torch.stack(contexts), w_context)  # (C, B, 3H)
-        start = [chain.initial_hidden(c) for chain, c in zip(self.chains, contexts, strict=True)]
+        b_hh = torch.stack([cell.bias_hh for cell in cells])[:, None]  # (C, 1, 3H)
+        w_start = torch.stack([chain.initial_hidden.weight.t() for chain in self.chains])
+        b_start = torch.stack([chain.initial_hidden.bias for chain in self.chains])[:, None]
+        # what the context, the biases and the fed-back velocity's bias add to the gates
+        gates = torch.baddbmm(b_ih, contexts, w_context) + b_out @ w_velocity  # (C, B, 3H)
+        bias = _step_bias(gates, b_hh, hidden)[:, None]  # (C, 1, B, 4H)
+        start = torch.baddbmm(b_start, contexts, w_start)  # (C, B, H)
+        step_weights: list[torch.Tensor] = []
         if blend is not None:  # linear in the context: blend the gates, not the contexts
-            weights = blend.permute(1, 0, 2).unsqueeze(-1)  # (C, B, T_fut, 1)
-            target_gates = torch.baddbmm(b_ih, torch.stack(target_contexts), w_context)
-            gates_delta = target_gates - gates_context  # (C, B, 3H)
-            start = [
-                s + weights[j, :, 0] * (chain.initial_hidden(target_contexts[j]) - s)
-                for j, (chain, s) in enumerate(zip(self.chains, start, strict=True))
-            ]
-        h = torch.stack([torch.tanh(s) for s in start])  # (C, B, H)
-        two = torch.stack([_pad_last(x, width) for x in last])  # (C, B, 2, width)
-        frame, velocity = two[:, :, 1], two[:, :, 1] - two[:, :, 0]  # (C, B, width) each
+            weights = blend.permute(1, 2, 0).unsqueeze(-1)  # (C, T_fut, B, 1)
+            delta = F.pad(torch.bmm(target_contexts - contexts, w_context), (0, hidden))
+            delta = delta[:, None]  # (C, 1, B, 4H): the target's share less the context's
+            step_weights = list(weights.split(1, dim=1))  # (C, 1, B, 1) per step
+            target_start = torch.baddbmm(b_start, target_contexts, w_start)
+            start = start + weights[:, 0] * (target_start - start)
+        h = torch.tanh(start)[:, None]  # (C, 1, B, H)
+        frame, velocity = last[:, None, :, 1], (last[:, :, 1] - last[:, :, 0])[:, None]
+        b_out, w_out = b_out[:, None], w_out[:, None]  # (C, 1, 1, width), (C, 1, H, width)
+        # the first step reads the start velocity, not h W_out + b_out
+        first = bias + F.pad((velocity - h @ w_out - b_out) @ w_velocity[:, None], (0, hidden))
         outputs = []
         for step in range(self.horizon):
-            motion = torch.cat([frame, velocity], dim=-1)  # (C, B, 2 width)
-            context = gates_context
-            if blend is not None:
-                context = gates_context + weights[:, :, step] * gates_delta
-            gates_in = torch.baddbmm(context, motion, w_motion)
-            h = _gru_update(gates_in, h, w_hh, b_hh, cells[0].hidden_size)
-            velocity = torch.baddbmm(b_out, h, w_out)  # residual: predict the velocity
-            frame = frame + velocity
+            step_bias = first if step == 0 else bias
+            if step_weights:
+                step_bias = step_bias + step_weights[step] * delta
+            gates = torch.matmul(torch.cat([frame, h], dim=-1), w_step) + step_bias
+            h = _gru_update(gates, h, hidden)
+            frame = frame + (torch.matmul(h, w_out) + b_out)
             outputs.append(frame)
-        stacked = torch.stack(outputs, dim=2)  # (C, B, T_fut, width)
-        return [chain[..., :size] for chain, size in zip(stacked.unbind(0), sizes, strict=True)]
+        return self.unpadded(torch.cat(outputs, dim=1))  # from (C, T_fut, B, width)
 
     def forward(
         self,
@@ -479,29 +529,72 @@ class Generator(nn.Module):
         return self.generate(observed, actions, noise, target_actions, blend).future
 
 
-def _gru_update(
-    gates_in: torch.Tensor, h: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, hidden: int
-) -> torch.Tensor:
+def _gru_update(gates: torch.Tensor, h: torch.Tensor, hidden: int) -> torch.Tensor:
     """One GRU step for C stacked cells (``nn.GRUCell``'s equations, gate order r, z, n).
 
     Args:
-        gates_in: (C, B, 3H) input contribution ``x W_ih^T + b_ih``.
+        gates: (C, B, 4H) the gates' pre-activations: input and hidden r, z summed, then the
+            input's n and the hidden state's n (``W_hn h + b_hn``, which r multiplies).
         h: (C, B, H) previous hidden state.
-        w_hh: (C, H, 3H) transposed hidden weights.
-        b_hh: (C, 1, 3H) hidden biases.
         hidden: H, as a Python int: ``h.shape[-1]`` would trace to Shape/Gather nodes and
             slicing to one Slice per gate, per step; static ``split`` sizes export as one
-            Split node (a third fewer ONNX nodes, which bound onnxruntime's time here).
+            Split node (fewer ONNX nodes, which bound onnxruntime's time here).
 
     Returns:
         (C, B, H) the next hidden state.
     """
-    gates_h = torch.baddbmm(b_hh, h, w_hh)  # (C, B, 3H)
-    in_rz, in_n = torch.split(gates_in, [2 * hidden, hidden], dim=-1)
-    h_rz, h_n = torch.split(gates_h, [2 * hidden, hidden], dim=-1)
-    r, z = torch.split(torch.sigmoid(in_rz + h_rz), [hidden, hidden], dim=-1)
+    rz, in_n, h_n = torch.split(gates, [2 * hidden, hidden, hidden], dim=-1)
+    r, z = torch.split(torch.sigmoid(rz), [hidden, hidden], dim=-1)
     n = torch.tanh(in_n + r * h_n)
     return n + z * (h - n)
+
+
+def _step_bias(gates_in: torch.Tensor, b_hh: torch.Tensor, hidden: int) -> torch.Tensor:
+    """(..., 3H) the input's gate pre-activations (its bias included) and the hidden biases
+    ``b_hh`` (broadcastable to them) -> (..., 4H) what a step adds to the product of
+    :func:`_gate_weights`: [r,z with both biases | input n | the hidden n's bias]."""
+    b_hh = b_hh.expand_as(gates_in)
+    return torch.cat(
+        [
+            gates_in[..., : 2 * hidden] + b_hh[..., : 2 * hidden],
+            gates_in[..., 2 * hidden :],
+            b_hh[..., 2 * hidden :],
+        ],
+        dim=-1,
+    )
+
+
+def _gate_weights(
+    w_input: torch.Tensor | None,
+    w_hh: torch.Tensor,
+    hidden: int,
+    w_hidden_input: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """The weights of one product per GRU step, for :func:`_gru_update`'s 4H gates.
+
+    Args:
+        w_input: (C, I, 3H) transposed input weights, or None (the input's share is added
+            separately, :func:`_step_bias`).
+        w_hh: (C, H, 3H) transposed hidden weights.
+        hidden: H.
+        w_hidden_input: (C, H, 3H) what h adds to the input's share of the gates (the
+            decoder's fed-back velocity), or None.
+
+    Returns:
+        (C, I + H, 4H) (or (C, H, 4H)): ``[input, h]`` times it is [input and hidden r,z
+        summed | input n | hidden n]; zeros where an input does not reach a gate.
+    """
+    rz, n = slice(0, 2 * hidden), slice(2 * hidden, 3 * hidden)
+    hidden_part = [w_hh[..., rz], torch.zeros_like(w_hh[..., n]), w_hh[..., n]]
+    if w_hidden_input is not None:
+        hidden_part[0] = hidden_part[0] + w_hidden_input[..., rz]
+        hidden_part[1] = w_hidden_input[..., n]
+    if w_input is None:
+        return torch.cat(hidden_part, dim=2)
+    input_part = [w_input[..., rz], w_input[..., n], torch.zeros_like(w_input[..., n])]
+    return torch.cat(
+        [torch.cat([a, b], dim=1) for a, b in zip(input_part, hidden_part, strict=True)], dim=2
+    )
 
 
 def _stack_inputs(weight_ih: torch.Tensor, size: int, blocks: int, width: int) -> torch.Tensor:
