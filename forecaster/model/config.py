@@ -88,6 +88,12 @@ class ModelConfig:
             (what the decoder starts from) are estimated again by the exact Wiener filter
             of windows of that length (the full covariance over their frames and
             features); 0 = off, otherwise in [2, observed].
+        linear_forecast_frames: blend the forecast, frame by frame, with the ridge
+            regression of the future on the last this many observed frames, fitted on the
+            training windows (``linear_forecast.LinearForecast``; the blend's weights are
+            learned); 0 = off, otherwise in [1, observed]. xyz only. Can be added to a
+            trained model with ``train.init_from`` (docs/results.md).
+        linear_forecast_mix: the network's initial weight in that blend, in (0, 1).
         mirror_average: the model's point forecast (latent z at its posterior mean) is the
             mean of two: the forecast of the window and the mirror image of the forecast of
             its left/right mirror image (chains and their controls swapped with it),
@@ -120,6 +126,8 @@ class ModelConfig:
     input_smoothing_start_taps: int = 0
     input_denoiser: bool = False
     input_denoiser_recent_frames: int = 0
+    linear_forecast_frames: int = 0
+    linear_forecast_mix: float = 0.6
     mirror_average: bool = False
 
     def __post_init__(self) -> None:
@@ -156,6 +164,20 @@ class ModelConfig:
             raise ForecasterError(
                 "model.input_denoiser_recent_frames must be 0 or in "
                 f"[2, {self.observed}] (model.observed) with model.input_denoiser, got {recent}"
+            )
+        if not 0 <= self.linear_forecast_frames <= self.observed:
+            raise ForecasterError(
+                "model.linear_forecast_frames must be in [0, "
+                f"{self.observed}] (model.observed), got {self.linear_forecast_frames}"
+            )
+        if not 0 < self.linear_forecast_mix < 1:
+            raise ForecasterError(
+                f"model.linear_forecast_mix must be in (0, 1), got {self.linear_forecast_mix}"
+            )
+        if self.linear_forecast_frames and self.representation != "xyz":
+            raise ForecasterError(
+                "model.linear_forecast_frames needs model.representation=xyz "
+                "(the regression is fitted in mm)"
             )
         if self.input_denoiser and self.representation != "xyz":
             raise ForecasterError(

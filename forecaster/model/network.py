@@ -22,6 +22,9 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
 * ``denoising.WindowDenoiser`` (optional, ``model.input_denoiser``; not in the
   paper): a Wiener filter of the whole observed window, fitted on the training windows,
   ahead of the smoother.
+* ``linear_forecast.LinearForecast`` (optional, ``model.linear_forecast_frames``; not in
+  the paper): a ridge regression of the future on the last observed frames, blended with
+  the aggregated forecast frame by frame, with learned weights.
 * ``Generator``: the chains plus aggregation, ``forward(observed, actions, noise)``,
   free of data-dependent control flow so it traces to ONNX. Control ("Action transfer",
   "Fine-grained pose control"): optional ``target_actions`` and a per-chain, per-step
@@ -48,6 +51,7 @@ from torch import nn
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig
 from forecaster.model.denoising import WindowDenoiser, WindowPrior
+from forecaster.model.linear_forecast import LinearFit, LinearForecast
 from forecaster.model.smoothing import InputSmoother
 
 WHOLE_BODY = "body"  # the single chain when sub-GANs are switched off
@@ -182,6 +186,10 @@ class Generator(nn.Module):
         self.register_buffer("padded_order", padded.flatten(), persistent=False)
         unpadded = torch.argsort(padded.flatten())[:n_features]  # where each feature sits
         self.register_buffer("unpadded_order", unpadded, persistent=False)
+        chain_of = torch.zeros(n_features, dtype=torch.long)
+        for j, indices in enumerate(chain_dims.values()):
+            chain_of[indices] = j
+        self.register_buffer("feature_chain", chain_of, persistent=False)  # (D,) chain index
         # per chain, padded: 1 / std of frame-to-frame velocities (set from the training data)
         self.register_buffer("velocity_scale", torch.ones(len(self.chain_sizes), 1, self.width))
         # per chain and action (row n_actions: no label, zeros): the mean posterior mu over
@@ -193,6 +201,14 @@ class Generator(nn.Module):
         if config.input_denoiser:
             self.input_denoiser = WindowDenoiser(
                 config.observed, n_features, config.input_denoiser_recent_frames
+            )
+        self.linear_forecast: LinearForecast | None = None
+        if config.linear_forecast_frames:
+            self.linear_forecast = LinearForecast(
+                config.linear_forecast_frames,
+                config.predicted,
+                n_features,
+                config.linear_forecast_mix,
             )
         self.input_smoother: InputSmoother | None = None
         if config.input_smoothing_taps:
@@ -216,6 +232,17 @@ class Generator(nn.Module):
         if self.input_denoiser is None:
             raise ForecasterError("this model has no input denoiser")
         self.input_denoiser.set_prior(prior, scale)
+
+    def set_linear_forecast(self, fit: LinearFit, scale: np.ndarray) -> None:
+        """Set the linear forecast's regression (mm) and the features' mm per normalised
+        unit ``scale`` (D,).
+
+        Raises:
+            ForecasterError: this generator has no linear forecast or the fit does not fit it.
+        """
+        if self.linear_forecast is None:
+            raise ForecasterError("this model has no linear forecast")
+        self.linear_forecast.set_fit(fit, scale)
 
     def set_latent_bank(self, bank: torch.Tensor) -> None:
         """Set the action-transfer targets: (C, n_actions + 1, L) mean z per chain and action.
@@ -285,7 +312,8 @@ class Generator(nn.Module):
         """
         actions = self._labels(actions, observed)
         targets = actions if target_actions is None else self._labels(target_actions, observed)
-        frames, start = self._smooth(observed)
+        window = self._denoise(observed)
+        frames, start = self._smooth(window)
         mu, logvar = self._posterior(self._encode(frames))  # (C, B, L) each
         eps = None if noise is None else noise.transpose(0, 1)
         if eps is None and self.training:
@@ -306,11 +334,16 @@ class Generator(nn.Module):
             z = z + blend.transpose(0, 1)[:, :, -1:] * (z2 - z)
         decoded = self._decode(self._start(frames, start), contexts, target_contexts, blend)
         future = self.aggregation(decoded, z.transpose(0, 1))
+        if self.linear_forecast is not None:
+            steer = None  # each feature's control weight: its chain's
+            if blend is not None:
+                steer = blend.index_select(1, self.feature_chain).transpose(1, 2)
+            future = self.linear_forecast(window, future, steer)
         return GeneratorOutput(future, decoded, mu.transpose(0, 1), logvar.transpose(0, 1))
 
     def posterior(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The posterior of z per chain (eq. 1): (B, T_obs, D) -> mu, logvar (B, C, L)."""
-        mu, logvar = self._posterior(self._encode(self._smooth(observed)[0]))
+        mu, logvar = self._posterior(self._encode(self._smooth(self._denoise(observed))[0]))
         return mu.transpose(0, 1), logvar.transpose(0, 1)
 
     def _posterior(self, encoded: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -350,14 +383,15 @@ class Generator(nn.Module):
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
         """The observed frames as the encoders read them and the decoder's start frame and
         velocity (None: the last observed frame and frame-to-frame difference), see
-        ``model.input_smoothing_taps``. With ``model.input_denoiser``,
-        the window is denoised first."""
-        if self.input_denoiser is not None:
-            observed = self.input_denoiser(observed)
+        ``model.input_smoothing_taps``; ``observed`` as :meth:`_denoise` returns it."""
         if self.input_smoother is None:
             return observed, None
         frames, start, velocity = self.input_smoother(observed, self._feature_velocity_scale()[0])
         return frames, (start, velocity)
+
+    def _denoise(self, observed: torch.Tensor) -> torch.Tensor:
+        """The observed window through ``model.input_denoiser`` (without one: as it is)."""
+        return observed if self.input_denoiser is None else self.input_denoiser(observed)
 
     def _feature_velocity_scale(self) -> torch.Tensor:
         """(1, D) the velocity scale of each feature, in feature order (unpadded)."""

@@ -80,6 +80,9 @@ class Trainer:
         if data.window_prior is not None:
             std = data.normalizer.std[data.normalizer.used]
             self.model.generator.set_window_prior(data.window_prior, std)
+        if data.linear_fit is not None:
+            std = data.normalizer.std[data.normalizer.used]
+            self.model.generator.set_linear_forecast(data.linear_fit, std)
         train = config.train
         if train.init_from:
             _load_initial_weights(self.model, train.init_from)
@@ -471,13 +474,18 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
 
 
 # layers that init_from's checkpoint may lack (they keep their initialisation or, for the
-# denoiser, the statistics of this run's training data)
-ADDABLE_LAYERS = ("generator.input_smoother.", "generator.input_denoiser.")
+# denoiser and the linear forecast, what this run's training data gives them)
+ADDABLE_LAYERS = (
+    "generator.input_smoother.",
+    "generator.input_denoiser.",
+    "generator.linear_forecast.",
+)
 
 
 def _load_initial_weights(model: AMGAN, path: str) -> None:
     """Start from ``train.init_from``'s weights; a layer that can be added to a trained
-    model (``model.input_smoothing_taps``, ``model.input_denoiser``) and that
+    model (``model.input_smoothing_taps``, ``model.input_denoiser``,
+    ``model.linear_forecast_frames``) and that
     the checkpoint lacks keeps its initialisation (the denoiser: its prior from this run's
     training data).
 

@@ -42,6 +42,7 @@ from forecaster.data.h36m import (
 from forecaster.errors import ForecasterError
 from forecaster.model.config import RunConfig, TrainConfig
 from forecaster.model.denoising import WindowPrior, fit_window_prior
+from forecaster.model.linear_forecast import LinearFit, fit_linear_forecast
 from forecaster.model.losses import joint_feature_scale
 
 TRAIN_WINDOWS = 1 << 20  # windows of one pass; the training stream wraps around after it
@@ -64,6 +65,8 @@ class TrainingData:
         protocol_sequences: raw 25 Hz S11 sequences for the benchmark protocol, or None.
         window_prior: the input denoiser's statistics of observed-length training windows
             in mm (``model.input_denoiser``), or None.
+        linear_fit: the linear forecast's regression (``model.linear_forecast_frames``),
+            or None.
     """
 
     train: WindowDataset
@@ -73,6 +76,7 @@ class TrainingData:
     velocity_std: np.ndarray
     protocol_sequences: dict[tuple[str, str, int], np.ndarray] | None = None
     window_prior: WindowPrior | None = None
+    linear_fit: LinearFit | None = None
 
 
 def training_window_prior(
@@ -87,6 +91,21 @@ def training_window_prior(
         for start in range(0, len(seq) - frames + 1, PRIOR_STRIDE)
     ]
     return fit_window_prior(np.stack(windows), recent_frames)
+
+
+def training_linear_fit(
+    normalized: list[np.ndarray], std: np.ndarray, frames: int, predicted: int
+) -> LinearFit:
+    """The linear forecast's regression: every :data:`PRIOR_STRIDE`-th window of ``frames``
+    observed and ``predicted`` future frames of the normalised training sequences, in mm
+    (times ``std``, (D,))."""
+    length = frames + predicted
+    windows = [
+        seq[start : start + length] * std
+        for seq in normalized
+        for start in range(0, len(seq) - length + 1, PRIOR_STRIDE)
+    ]
+    return fit_linear_forecast(np.stack(windows), frames, predicted)
 
 
 def prepare_data(
@@ -135,8 +154,12 @@ def prepare_data(
         prior = training_window_prior(
             normalized, std, model.observed, model.input_denoiser_recent_frames
         )
+    linear = None
+    if model.linear_forecast_frames:
+        std = normalizer.std[normalizer.used]
+        linear = training_linear_fit(normalized, std, model.linear_forecast_frames, model.predicted)
     return TrainingData(
-        windows, validation, normalizer, chains, velocity_std, protocol_sequences, prior
+        windows, validation, normalizer, chains, velocity_std, protocol_sequences, prior, linear
     )
 
 
