@@ -2,8 +2,8 @@
 
 Not in the AM-GAN paper. The best linear predictor of the next frames from the last few is
 hard to beat at short horizons, and it errs differently from a recurrent network: on S11
-the least-squares linear forecast from the last 5 frames scores 10.1 mm at 80 ms against
-the shipped network's 10.6, and their average is below both at every horizon
+the least-squares linear forecast from the last 5 frames scores 10.0 mm at 80 ms against
+the Session 12 network's 10.6, and their blend is below both at every horizon
 (docs/results.md). :class:`LinearForecast` holds that predictor, a ridge regression
 (Hoerl & Kennard 1970) of the ``T_fut`` future frames on the last ``L`` observed frames,
 fitted once on the training windows in mm (:func:`fit_linear_forecast`; nothing of it is

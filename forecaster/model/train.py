@@ -36,6 +36,7 @@ import dataclasses
 import math
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -108,7 +109,7 @@ class Trainer:
         self.ema = (
             AveragedModel(
                 self.model.generator,
-                multi_avg_fn=get_ema_multi_avg_fn(train.ema_decay),
+                multi_avg_fn=_ema_update(train.ema_decay),
                 use_buffers=True,
             )
             if train.ema_decay > 0
@@ -297,6 +298,22 @@ class Trainer:
             return validation_error(generator, self.config, self.data)
         finally:
             self.model.train()
+
+
+def _ema_update(decay: float) -> Callable[..., None]:
+    """The generator's EMA step: floating tensors averaged, integer buffers (the chains'
+    feature orders) copied; torch's EMA rounds those through floats and truncates them,
+    which at some decays (0.9, 0.95) moves indices by one."""
+    average = get_ema_multi_avg_fn(decay)
+
+    def update(ema: list[torch.Tensor], current: list[torch.Tensor], count: torch.Tensor) -> None:
+        if ema[0].is_floating_point():  # AveragedModel groups the tensors by dtype
+            average(ema, current, count)
+        else:
+            for kept, value in zip(ema, current, strict=True):
+                kept.copy_(value)
+
+    return update
 
 
 def _generator_part(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

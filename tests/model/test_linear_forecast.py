@@ -12,10 +12,11 @@ import torch
 from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.config import ModelConfig, apply_overrides
+from forecaster.model.export import INPUTS, example_inputs
 from forecaster.model.linear_forecast import LinearForecast, fit_linear_forecast
 from forecaster.model.network import AMGAN
 from forecaster.model.train import Trainer, fit
-from tests.model.test_network import fake_chains, inputs, onnx_session, perturb
+from tests.model.test_network import fake_chains, inputs, perturb
 from tests.model.test_train import TINY as TINY_RUN
 from tests.model.test_train import assert_same_state, state, synthetic_data
 from tests.tiny_model import CONFIG as TINY
@@ -78,17 +79,32 @@ def test_a_generator_with_the_linear_forecast_traces_to_onnx_and_onnxruntime_agr
     model.generator.set_linear_forecast(
         fit_linear_forecast(windows, 3, config.predicted), rng.uniform(10, 50, n)
     )
+    path = tmp_path / "generator.onnx"
+    with torch.no_grad():  # the graph export_model writes: the control inputs included
+        torch.onnx.export(
+            model.generator,
+            example_inputs(model),
+            str(path),
+            input_names=list(INPUTS),
+            output_names=["future"],
+            dynamic_axes={key: {0: "batch"} for key in (*INPUTS, "future")},
+            dynamo=False,
+        )
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     observed, actions, noise = inputs(config, n)
-    session = onnx_session(ort, model.generator, (observed, actions, noise), tmp_path)
-    feed = {"observed": observed.numpy(), "actions": actions.numpy(), "noise": noise.numpy()}
-    (onnx_out,) = session.run(None, feed)
-    with torch.no_grad():
-        torch_out = model.generator(observed, actions, noise).numpy()
-        alone = AMGAN(TINY, n, chains).eval()
-        alone.load_state_dict(model.state_dict(), strict=False)
-        network_out = alone.generator(observed, actions, noise).numpy()
-    np.testing.assert_allclose(onnx_out, torch_out, rtol=1e-4, atol=1e-5)
-    assert np.abs(torch_out - network_out).max() > 1e-3  # the blend is in the graph
+    targets = torch.zeros_like(actions)
+    seed = torch.Generator().manual_seed(5)
+    steered = torch.rand(observed.shape[0], len(chains), config.predicted, generator=seed)
+    alone = AMGAN(TINY, n, chains).eval()
+    alone.load_state_dict(model.state_dict(), strict=False)
+    for blend in (torch.zeros_like(steered), steered):
+        args = (observed, actions, noise, targets, blend)
+        (onnx_out,) = session.run(None, dict(zip(INPUTS, (x.numpy() for x in args), strict=True)))
+        with torch.no_grad():
+            torch_out = model.generator(*args).numpy()
+            network_out = alone.generator(*args).numpy()
+        np.testing.assert_allclose(onnx_out, torch_out, rtol=1e-4, atol=1e-5)
+        assert np.abs(torch_out - network_out).max() > 1e-3  # the blend is in the graph
 
 
 def test_training_fits_the_regression_and_init_from_may_lack_it_and_0_steps_write_it(tmp_path):

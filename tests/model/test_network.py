@@ -312,9 +312,10 @@ def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, taps, start_t
         np.testing.assert_allclose(onnx_out, torch_out, rtol=1e-4, atol=1e-5)
 
 
-def controlled_reference(g: Generator, observed, actions, noise, targets, weight: float):
-    """The oracle of a constant blend: each chain decoded from the blended context
-    (1 - w) [z1, emb(a)] + w [z2, emb(target)], z2 = bank + sigma * noise."""
+def controlled_reference(g: Generator, observed, actions, noise, targets, blend):
+    """The oracle of a blend (B, C, T_fut): decoder step t of each chain reads the blended
+    context (1 - w_t) [z1, emb(a)] + w_t [z2, emb(target)], z2 = bank + sigma * noise; the
+    initial state reads step 0's, the aggregation the last step's blended z."""
     parts = g.split(observed)
     futures, codes = [], []
     for j, chain in enumerate(g.chains):
@@ -326,18 +327,20 @@ def controlled_reference(g: Generator, observed, actions, noise, targets, weight
         mu, logvar = chain.posterior(h).chunk(2, -1)
         z1 = mu + torch.exp(0.5 * logvar) * noise[:, j]
         z2 = g.latent_bank[j, targets[:, j]] + torch.exp(0.5 * logvar) * noise[:, j]
-        context = (1 - weight) * chain.context(z1, actions[:, j]) + weight * chain.context(
-            z2, targets[:, j]
-        )
-        h = torch.tanh(chain.initial_hidden(context))
+        source, target = chain.context(z1, actions[:, j]), chain.context(z2, targets[:, j])
+
+        def context(t: int, source=source, target=target, j=j) -> torch.Tensor:
+            return source + blend[:, j, t, None] * (target - source)
+
+        h = torch.tanh(chain.initial_hidden(context(0)))
         frame, step, frames = x[:, -1], x[:, -1] - x[:, -2], []
-        for _ in range(g.horizon):
-            h = chain.decoder(torch.cat([frame, step * scale, context], -1), h)
+        for t in range(g.horizon):
+            h = chain.decoder(torch.cat([frame, step * scale, context(t)], -1), h)
             step = chain.velocity(h)
             frame = frame + step
             frames.append(frame)
         futures.append(torch.stack(frames, 1))
-        codes.append((1 - weight) * z1 + weight * z2)
+        codes.append(z1 + blend[:, j, -1:] * (z2 - z1))
     return g.aggregation(g.merge(futures), torch.stack(codes, 1))
 
 
@@ -351,11 +354,12 @@ def test_blend_is_the_decoder_run_on_the_blended_context():
     observed, actions, noise = inputs(TINY, n)
     actions = actions.clamp_min(0)
     targets = torch.tensor([[0, 1, 2, 3, 4], [5, 5, 5, 5, 5], [14, 0, 14, 0, 14]])
+    varying = torch.rand(3, 5, TINY.predicted, generator=torch.Generator().manual_seed(5))
+    blends = [torch.full((3, 5, TINY.predicted), weight) for weight in (0.0, 0.3, 1.0)]
     with torch.no_grad():
-        for weight in (0.0, 0.3, 1.0):
-            blend = torch.full((3, 5, TINY.predicted), weight)
+        for blend in [*blends, varying]:  # varying: a weight per chain and step
             got = g(observed, actions, noise, targets, blend)
-            expected = controlled_reference(g, observed, actions, noise, targets, weight)
+            expected = controlled_reference(g, observed, actions, noise, targets, blend)
             torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
 
 

@@ -39,8 +39,13 @@ def test_ema_weights_are_what_is_saved_and_loaded(tmp_path, monkeypatch) -> None
     assert any(not torch.equal(ema[k], raw[k]) for k in ema)
 
 
-def test_validation_scores_the_ema(tmp_path) -> None:
-    trainer = fit(EMA, synthetic_data(EMA), tmp_path, progress=False)
+@pytest.mark.parametrize("decay", ["0.5", "0.9"])  # 0.9: float rounding truncated indices
+def test_validation_scores_the_ema(tmp_path, decay) -> None:
+    config = apply_overrides(TINY, [f"ema_decay={decay}"])
+    trainer = fit(config, synthetic_data(config), tmp_path, progress=False)
+    for name, value in trainer.model.generator.named_buffers():  # the feature orders
+        if not value.is_floating_point():
+            assert torch.equal(dict(trainer.ema.module.named_buffers())[name], value), name
     scored = trainer.validate()["val_err_mean"]
     trainer.model.generator.load_state_dict(trainer.ema.module.state_dict())
     trainer.ema = None
