@@ -12,7 +12,14 @@ applied in this order to xyz frames ``(N, T, J, 3)`` in mm:
    with their parents and the root stays where it is. The same factors hold for all
    frames of a window (a person's proportions do not change mid-window).
 2. **Noise** ``S``: i.i.d. Gaussian, standard deviation ``S`` mm, added to every
-   coordinate of every joint of every observed frame.
+   coordinate of every joint of every observed frame. With ``noise_frame="global"`` it
+   is drawn for the joints as an estimator places them in the camera's frame, the root
+   (the hip) included, and the root's draw is then subtracted from every joint, as the
+   service does when it makes each frame root-relative: each joint gets ``n_j - n_root``
+   (twice the variance, correlated across joints through the root; the root stays 0).
+   The jitter that the root's noise would add through the body rotation the service
+   also removes is not modelled, so this is a lower bound of what an estimator's global
+   jitter does.
 3. **Dropped frames** ``P``: each observed frame except the first and the last is missing
    with probability ``P``. The last is kept because the service predicts when a frame
    arrives; the first so that the window still spans the model's history. The missing
@@ -41,6 +48,9 @@ from forecaster.data.augmentation import add_noise, scale_bones
 from forecaster.data.skeleton import layout_size
 from forecaster.errors import ForecasterError
 
+NOISE_FRAMES = ("relative", "global")  # where the jitter is drawn (module doc)
+ROOT = 0  # the root joint's index in every layout (the hip; 0 in root-relative frames)
+
 
 @dataclass(frozen=True)
 class Perturbation:
@@ -51,14 +61,21 @@ class Perturbation:
         bone_scale: half-width ``F`` of the uniform bone-scale range ``[1 - F, 1 + F]``.
         drop_frames: probability that an observed frame (not the first or last) is missing.
         seed: seeds every draw.
+        noise_frame: ``relative`` (i.i.d. on the root-relative joints) or ``global``
+            (i.i.d. on the joints with the root, then made root-relative; module doc).
     """
 
     noise_mm: float = 0.0
     bone_scale: float = 0.0
     drop_frames: float = 0.0
     seed: int = 0
+    noise_frame: str = "relative"
 
     def __post_init__(self) -> None:
+        if self.noise_frame not in NOISE_FRAMES:
+            raise ForecasterError(
+                f"noise frame must be one of {', '.join(NOISE_FRAMES)}, got {self.noise_frame!r}"
+            )
         if self.noise_mm < 0:
             raise ForecasterError(f"input noise must be >= 0 mm, got {self.noise_mm}")
         if not 0 <= self.bone_scale < 1:
@@ -102,6 +119,9 @@ def perturb_observed(
     xyz = np.asarray(observed, dtype=np.float64).reshape(n, t, layout_size(layout), 3)
     rng = perturbation.rng(key)
     xyz = scale_bones(xyz, layout, perturbation.bone_scale, rng)
-    xyz = add_noise(xyz, perturbation.noise_mm, rng)
+    noise = add_noise(np.zeros_like(xyz), perturbation.noise_mm, rng)
+    if perturbation.noise_frame == "global":  # the root's draw leaves every joint with it
+        noise = noise - noise[:, :, ROOT : ROOT + 1]
+    xyz = xyz + noise
     kept = drop_mask(n, t, perturbation.drop_frames, rng)
     return xyz.reshape(shape), kept

@@ -1,9 +1,10 @@
 """``forecaster evaluate``: score a baseline or a trained model with a pinned protocol.
 
 The scoring is :mod:`forecaster.evaluation.scoring`; this module loads the predictor and
-prints the table or its JSON. ``--input-noise-mm``, ``--bone-scale`` and ``--drop-frames``
-perturb the observed frames (:mod:`forecaster.evaluation.perturbation`); frames that
-arrive are then replayed through the service's stream buffer
+prints the table or its JSON. ``--input-noise-mm`` (``--noise-frame``), ``--bone-scale``
+and ``--drop-frames`` perturb the observed frames
+(:mod:`forecaster.evaluation.perturbation`); frames that arrive are then replayed through
+the service's stream buffer
 (:func:`forecaster.serving.stream_buffer.replay`), which fills the dropped ones.
 """
 
@@ -23,7 +24,7 @@ from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation import protocols
 from forecaster.evaluation.baselines import BASELINES, Predictor, make_baseline
 from forecaster.evaluation.ensemble import MeanForecast
-from forecaster.evaluation.perturbation import Perturbation, perturb_observed
+from forecaster.evaluation.perturbation import NOISE_FRAMES, Perturbation, perturb_observed
 from forecaster.evaluation.scoring import (
     evaluate_predictor,
     format_table,
@@ -170,6 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     robust.add_argument("--input-noise-mm", type=float, default=0.0, metavar="S",
                         help="Gaussian jitter, std S mm per coordinate")  # fmt: skip
+    robust.add_argument("--noise-frame", choices=NOISE_FRAMES, default="relative",
+                        help="where the jitter is drawn: on the root-relative joints, or "
+                        "on the joints with the root, then made root-relative as the service "
+                        "does (default: %(default)s)")  # fmt: skip
     robust.add_argument("--bone-scale", type=float, default=0.0, metavar="F",
                         help="one scale per chain and window, uniform in [1-F, 1+F]")  # fmt: skip
     robust.add_argument("--drop-frames", type=float, default=0.0, metavar="P",
@@ -229,7 +234,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.save_predictions and protocol != "srnn8":
             raise ForecasterError("--save-predictions is for the srnn8 protocol")
         perturbation = Perturbation(
-            args.input_noise_mm, args.bone_scale, args.drop_frames, args.perturb_seed
+            args.input_noise_mm,
+            args.bone_scale,
+            args.drop_frames,
+            args.perturb_seed,
+            args.noise_frame,
         )
         transform = None
         if args.normalize_proportions != "off":

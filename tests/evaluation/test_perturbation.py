@@ -51,6 +51,22 @@ def test_noise_has_the_requested_spread() -> None:
     assert np.std(noisy - frames) == pytest.approx(20, rel=0.02)
 
 
+def test_global_noise_is_the_joints_draw_less_the_roots() -> None:
+    frames = _frames(n=200)
+    relative = Perturbation(noise_mm=10, seed=1)
+    globally = dataclasses.replace(relative, noise_frame="global")
+    a, _ = perturb_observed(frames, LAYOUT, relative, "a")
+    b, _ = perturb_observed(frames, LAYOUT, globally, "a")
+    n_a = (a - frames).reshape(200, 25, 17, 3)
+    n_b = (b - frames).reshape(200, 25, 17, 3)
+    # the same draw, with the root's subtracted from every joint
+    np.testing.assert_allclose(n_b, n_a - n_a[:, :, :1], atol=1e-9)
+    np.testing.assert_array_equal(n_b[:, :, 0], 0.0)  # the root stays where it is
+    assert np.std(n_b[:, :, 1:]) == pytest.approx(10 * np.sqrt(2), rel=0.03)
+    pair = np.corrcoef(n_b[:, :, 1].ravel(), n_b[:, :, 2].ravel())[0, 1]
+    assert pair == pytest.approx(0.5, abs=0.03)  # correlated through the root
+
+
 def test_bone_scale_keeps_one_factor_per_chain_and_window() -> None:
     frames = _frames().reshape(6, 25, 17, 3)
     scaled = scale_bones(frames, LAYOUT, 0.1, np.random.default_rng(0))
@@ -124,6 +140,8 @@ def test_bad_values_get_one_clear_error() -> None:
         Perturbation(bone_scale=1.5)
     with pytest.raises(ForecasterError, match="noise"):
         Perturbation(noise_mm=-1)
+    with pytest.raises(ForecasterError, match="noise frame must be one of relative, global"):
+        Perturbation(noise_mm=1, noise_frame="camera")
 
 
 def test_the_command_refuses_perturbing_what_it_cannot_in_one_line(capsys) -> None:
