@@ -53,6 +53,22 @@ NOISE_SHARE = 0.4  # of the coefficients, those of least variance, read for the 
 MIN_VARIANCE_MM2 = 1e-9  # floor of a coefficient's variance (keeps its shrink factor defined)
 
 
+def set_buffers(module: nn.Module, values: dict[str, np.ndarray], label: str) -> None:
+    """Copy fitted statistics into ``module``'s buffers of the same names.
+
+    Raises:
+        ForecasterError: naming ``label`` and the buffer, when an array's shape differs.
+    """
+    for name, value in values.items():
+        buffer = getattr(module, name)
+        array = np.asarray(value)
+        if array.shape != tuple(buffer.shape):
+            raise ForecasterError(
+                f"{label} {name} must have shape {tuple(buffer.shape)}, got {array.shape}"
+            )
+        buffer.copy_(torch.as_tensor(array, dtype=buffer.dtype))
+
+
 class WindowPrior(NamedTuple):
     """The statistics of training windows the filter needs (all in mm).
 
@@ -143,15 +159,7 @@ class WindowDenoiser(nn.Module):
         values = {"scale": scale, **prior._asdict()}
         if not self.recent_frames:
             values = {k: v for k, v in values.items() if not k.startswith("recent_")}
-        for name, value in values.items():
-            buffer = getattr(self, name)
-            array = np.array(value)
-            if array.shape != tuple(buffer.shape):
-                raise ForecasterError(
-                    f"input denoiser {name} must have shape {tuple(buffer.shape)}, "
-                    f"got {array.shape}"
-                )
-            buffer.copy_(torch.as_tensor(array, dtype=buffer.dtype))
+        set_buffers(self, values, "input denoiser")
 
     def coefficients(self, observed: torch.Tensor) -> torch.Tensor:
         """(B, T, D) normalised windows -> (B, T, D) their coefficients in the prior's basis."""

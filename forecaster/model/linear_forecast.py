@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from forecaster.errors import ForecasterError
+from forecaster.model.denoising import set_buffers
 
 RIDGE_MM2 = 1.0  # ridge penalty, mm^2 per input coordinate (the covariance's scale)
 
@@ -88,15 +88,7 @@ class LinearForecast(nn.Module):
         Raises:
             ForecasterError: the regression's shapes do not fit this layer.
         """
-        for name, value in {"scale": scale, **fit._asdict()}.items():
-            buffer = getattr(self, name)
-            array = np.asarray(value)
-            if array.shape != tuple(buffer.shape):
-                raise ForecasterError(
-                    f"linear forecast {name} must have shape {tuple(buffer.shape)}, "
-                    f"got {array.shape}"
-                )
-            buffer.copy_(torch.as_tensor(array, dtype=buffer.dtype))
+        set_buffers(self, {"scale": scale, **fit._asdict()}, "linear forecast")
 
     def linear(self, observed: torch.Tensor) -> torch.Tensor:
         """(B, T_obs, D) normalised windows -> (B, T_fut, D) the linear forecast."""

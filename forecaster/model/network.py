@@ -186,10 +186,8 @@ class Generator(nn.Module):
         self.register_buffer("padded_order", padded.flatten(), persistent=False)
         unpadded = torch.argsort(padded.flatten())[:n_features]  # where each feature sits
         self.register_buffer("unpadded_order", unpadded, persistent=False)
-        chain_of = torch.zeros(n_features, dtype=torch.long)
-        for j, indices in enumerate(chain_dims.values()):
-            chain_of[indices] = j
-        self.register_buffer("feature_chain", chain_of, persistent=False)  # (D,) chain index
+        # (D,) each feature's chain
+        self.register_buffer("feature_chain", unpadded // self.width, persistent=False)
         # per chain, padded: 1 / std of frame-to-frame velocities (set from the training data)
         self.register_buffer("velocity_scale", torch.ones(len(self.chain_sizes), 1, self.width))
         # per chain and action (row n_actions: no label, zeros): the mean posterior mu over
@@ -508,10 +506,8 @@ class Generator(nn.Module):
                 for c, size in zip(cells, sizes, strict=True)
             ]
         )  # (C, 2 width, 3H): the [frame, velocity] part of the input weights
-        w_motion = torch.cat(
-            [w_motion[:, :width], w_motion[:, width:] * self.velocity_scale.transpose(1, 2)], 1
-        )  # the velocity scale folded into the weights
-        w_frame, w_velocity = w_motion[:, :width], w_motion[:, width:]  # (C, width, 3H)
+        w_frame = w_motion[:, :width]  # (C, width, 3H)
+        w_velocity = w_motion[:, width:] * self.velocity_scale.transpose(1, 2)  # scale folded in
         w_hh = torch.stack([cell.weight_hh.t() for cell in cells])  # (C, H, 3H)
         w_out = torch.stack([_pad_last(c.velocity.weight.t(), width) for c in self.chains])
         b_out = torch.stack([_pad_last(c.velocity.bias, width) for c in self.chains])[:, None]

@@ -79,33 +79,33 @@ class TrainingData:
     linear_fit: LinearFit | None = None
 
 
-def training_window_prior(
-    normalized: list[np.ndarray], std: np.ndarray, frames: int, recent_frames: int = 0
-) -> WindowPrior:
-    """The input denoiser's prior: every :data:`PRIOR_STRIDE`-th window of ``frames``
-    frames of the normalised training sequences, in mm (times ``std``, (D,)), exact over
-    the last ``recent_frames``."""
-    windows = [
-        seq[start : start + frames] * std
-        for seq in normalized
-        for start in range(0, len(seq) - frames + 1, PRIOR_STRIDE)
-    ]
-    return fit_window_prior(np.stack(windows), recent_frames)
-
-
-def training_linear_fit(
-    normalized: list[np.ndarray], std: np.ndarray, frames: int, predicted: int
-) -> LinearFit:
-    """The linear forecast's regression: every :data:`PRIOR_STRIDE`-th window of ``frames``
-    observed and ``predicted`` future frames of the normalised training sequences, in mm
-    (times ``std``, (D,))."""
-    length = frames + predicted
+def training_windows_mm(normalized: list[np.ndarray], std: np.ndarray, length: int) -> np.ndarray:
+    """(N, length, D) every :data:`PRIOR_STRIDE`-th window of ``length`` frames of the
+    normalised training sequences, in mm (times ``std``, (D,)): what the input denoiser's
+    prior and the linear forecast are fitted on."""
     windows = [
         seq[start : start + length] * std
         for seq in normalized
         for start in range(0, len(seq) - length + 1, PRIOR_STRIDE)
     ]
-    return fit_linear_forecast(np.stack(windows), frames, predicted)
+    return np.stack(windows)
+
+
+def training_window_prior(
+    normalized: list[np.ndarray], std: np.ndarray, frames: int, recent_frames: int = 0
+) -> WindowPrior:
+    """The input denoiser's prior: :func:`training_windows_mm` of ``frames`` frames, exact
+    over the last ``recent_frames``."""
+    return fit_window_prior(training_windows_mm(normalized, std, frames), recent_frames)
+
+
+def training_linear_fit(
+    normalized: list[np.ndarray], std: np.ndarray, frames: int, predicted: int
+) -> LinearFit:
+    """The linear forecast's regression: :func:`training_windows_mm` of ``frames``
+    observed and ``predicted`` future frames."""
+    windows = training_windows_mm(normalized, std, frames + predicted)
+    return fit_linear_forecast(windows, frames, predicted)
 
 
 def prepare_data(
