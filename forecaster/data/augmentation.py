@@ -23,8 +23,9 @@ per-dimension normalisation), and :func:`mirror_expmap`, on 99-value expmap fram
 - :func:`scale_chains`: every bone of a chain scaled by a given factor (what
   :func:`scale_bones` draws at random, and ``forecaster.data.proportions`` undoes).
 - :func:`scale_bones` and :func:`add_noise`: what a pose estimator does to proportions
-  and positions; ``forecaster evaluate``'s input perturbation
-  (:mod:`forecaster.evaluation.perturbation`) uses these same functions.
+  and positions (its jitter drawn on the root-relative joints or in the camera's frame);
+  ``forecaster evaluate``'s input perturbation (:mod:`forecaster.evaluation.perturbation`)
+  uses these same functions.
 
 The axes come from the skeleton's bone offsets: lateral is the direction of the hip
 bone (``LeftUpLeg``), vertical that of the thigh (``LeftLeg``).
@@ -45,6 +46,8 @@ from forecaster.data.skeleton import (
     load_skeleton,
 )
 from forecaster.errors import ForecasterError
+
+ROOT = 0  # the root joint's index in every layout (the hip; 0 in root-relative frames)
 
 
 def _axis(joint_name: str) -> int:
@@ -234,15 +237,28 @@ def tree_paths(layout: str) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
 
 
 def add_noise(
-    frames: np.ndarray, sigma_mm: float | np.ndarray, rng: np.random.Generator
+    frames: np.ndarray,
+    sigma_mm: float | np.ndarray,
+    rng: np.random.Generator,
+    camera_frame: bool | np.ndarray = False,
 ) -> np.ndarray:
     """``frames`` plus i.i.d. Gaussian noise of standard deviation ``sigma_mm`` (a new array).
 
     Args:
+        frames: (N, T, J, 3) root-relative joint positions in mm (the root joint first).
         sigma_mm: one standard deviation, or an array broadcastable to ``frames`` (say one
             per window, shaped (N, 1, 1, 1)).
+        camera_frame: where true (one flag, or one per window, (N,) bool), the noise is
+            drawn as an estimator places joints in the camera's frame, the root included,
+            and the root's draw is then subtracted from every joint, as the service makes
+            each frame root-relative: each joint gets ``n_j - n_root`` (twice the variance,
+            correlated across joints through the root; the root stays where it is).
     """
     frames = np.asarray(frames, dtype=np.float64)
     if np.all(np.asarray(sigma_mm) == 0):
         return frames.copy()
-    return frames + rng.normal(0.0, sigma_mm, frames.shape)
+    noise = rng.normal(0.0, sigma_mm, frames.shape)
+    camera = np.broadcast_to(np.asarray(camera_frame, dtype=bool), frames.shape[:1])
+    if camera.any():
+        noise[camera] -= noise[camera][:, :, ROOT : ROOT + 1]
+    return frames + noise

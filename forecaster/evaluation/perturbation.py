@@ -49,7 +49,6 @@ from forecaster.data.skeleton import layout_size
 from forecaster.errors import ForecasterError
 
 NOISE_FRAMES = ("relative", "global")  # where the jitter is drawn (module doc)
-ROOT = 0  # the root joint's index in every layout (the hip; 0 in root-relative frames)
 
 
 @dataclass(frozen=True)
@@ -119,9 +118,6 @@ def perturb_observed(
     xyz = np.asarray(observed, dtype=np.float64).reshape(n, t, layout_size(layout), 3)
     rng = perturbation.rng(key)
     xyz = scale_bones(xyz, layout, perturbation.bone_scale, rng)
-    noise = add_noise(np.zeros_like(xyz), perturbation.noise_mm, rng)
-    if perturbation.noise_frame == "global":  # the root's draw leaves every joint with it
-        noise = noise - noise[:, :, ROOT : ROOT + 1]
-    xyz = xyz + noise
+    xyz = add_noise(xyz, perturbation.noise_mm, rng, perturbation.noise_frame == "global")
     kept = drop_mask(n, t, perturbation.drop_frames, rng)
     return xyz.reshape(shape), kept

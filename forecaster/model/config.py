@@ -263,6 +263,10 @@ class TrainConfig:
         augment_noise_mm: Gaussian jitter on the observed frames of training windows, as
             ``forecaster evaluate --input-noise-mm``, its std (mm) uniform in [0, this]
             per window (xyz only; 0 = off).
+        augment_noise_camera_share: the share of jittered windows whose jitter is drawn in
+            the camera's frame and then made root-relative, as ``forecaster evaluate
+            --noise-frame global`` (``forecaster.data.augmentation.add_noise``); the rest
+            are jittered on the root-relative joints (0 = all of them).
         augment_bone_scale: one bone scale per chain and window, uniform in ``[1 - F,
             1 + F]``, on the observed frames, as ``forecaster evaluate --bone-scale``
             (xyz only; 0 = off).
@@ -317,6 +321,7 @@ class TrainConfig:
     augment_rotation_deg: float = 0.0
     augment_speed: float = 0.0
     augment_noise_mm: float = 0.0
+    augment_noise_camera_share: float = 0.0
     augment_bone_scale: float = 0.0
     augment_perturbed_share: float = 1.0
     ema_decay: float = 0.0
@@ -359,6 +364,11 @@ class TrainConfig:
             raise ForecasterError(
                 "train.augment_perturbed_share must be in (0, 1], "
                 f"got {self.augment_perturbed_share}"
+            )
+        if not 0 <= self.augment_noise_camera_share <= 1:
+            raise ForecasterError(
+                "train.augment_noise_camera_share must be in [0, 1], "
+                f"got {self.augment_noise_camera_share}"
             )
         if not 0 < self.steer_fraction <= 1:
             raise ForecasterError(

@@ -243,7 +243,9 @@ def augment_batch(
     frames only (the perturbation ``forecaster evaluate`` measures: the forecast is scored
     against clean motion), on a share ``augment_perturbed_share`` of the windows. Each
     perturbed window's noise std is uniform in ``[0, augment_noise_mm]``, so the model also
-    keeps seeing clean and lightly jittered input. An expmap run mirrors
+    keeps seeing clean and lightly jittered input; a share ``augment_noise_camera_share`` of
+    them is jittered in the camera's frame (the root's draw subtracted from every joint, as
+    the service's root-relative frames carry an estimator's hip jitter). An expmap run mirrors
     in joint angles (:func:`~forecaster.data.augmentation.mirror_expmap`) and refuses the
     position-only augmentations.
 
@@ -288,7 +290,12 @@ def augment_batch(
         perturbed = rng.random(batch) < train.augment_perturbed_share
         seen[~perturbed] = xyz[~perturbed, :n_obs]
         sigma[~perturbed] = 0.0
-        xyz[:, :n_obs] = add_noise(seen, sigma, rng)
+        camera = (  # no draw without it, so earlier runs keep their random streams
+            rng.random(batch) < train.augment_noise_camera_share
+            if train.augment_noise_camera_share
+            else False
+        )
+        xyz[:, :n_obs] = add_noise(seen, sigma, rng, camera)
         window = normalizer.normalize(xyz.reshape(raw.shape))
     window = torch.from_numpy(np.ascontiguousarray(window, dtype=np.float32))
     return window[:, :n_obs], window[:, n_obs : n_obs + n_fut], torch.from_numpy(flip)

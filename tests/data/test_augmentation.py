@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from forecaster.data.augmentation import (
+    add_noise,
     axes,
     mirror,
     mirror_chain_order,
@@ -132,3 +133,16 @@ def test_bone_scale_is_seeded() -> None:
     b = scale_bones(poses, "h36m17", 0.1, np.random.default_rng(1))
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, poses)
+
+
+def test_camera_frame_noise_is_the_joints_draw_less_the_roots_per_window() -> None:
+    poses = np.repeat(_poses("h36m17")[None], 400, axis=0)[:, :5]  # (400, 5, 17, 3)
+    camera = np.arange(400) % 2 == 0  # every other window in the camera's frame
+    relative = add_noise(poses, 10.0, np.random.default_rng(3)) - poses
+    mixed = add_noise(poses, 10.0, np.random.default_rng(3), camera) - poses
+    # the same draw; the camera-frame windows have the root's subtracted from every joint
+    np.testing.assert_array_equal(mixed[~camera], relative[~camera])
+    np.testing.assert_allclose(mixed[camera], relative[camera] - relative[camera][:, :, :1])
+    np.testing.assert_array_equal(mixed[camera][:, :, 0], 0.0)  # the root stays
+    assert np.std(mixed[camera][:, :, 1:]) == pytest.approx(10 * np.sqrt(2), rel=0.03)
+    assert np.std(mixed[~camera]) == pytest.approx(10, rel=0.03)

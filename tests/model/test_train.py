@@ -109,6 +109,10 @@ def test_presets():
         ({"model": {"input_smoothing_start_taps": 3}}, "needs model.input_smoothing_taps > 0"),
         ({"train": {"horizon_weight_power": -1}}, "train.horizon_weight_power must be >= 0"),
         ({"train": {"velocity_weight": float("nan")}}, "train.velocity_weight must be >= 0"),
+        (
+            {"train": {"augment_noise_camera_share": 1.5}},
+            "train.augment_noise_camera_share must be in [0, 1]",
+        ),
     ],
 )
 def test_config_file_rejects_bad_keys_and_values_naming_them(tmp_path, content, message):

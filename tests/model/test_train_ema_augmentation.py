@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from forecaster.model.checkpoint import load_checkpoint, read_checkpoint
-from forecaster.model.config import apply_overrides
+from forecaster.model.config import RunConfig, apply_overrides
 from forecaster.model.train import Trainer, fit
 from forecaster.model.training_data import augment_batch
 from tests.model.test_train import TINY, assert_same_state, state, synthetic_data
@@ -79,6 +79,28 @@ def test_the_perturbed_share_leaves_the_other_windows_clean() -> None:
     moved = (aug_obs - observed).abs().amax(dim=(1, 2)) > 1e-4
     assert 16 < int(moved.sum()) < 48  # about half of the 64 windows
     torch.testing.assert_close(aug_obs[~moved], observed[~moved], atol=1e-4, rtol=0)
+
+
+def test_camera_frame_jitter_moves_every_joint_of_a_frame_together() -> None:
+    options = ["augment_noise_mm=20", "augment_noise_camera_share=1.0"]
+    config = apply_overrides(TINY, options)
+    data = synthetic_data(config)
+    observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(32)],
+                                                        strict=True))  # fmt: skip
+
+    def jitter(config: RunConfig) -> np.ndarray:
+        aug_obs, _, _ = augment_batch(
+            observed, future, config, data.normalizer, np.random.default_rng(0)
+        )
+        moved = data.normalizer.denormalize(aug_obs.numpy()) - data.normalizer.denormalize(
+            observed.numpy()
+        )
+        return moved.reshape(32, observed.shape[1], -1, 3)[:, :, data.normalizer.used[::3]]
+
+    # through the root's draw, two joints' jitter correlates by 1/2 in the camera's frame
+    camera, relative = jitter(config), jitter(apply_overrides(TINY, options[:1]))
+    pair = [np.corrcoef(n[:, :, 0].ravel(), n[:, :, 1].ravel())[0, 1] for n in (camera, relative)]
+    assert pair[0] == pytest.approx(0.5, abs=0.08) and abs(pair[1]) < 0.08
 
 
 def test_off_by_default_so_existing_runs_reproduce() -> None:
