@@ -88,6 +88,10 @@ class ModelConfig:
             (what the decoder starts from) are estimated again by the exact Wiener filter
             of windows of that length (the full covariance over their frames and
             features); 0 = off, otherwise in [2, observed].
+        input_denoiser_camera_noise: with ``input_denoiser_recent_frames``, the filter
+            also models jitter drawn in the camera's frame (an estimator's hip jitter,
+            which the root-relative frames carry into every joint): it estimates that
+            share per window and the last frames' exact filter holds it (docs/robustness.md).
         linear_forecast_frames: blend the forecast, frame by frame, with the ridge
             regression of the future on the last this many observed frames, fitted on the
             training windows (``linear_forecast.LinearForecast``; the blend's weights are
@@ -126,6 +130,7 @@ class ModelConfig:
     input_smoothing_start_taps: int = 0
     input_denoiser: bool = False
     input_denoiser_recent_frames: int = 0
+    input_denoiser_camera_noise: bool = False
     linear_forecast_frames: int = 0
     linear_forecast_mix: float = 0.6
     mirror_average: bool = False
@@ -164,6 +169,10 @@ class ModelConfig:
             raise ForecasterError(
                 "model.input_denoiser_recent_frames must be 0 or in "
                 f"[2, {self.observed}] (model.observed) with model.input_denoiser, got {recent}"
+            )
+        if self.input_denoiser_camera_noise and not recent:
+            raise ForecasterError(
+                "model.input_denoiser_camera_noise needs model.input_denoiser_recent_frames > 0"
             )
         if not 0 <= self.linear_forecast_frames <= self.observed:
             raise ForecasterError(

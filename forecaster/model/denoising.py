@@ -34,9 +34,26 @@ last frames are what the decoder starts from. With ``recent_frames = L`` the las
 are estimated again by the exact Wiener filter of L-frame windows (the full eigenbasis of
 their (L D)^2 covariance, 336 x 336 for 8 frames of h36m17), with the same jitter level.
 
+Jitter in the camera's frame (``camera_noise``). An estimator jitters every joint where it
+places it, the hip included, and the service makes each frame root-relative, so each joint
+carries its own jitter less the hip's: per coordinate, a covariance ``a^2 I + b^2 1 1^T``
+over the joints (``forecaster evaluate --noise-frame global``: ``a = b``). The shared part
+moves every joint of a frame together, along the three directions ``q_c`` (the mean over
+the joints of coordinate ``c``), where it adds ``J b^2`` (``J`` joints). With
+``camera_noise`` the filter reads both levels from each window: the quiet coefficients
+give ``a^2 + g b^2`` (``g`` their mean gain along ``q_c``), the quiet temporal coefficients
+of the window's mean over the joints give ``a^2 + J b^2``; two equations, two unknowns.
+The separable filter shrinks each coefficient by its own noise ``a^2 + g_k b^2``. The last
+frames blend two exact filters by ``rho = b^2 / max(a^2, b^2)``: the i.i.d. one above
+(``rho = 0``) and the exact Wiener filter of the noise ``s^2 (I + 1 1^T)``, ``s^2 =
+max(a^2, b^2)`` (``rho = 1``), whitened by ``M = I + 1 1^T`` (Kay 1993, ch. 12: the filter
+of ``M^-1/2 y``, ``x_hat = m + M^1/2 V diag(l / (l + s^2)) V^T M^-1/2 (y - m)``, ``V, l``
+the eigenvectors and values of ``M^-1/2 C M^-1/2``). Both ends are exact: i.i.d. jitter
+gets the filter above, camera-frame jitter its own.
+
 The prior is fitted on the training subjects' windows (:func:`fit_window_prior`), in mm
 (the model's normalised features times their training std), so the noise is isotropic
-where the filter assumes it.
+where the filter assumes it. Features are joints' x, y, z in turn (the xyz models').
 """
 
 from __future__ import annotations
@@ -51,6 +68,7 @@ from forecaster.errors import ForecasterError
 
 NOISE_SHARE = 0.4  # of the coefficients, those of least variance, read for the jitter level
 MIN_VARIANCE_MM2 = 1e-9  # floor of a coefficient's variance (keeps its shrink factor defined)
+CAMERA_FIELDS = ("common_", "camera_")  # the prior's fields of the camera-frame jitter model
 
 
 def set_buffers(module: nn.Module, values: dict[str, np.ndarray], label: str) -> None:
@@ -81,6 +99,14 @@ class WindowPrior(NamedTuple):
         recent_mean: (L D,) mean of the last L frames (L = 0: empty).
         recent_basis: (L D, L D) eigenvectors of their covariance.
         recent_variance: (L D,) its eigenvalues.
+        common_gain: (D,) each feature-basis vector's squared length along the joints'
+            mean directions ``q_c``, times J (0 to J).
+        common_variance: (T, 3) mean square of the temporal coefficients of the windows'
+            projections on ``q_c``.
+        common_mask: (T, 3) 1 for those the shared jitter's level is read from.
+        camera_in: (L D, L D) ``M^-1/2 V`` (module doc; L = 0: empty).
+        camera_out: (L D, L D) ``M^1/2 V``.
+        camera_variance: (L D,) ``l``.
     """
 
     mean: np.ndarray
@@ -91,6 +117,35 @@ class WindowPrior(NamedTuple):
     recent_mean: np.ndarray
     recent_basis: np.ndarray
     recent_variance: np.ndarray
+    common_gain: np.ndarray
+    common_variance: np.ndarray
+    common_mask: np.ndarray
+    camera_in: np.ndarray
+    camera_out: np.ndarray
+    camera_variance: np.ndarray
+
+
+def joint_means(n_features: int) -> np.ndarray:
+    """(D, 3) orthonormal: the directions ``q_c`` that move every joint's coordinate ``c``
+    together (features are joints' x, y, z in turn).
+
+    Raises:
+        ForecasterError: D is not a multiple of 3.
+    """
+    if n_features % 3:
+        raise ForecasterError(f"camera-frame jitter needs x, y, z per joint, got {n_features}")
+    directions = np.zeros((n_features, 3))
+    for c in range(3):
+        directions[c::3, c] = 1.0 / np.sqrt(n_features // 3)
+    return directions
+
+
+def quietest(variance: np.ndarray) -> np.ndarray:
+    """1 where ``variance`` is among its :data:`NOISE_SHARE` smallest entries, else 0."""
+    chosen = np.argsort(variance, axis=None)[: max(1, round(NOISE_SHARE * variance.size))]
+    mask = np.zeros(variance.size)
+    mask[chosen] = 1.0
+    return mask.reshape(variance.shape)
 
 
 def fit_window_prior(windows_mm: np.ndarray, recent_frames: int = 0) -> WindowPrior:
@@ -106,20 +161,43 @@ def fit_window_prior(windows_mm: np.ndarray, recent_frames: int = 0) -> WindowPr
     space_basis = np.linalg.eigh(over_space)[1]
     coefficients = time_basis.T @ centred @ space_basis  # (N, T, D)
     variance = np.maximum(np.square(coefficients).mean(axis=0), MIN_VARIANCE_MM2)
-    quietest = np.argsort(variance, axis=None)[: max(1, round(NOISE_SHARE * variance.size))]
-    mask = np.zeros(variance.size)
-    mask[quietest] = 1.0
     recent = centred[:, frames - recent_frames :].reshape(n, -1)
-    recent_variance, recent_basis = np.linalg.eigh(recent.T @ recent / n)
+    covariance = recent.T @ recent / n
+    recent_variance, recent_basis = np.linalg.eigh(covariance)
+    size = recent.shape[1]
+    if features % 3:  # not joints' positions: no camera-frame model (empty statistics)
+        gain, shared, shared_mask = np.zeros(features), np.ones((frames, 3)), np.zeros((frames, 3))
+        camera_in = camera_out = np.zeros((size, size))
+        camera_variance = np.ones(size)
+    else:
+        means = joint_means(features)
+        gain = (features // 3) * np.square(means.T @ space_basis).sum(axis=0)
+        shared = np.maximum(
+            np.square(time_basis.T @ centred @ means).mean(axis=0), MIN_VARIANCE_MM2
+        )
+        shared_mask = quietest(shared)
+        # M = I + 1 1^T per coordinate over the joints = I + J P, P the projector on q_c
+        projector = np.kron(np.eye(recent_frames), means @ means.T)
+        joints = features // 3
+        whiten = np.eye(size) + (1.0 / np.sqrt(1.0 + joints) - 1.0) * projector  # M^-1/2
+        colour = np.eye(size) + (np.sqrt(1.0 + joints) - 1.0) * projector  # M^1/2
+        camera_variance, basis = np.linalg.eigh(whiten @ covariance @ whiten)
+        camera_in, camera_out = whiten @ basis, colour @ basis
     return WindowPrior(
         mean,
         time_basis,
         space_basis,
         variance,
-        mask.reshape(variance.shape),
+        quietest(variance),
         mean[frames - recent_frames :].reshape(-1),
         recent_basis,
         np.maximum(recent_variance, MIN_VARIANCE_MM2),
+        gain,
+        shared,
+        shared_mask,
+        camera_in,
+        camera_out,
+        np.maximum(camera_variance, MIN_VARIANCE_MM2),
     )
 
 
@@ -133,9 +211,15 @@ class WindowDenoiser(nn.Module):
         frames: T, observed frames per window.
         n_features: D.
         recent_frames: L, the last frames estimated again by the exact filter (0: none).
+        camera_noise: also model jitter in the camera's frame (module doc; needs L > 0).
+
+    Raises:
+        ForecasterError: ``camera_noise`` without recent frames, or D not a multiple of 3.
     """
 
-    def __init__(self, frames: int, n_features: int, recent_frames: int = 0) -> None:
+    def __init__(
+        self, frames: int, n_features: int, recent_frames: int = 0, camera_noise: bool = False
+    ) -> None:
         super().__init__()
         size = recent_frames * n_features
         self.register_buffer("scale", torch.ones(n_features))  # mm per normalised unit
@@ -149,6 +233,18 @@ class WindowDenoiser(nn.Module):
             self.register_buffer("recent_mean", torch.zeros(size))
             self.register_buffer("recent_basis", torch.eye(size))
             self.register_buffer("recent_variance", torch.ones(size))
+        self.camera_noise = camera_noise
+        if camera_noise:  # likewise
+            if not recent_frames:
+                raise ForecasterError("the camera-frame jitter model needs recent frames")
+            means = torch.as_tensor(joint_means(n_features), dtype=torch.float32)
+            self.register_buffer("joint_means", means, persistent=False)  # derived from D
+            self.register_buffer("common_gain", torch.zeros(n_features))
+            self.register_buffer("common_variance", torch.ones(frames, 3))
+            self.register_buffer("common_mask", torch.ones(frames, 3))
+            self.register_buffer("camera_in", torch.eye(size))
+            self.register_buffer("camera_out", torch.eye(size))
+            self.register_buffer("camera_variance", torch.ones(size))
 
     def set_prior(self, prior: WindowPrior, scale: np.ndarray) -> None:
         """Set the prior (mm) and the features' mm per normalised unit ``scale`` (D,).
@@ -159,6 +255,8 @@ class WindowDenoiser(nn.Module):
         values = {"scale": scale, **prior._asdict()}
         if not self.recent_frames:
             values = {k: v for k, v in values.items() if not k.startswith("recent_")}
+        if not self.camera_noise:
+            values = {k: v for k, v in values.items() if not k.startswith(CAMERA_FIELDS)}
         set_buffers(self, values, "input denoiser")
 
     def coefficients(self, observed: torch.Tensor) -> torch.Tensor:
@@ -170,6 +268,22 @@ class WindowDenoiser(nn.Module):
         """(B, 1, 1) the jitter variance s^2 (mm^2) read from windows' coefficients."""
         excess = (coefficients.square() - self.variance) * self.noise_mask
         return (excess.sum(dim=(1, 2), keepdim=True) / self.noise_mask.sum()).clamp_min(0.0)
+
+    def noise_levels(
+        self, observed: torch.Tensor, coefficients: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 1, 1) each: the i.i.d. jitter variance ``a^2`` and the camera-frame share
+        ``b^2`` (mm^2; module doc) of (B, T, D) normalised windows."""
+        quiet = (coefficients.square() - self.variance) * self.noise_mask
+        quiet = quiet.sum(dim=(1, 2), keepdim=True) / self.noise_mask.sum()  # a^2 + g b^2
+        centred = observed * self.scale - self.mean
+        shared = self.time_basis.t() @ centred @ self.joint_means  # (B, T, 3)
+        shared = (shared.square() - self.common_variance) * self.common_mask
+        shared = shared.sum(dim=(1, 2), keepdim=True) / self.common_mask.sum()  # a^2 + J b^2
+        gain = (self.noise_mask * self.common_gain).sum() / self.noise_mask.sum()
+        joints = self.joint_means.shape[0] // 3
+        common = ((shared - quiet) / (joints - gain)).clamp_min(0.0)
+        return (quiet - gain * common).clamp_min(0.0), common
 
     def forward(self, observed: torch.Tensor) -> torch.Tensor:
         """Denoise (B, T, D) normalised windows; returns the same shape.
@@ -184,14 +298,24 @@ class WindowDenoiser(nn.Module):
                 f"{expected[1]} features, got {tuple(observed.shape[1:])}"
             )
         coefficients = self.coefficients(observed)
-        noise = self.noise_variance(coefficients)  # (B, 1, 1)
-        keep = self.variance / (self.variance + noise)
+        if self.camera_noise:
+            noise, common = self.noise_levels(observed, coefficients)  # (B, 1, 1) each
+            keep = self.variance / (self.variance + noise + common * self.common_gain)
+        else:
+            noise = self.noise_variance(coefficients)  # (B, 1, 1)
+            keep = self.variance / (self.variance + noise)
         clean = self.time_basis @ (coefficients * keep) @ self.space_basis.t() + self.mean
         recent = self.recent_frames
         if recent:  # the last frames again, from the exact filter of their covariance
             tail = (observed[:, -recent:] * self.scale).flatten(1) - self.recent_mean
-            coded = tail @ self.recent_basis
             keep = self.recent_variance / (self.recent_variance + noise[:, 0])
-            last = (coded * keep) @ self.recent_basis.t() + self.recent_mean
+            last = (tail @ self.recent_basis * keep) @ self.recent_basis.t()
+            if self.camera_noise:  # and of camera-frame jitter, blended by its share
+                level = torch.maximum(noise, common)[:, 0]  # (B, 1)
+                share = common[:, 0] / level.clamp_min(MIN_VARIANCE_MM2)
+                keep = self.camera_variance / (self.camera_variance + level)
+                camera = (tail @ self.camera_in * keep) @ self.camera_out.t()
+                last = last + share * (camera - last)
+            last = last + self.recent_mean
             clean = torch.cat([clean[:, :-recent], last.view(-1, recent, clean.shape[2])], 1)
         return clean / self.scale

@@ -198,7 +198,10 @@ class Generator(nn.Module):
         self.input_denoiser: WindowDenoiser | None = None
         if config.input_denoiser:
             self.input_denoiser = WindowDenoiser(
-                config.observed, n_features, config.input_denoiser_recent_frames
+                config.observed,
+                n_features,
+                config.input_denoiser_recent_frames,
+                config.input_denoiser_camera_noise,
             )
         self.linear_forecast: LinearForecast | None = None
         if config.linear_forecast_frames:

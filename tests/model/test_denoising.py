@@ -1,5 +1,6 @@
 """The input denoiser: its prior is the windows' eigenbasis, clean windows pass, jitter is
-estimated and removed, it exports to ONNX, and training fits it on the training data."""
+estimated and removed (root-relative or in the camera's frame), it exports to ONNX, and
+training fits it on the training data."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.config import ModelConfig, apply_overrides
-from forecaster.model.denoising import WindowDenoiser, fit_window_prior
+from forecaster.model.denoising import WindowDenoiser, fit_window_prior, joint_means
 from forecaster.model.network import AMGAN
 from forecaster.model.train import Trainer, fit
 from tests.model.test_network import fake_chains, inputs, onnx_session, perturb
@@ -64,6 +65,25 @@ def test_the_prior_holds_orthonormal_bases_and_each_coefficients_variance():
     )
 
 
+def test_the_camera_frame_filter_is_the_exact_wiener_filter_of_its_noise():
+    """``m + M^1/2 V diag(l / (l + s^2)) V^T M^-1/2 (y - m)`` is ``m + C (C + s^2 M)^-1
+    (y - m)`` for the noise ``s^2 M``, ``M = I + 1 1^T`` per coordinate over the joints."""
+    windows = separable_windows(5000)
+    prior = fit_window_prior(windows, recent_frames=3)
+    centred = (windows - windows.mean(0))[:, -3:].reshape(len(windows), -1)
+    covariance = centred.T @ centred / len(windows)
+    means = joint_means(FEATURES)  # 2 joints
+    np.testing.assert_allclose(means.T @ means, np.eye(3), atol=1e-12)
+    shared = np.kron(np.eye(3), np.kron(np.ones((2, 2)), np.eye(3)))  # 1 1^T per coordinate
+    residual = np.random.default_rng(4).normal(0, 20, (5, 18))
+    for level in (0.5, 9.0, 400.0):
+        noise = level * (np.eye(18) + shared)
+        exact = residual @ np.linalg.solve(covariance + noise, covariance)  # symmetric C, N
+        keep = prior.camera_variance / (prior.camera_variance + level)
+        filtered = (residual @ prior.camera_in * keep) @ prior.camera_out.T
+        np.testing.assert_allclose(filtered, exact, atol=1e-6 * np.abs(exact).max())
+
+
 @pytest.mark.parametrize("recent_frames", [0, 3])
 def test_clean_windows_pass_and_jitter_is_estimated_and_removed(recent_frames):
     scale = np.linspace(20.0, 60.0, FEATURES)  # mm per normalised unit, unlike per feature
@@ -96,10 +116,18 @@ def test_a_window_of_the_wrong_size_is_one_clear_error():
         module(torch.zeros(1, FRAMES + 1, FEATURES))
 
 
-def test_a_generator_with_the_denoiser_traces_to_onnx_and_onnxruntime_agrees(tmp_path):
+@pytest.mark.parametrize("camera_noise", [False, True])
+def test_a_generator_with_the_denoiser_traces_to_onnx_and_onnxruntime_agrees(
+    tmp_path, camera_noise
+):
     ort = pytest.importorskip("onnxruntime")
-    n, chains = fake_chains()
-    config = dataclasses.replace(TINY, input_denoiser=True, input_denoiser_recent_frames=3)
+    n, chains = fake_chains((6, 3, 3, 3, 3))  # 6 joints' x, y, z
+    config = dataclasses.replace(
+        TINY,
+        input_denoiser=True,
+        input_denoiser_recent_frames=3,
+        input_denoiser_camera_noise=camera_noise,
+    )
     model = AMGAN(config, n, chains).eval()
     perturb(model)
     rng = np.random.default_rng(3)
@@ -107,6 +135,9 @@ def test_a_generator_with_the_denoiser_traces_to_onnx_and_onnxruntime_agrees(tmp
     scale = rng.uniform(10, 50, n)
     model.generator.set_window_prior(fit_window_prior(windows * scale, 3), scale)
     observed, actions, noise = inputs(config, n)
+    shift = torch.randn(observed.shape[0], observed.shape[1], 1, 3) * 0.5  # a jittery root
+    observed = observed + (shift.expand(-1, -1, n // 3, 3).flatten(2) / torch.tensor(scale))
+    observed = observed.float()
     session = onnx_session(ort, model.generator, (observed, actions, noise), tmp_path)
     feed = {"observed": observed.numpy(), "actions": actions.numpy(), "noise": noise.numpy()}
     (onnx_out,) = session.run(None, feed)
@@ -156,6 +187,10 @@ def test_training_fits_the_prior_and_init_from_may_lack_the_denoiser_and_0_steps
             {"input_denoiser": True, "input_denoiser_recent_frames": 1},
             "must be 0 or in \\[2, 25\\]",
         ),
+        (
+            {"input_denoiser": True, "input_denoiser_camera_noise": True},
+            "needs model.input_denoiser_recent_frames > 0",
+        ),
     ],
 )
 def test_bad_denoiser_settings_are_refused(overrides, message):
@@ -199,3 +234,53 @@ def test_on_real_motion_the_jitter_level_is_read_and_the_last_frame_found(data_d
         last = np.linalg.norm((out - clean_mm)[:, -1].reshape(len(out), -1, 3), axis=-1).mean()
         raw = np.linalg.norm((noisy_mm - clean_mm)[:, -1].reshape(len(out), -1, 3), axis=-1).mean()
         assert last < (1.0 if sigma == 0 else 0.8 * raw)
+
+
+def test_on_real_motion_camera_frame_jitter_is_read_and_the_last_frame_found(data_dir):
+    """As above, with the camera-frame model: root-relative jitter reads as i.i.d. (the
+    filter is then the one without the model), jitter drawn in the camera's frame as both
+    levels, and the last frame comes out closer than the i.i.d. filter finds it."""
+    from forecaster.data.augmentation import add_noise
+    from forecaster.data.features import Normalizer, to_features
+    from forecaster.data.h36m import ACTIONS, load_subjects
+    from forecaster.model.training_data import training_window_prior
+
+    def features(subject: str) -> list[np.ndarray]:
+        taken = load_subjects(data_dir, [subject], ACTIONS, (1,)).values()
+        return [to_features(s, "xyz", "h36m17") for s in taken]
+
+    train = features("S1")
+    normalizer = Normalizer.fit(train)
+    std = normalizer.std[normalizer.used]
+    prior = training_window_prior([normalizer.normalize(f) for f in train], std, 25, 8)
+    modules = [WindowDenoiser(25, normalizer.n_used, 8, camera) for camera in (False, True)]
+    for module in modules:
+        module.set_prior(prior, std)
+    windows = np.stack(
+        [f[a : a + 25] for f in features("S11") for a in range(0, len(f) - 25, 50)]
+    ).reshape(-1, 25, 17, 3)  # root-relative mm
+    rng = np.random.default_rng(0)
+    for camera in (False, True):
+        noisy = add_noise(windows, 10.0, rng, camera).reshape(len(windows), 25, -1)
+        normalised = torch.from_numpy(normalizer.normalize(noisy)).float()
+        clean_mm = normalizer.normalize(windows.reshape(noisy.shape)).astype(np.float64) * std
+        with torch.no_grad():
+            module = modules[1]
+            iid, shared = (v.sqrt().mean() for v in module.noise_levels(
+                normalised, module.coefficients(normalised)))  # fmt: skip
+            last = [
+                np.linalg.norm(
+                    (m(normalised).double().numpy() * std - clean_mm)[:, -1].reshape(
+                        len(windows), -1, 3
+                    ),
+                    axis=-1,
+                ).mean()
+                for m in modules
+            ]
+        assert abs(float(iid) - 10.0) < 1.5
+        if camera:
+            assert abs(float(shared) - 10.0) < 2.0
+            assert last[1] < 0.9 * last[0]  # the camera-frame model finds the last frame
+        else:
+            assert float(shared) < 3.0
+            assert abs(last[1] - last[0]) < 0.05 * last[0]  # and keeps the i.i.d. filter
