@@ -257,6 +257,10 @@ def add_noise(
     frames = np.asarray(frames, dtype=np.float64)
     if np.all(np.asarray(sigma_mm) == 0):
         return frames.copy()
+    if np.any(camera_frame) and frames.ndim != 4:
+        raise ForecasterError(
+            f"camera-frame jitter needs (N, T, J, 3) frames, got shape {frames.shape}"
+        )
     noise = rng.normal(0.0, sigma_mm, frames.shape)
     camera = np.broadcast_to(np.asarray(camera_frame, dtype=bool), frames.shape[:1])
     if camera.any():

@@ -237,6 +237,11 @@ class WindowDenoiser(nn.Module):
         if camera_noise:  # likewise
             if not recent_frames:
                 raise ForecasterError("the camera-frame jitter model needs recent frames")
+            if n_features < 9:  # with fewer joints the two levels cannot be told apart
+                raise ForecasterError(
+                    f"the camera-frame jitter model needs 3 or more joints, got {n_features} "
+                    "features"
+                )
             means = torch.as_tensor(joint_means(n_features), dtype=torch.float32)
             self.register_buffer("joint_means", means, persistent=False)  # derived from D
             self.register_buffer("common_gain", torch.zeros(n_features))

@@ -503,8 +503,8 @@ def _load_initial_weights(model: AMGAN, path: str) -> None:
     """Start from ``train.init_from``'s weights; a layer that can be added to a trained
     model (``model.input_smoothing_taps``, ``model.input_denoiser``,
     ``model.linear_forecast_frames``) and that
-    the checkpoint lacks keeps its initialisation (the denoiser: its prior from this run's
-    training data).
+    the checkpoint lacks, wholly or in part, keeps its initialisation (the denoiser: its
+    prior from this run's training data).
 
     Raises:
         ForecasterError: naming the file, when its weights do not fit this model otherwise.
@@ -520,7 +520,17 @@ def _load_initial_weights(model: AMGAN, path: str) -> None:
             f"{path}: train.init_from does not fit this model: {len(foreign)} mismatched "
             f"weights, e.g. {foreign[0]} (same model.* settings needed)"
         )
-    model.load_state_dict(state, strict=False)
+    # a layer the checkpoint holds only in part (say a denoiser without the camera-frame
+    # model) comes whole from this run, so its statistics stay one fit
+    partial = tuple(
+        prefix
+        for prefix in ADDABLE_LAYERS
+        if any(key.startswith(prefix) and key not in state for key in own)
+    )
+    model.load_state_dict(
+        {key: value for key, value in state.items() if not key.startswith(partial)},
+        strict=False,
+    )
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -136,7 +136,7 @@ def test_bone_scale_is_seeded() -> None:
 
 
 def test_camera_frame_noise_is_the_joints_draw_less_the_roots_per_window() -> None:
-    poses = np.repeat(_poses("h36m17")[None], 400, axis=0)[:, :5]  # (400, 5, 17, 3)
+    poses = _poses("h36m17", n=400, t=5)  # (400, 5, 17, 3)
     camera = np.arange(400) % 2 == 0  # every other window in the camera's frame
     relative = add_noise(poses, 10.0, np.random.default_rng(3)) - poses
     mixed = add_noise(poses, 10.0, np.random.default_rng(3), camera) - poses
@@ -146,3 +146,8 @@ def test_camera_frame_noise_is_the_joints_draw_less_the_roots_per_window() -> No
     np.testing.assert_array_equal(mixed[camera][:, :, 0], 0.0)  # the root stays
     assert np.std(mixed[camera][:, :, 1:]) == pytest.approx(10 * np.sqrt(2), rel=0.03)
     assert np.std(mixed[~camera]) == pytest.approx(10, rel=0.03)
+
+
+def test_camera_frame_noise_refuses_frames_without_a_joint_axis() -> None:
+    with pytest.raises(ForecasterError, match=r"needs \(N, T, J, 3\) frames"):
+        add_noise(np.zeros((5, 17, 3)), 10.0, np.random.default_rng(0), True)

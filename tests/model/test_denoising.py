@@ -84,6 +84,31 @@ def test_the_camera_frame_filter_is_the_exact_wiener_filter_of_its_noise():
         np.testing.assert_allclose(filtered, exact, atol=1e-6 * np.abs(exact).max())
 
 
+def test_with_the_shared_level_as_high_as_the_iid_one_forward_is_that_filter():
+    rng = np.random.default_rng(7)  # 3 joints' x, y, z, correlated, around an offset
+    mixing = rng.normal(size=(FRAMES * 9, FRAMES * 9)) * np.linspace(30, 0.1, FRAMES * 9)
+    windows = 50 + (rng.normal(size=(4000, FRAMES * 9)) @ mixing).reshape(-1, FRAMES, 9)
+    prior = fit_window_prior(windows, recent_frames=3)
+    module = WindowDenoiser(FRAMES, 9, 3, camera_noise=True)
+    module.set_prior(prior, np.ones(9))
+    level = torch.full((4, 1, 1), 9.0)
+    module.noise_levels = lambda observed, coefficients: (level, level)  # share 1
+    observed = torch.from_numpy(windows[:4] + rng.normal(0, 3, (4, FRAMES, 9))).float()
+    with torch.no_grad():
+        out = module(observed).double().numpy()
+    centred = (windows - windows.mean(0))[:, -3:].reshape(len(windows), -1)
+    covariance = centred.T @ centred / len(windows)
+    shared = np.kron(np.eye(3), np.kron(np.ones((3, 3)), np.eye(3)))  # 1 1^T per coordinate
+    residual = observed[:, -3:].double().flatten(1).numpy() - prior.recent_mean
+    exact = residual @ np.linalg.solve(covariance + 9.0 * (np.eye(27) + shared), covariance)
+    np.testing.assert_allclose(out[:, -3:].reshape(4, -1), exact + prior.recent_mean, atol=2e-3)
+
+
+def test_the_camera_frame_model_needs_three_joints():
+    with pytest.raises(ForecasterError, match="needs 3 or more joints, got 6 features"):
+        WindowDenoiser(FRAMES, 6, 3, camera_noise=True)
+
+
 @pytest.mark.parametrize("recent_frames", [0, 3])
 def test_clean_windows_pass_and_jitter_is_estimated_and_removed(recent_frames):
     scale = np.linspace(20.0, 60.0, FEATURES)  # mm per normalised unit, unlike per feature
@@ -284,3 +309,17 @@ def test_on_real_motion_camera_frame_jitter_is_read_and_the_last_frame_found(dat
         else:
             assert float(shared) < 3.0
             assert abs(last[1] - last[0]) < 0.05 * last[0]  # and keeps the i.i.d. filter
+
+
+def test_init_from_a_denoiser_without_the_camera_model_refits_the_whole_filter(tmp_path):
+    plain = apply_overrides(TINY_RUN, ["input_denoiser=true", "input_denoiser_recent_frames=3"])
+    fit(plain, synthetic_data(plain, seed=1), tmp_path / "plain", progress=False)
+    start = f"init_from={tmp_path / 'plain' / 'last.pt'}"
+    camera = apply_overrides(plain, ["input_denoiser_camera_noise=true", start])
+    data = synthetic_data(camera)  # other motion than the checkpoint's filter was fitted on
+    weights = state(Trainer(camera, data).model)
+    prior = data.window_prior
+    for name in ("space_basis", "recent_basis", "common_gain", "camera_in"):
+        np.testing.assert_allclose(
+            weights[f"generator.input_denoiser.{name}"].numpy(), getattr(prior, name), atol=1e-5
+        )
