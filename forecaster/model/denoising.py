@@ -264,10 +264,13 @@ class WindowDenoiser(nn.Module):
             values = {k: v for k, v in values.items() if not k.startswith(CAMERA_FIELDS)}
         set_buffers(self, values, "input denoiser")
 
+    def centred(self, observed: torch.Tensor) -> torch.Tensor:
+        """(B, T, D) normalised windows -> the same less the prior's mean window, in mm."""
+        return observed * self.scale - self.mean
+
     def coefficients(self, observed: torch.Tensor) -> torch.Tensor:
         """(B, T, D) normalised windows -> (B, T, D) their coefficients in the prior's basis."""
-        centred = observed * self.scale - self.mean  # mm
-        return self.time_basis.t() @ centred @ self.space_basis
+        return self.time_basis.t() @ self.centred(observed) @ self.space_basis
 
     def noise_variance(self, coefficients: torch.Tensor) -> torch.Tensor:
         """(B, 1, 1) the jitter variance s^2 (mm^2) read from windows' coefficients."""
@@ -275,13 +278,13 @@ class WindowDenoiser(nn.Module):
         return (excess.sum(dim=(1, 2), keepdim=True) / self.noise_mask.sum()).clamp_min(0.0)
 
     def noise_levels(
-        self, observed: torch.Tensor, coefficients: torch.Tensor
+        self, centred: torch.Tensor, coefficients: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, 1, 1) each: the i.i.d. jitter variance ``a^2`` and the camera-frame share
-        ``b^2`` (mm^2; module doc) of (B, T, D) normalised windows."""
+        ``b^2`` (mm^2; module doc) of (B, T, D) windows, given :meth:`centred` and
+        their coefficients."""
         quiet = (coefficients.square() - self.variance) * self.noise_mask
         quiet = quiet.sum(dim=(1, 2), keepdim=True) / self.noise_mask.sum()  # a^2 + g b^2
-        centred = observed * self.scale - self.mean
         shared = self.time_basis.t() @ centred @ self.joint_means  # (B, T, 3)
         shared = (shared.square() - self.common_variance) * self.common_mask
         shared = shared.sum(dim=(1, 2), keepdim=True) / self.common_mask.sum()  # a^2 + J b^2
@@ -302,9 +305,10 @@ class WindowDenoiser(nn.Module):
                 f"the input denoiser reads windows of {expected[0]} frames of "
                 f"{expected[1]} features, got {tuple(observed.shape[1:])}"
             )
-        coefficients = self.coefficients(observed)
+        centred = self.centred(observed)
+        coefficients = self.time_basis.t() @ centred @ self.space_basis
         if self.camera_noise:
-            noise, common = self.noise_levels(observed, coefficients)  # (B, 1, 1) each
+            noise, common = self.noise_levels(centred, coefficients)  # (B, 1, 1) each
             keep = self.variance / (self.variance + noise + common * self.common_gain)
         else:
             noise = self.noise_variance(coefficients)  # (B, 1, 1)

@@ -92,7 +92,7 @@ def test_with_the_shared_level_as_high_as_the_iid_one_forward_is_that_filter():
     module = WindowDenoiser(FRAMES, 9, 3, camera_noise=True)
     module.set_prior(prior, np.ones(9))
     level = torch.full((4, 1, 1), 9.0)
-    module.noise_levels = lambda observed, coefficients: (level, level)  # share 1
+    module.noise_levels = lambda centred, coefficients: (level, level)  # share 1
     observed = torch.from_numpy(windows[:4] + rng.normal(0, 3, (4, FRAMES, 9))).float()
     with torch.no_grad():
         out = module(observed).double().numpy()
@@ -292,7 +292,7 @@ def test_on_real_motion_camera_frame_jitter_is_read_and_the_last_frame_found(dat
         with torch.no_grad():
             module = modules[1]
             iid, shared = (v.sqrt().mean() for v in module.noise_levels(
-                normalised, module.coefficients(normalised)))  # fmt: skip
+                module.centred(normalised), module.coefficients(normalised)))  # fmt: skip
             last = [
                 np.linalg.norm(
                     (m(normalised).double().numpy() * std - clean_mm)[:, -1].reshape(
