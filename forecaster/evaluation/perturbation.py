@@ -19,7 +19,10 @@ applied in this order to xyz frames ``(N, T, J, 3)`` in mm:
    (twice the variance, correlated across joints through the root; the root stays 0).
    The jitter that the root's noise would add through the body rotation the service
    also removes is not modelled, so this is a lower bound of what an estimator's global
-   jitter does.
+   jitter does. ``chain_noise_mm`` gives chains their own standard deviation
+   (heteroscedastic jitter: a camera estimator tracks the torso better than the limbs
+   and guesses legs out of the picture, docs/estimator.md); the chains it does not name
+   keep ``S``. In the camera's frame the root's draw is the torso's.
 3. **Dropped frames** ``P``: each observed frame except the first and the last is missing
    with probability ``P``. The last is kept because the service predicts when a frame
    arrives; the first so that the window still spans the model's history. The missing
@@ -45,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from forecaster.data.augmentation import add_noise, scale_bones
-from forecaster.data.skeleton import layout_size
+from forecaster.data.skeleton import CHAIN_NAMES, chain_index, check_chain, layout_size
 from forecaster.errors import ForecasterError
 
 NOISE_FRAMES = ("relative", "global")  # where the jitter is drawn (module doc)
@@ -62,6 +65,8 @@ class Perturbation:
         seed: seeds every draw.
         noise_frame: ``relative`` (i.i.d. on the root-relative joints) or ``global``
             (i.i.d. on the joints with the root, then made root-relative; module doc).
+        chain_noise_mm: ``((chain, std mm), ...)``: those chains' jitter instead of
+            ``noise_mm`` (chains of :data:`forecaster.data.skeleton.CHAIN_NAMES`).
     """
 
     noise_mm: float = 0.0
@@ -69,6 +74,7 @@ class Perturbation:
     drop_frames: float = 0.0
     seed: int = 0
     noise_frame: str = "relative"
+    chain_noise_mm: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.noise_frame not in NOISE_FRAMES:
@@ -77,6 +83,12 @@ class Perturbation:
             )
         if self.noise_mm < 0:
             raise ForecasterError(f"input noise must be >= 0 mm, got {self.noise_mm}")
+        named = [check_chain(chain) for chain, _ in self.chain_noise_mm]
+        if len(set(named)) < len(named):
+            raise ForecasterError(f"each chain's noise may be given once, got {', '.join(named)}")
+        for chain, sigma in self.chain_noise_mm:
+            if not (np.isfinite(sigma) and sigma >= 0):
+                raise ForecasterError(f"{chain} noise must be a number >= 0 mm, got {sigma}")
         if not 0 <= self.bone_scale < 1:
             raise ForecasterError(f"bone scale must be in [0, 1), got {self.bone_scale}")
         if not 0 <= self.drop_frames < 1:
@@ -85,7 +97,18 @@ class Perturbation:
     @property
     def active(self) -> bool:
         """Whether it changes anything."""
-        return bool(self.noise_mm or self.bone_scale or self.drop_frames)
+        noisy_chain = any(sigma for _, sigma in self.chain_noise_mm)
+        return bool(self.noise_mm or noisy_chain or self.bone_scale or self.drop_frames)
+
+    def joint_noise_mm(self, layout: str) -> float | np.ndarray:
+        """The jitter's standard deviation: ``noise_mm``, or with ``chain_noise_mm`` one
+        per joint of ``layout``, shaped (1, 1, J, 1) to broadcast over (N, T, J, 3)."""
+        if not self.chain_noise_mm:
+            return self.noise_mm
+        per_chain = np.full(len(CHAIN_NAMES), self.noise_mm)
+        for chain, sigma in self.chain_noise_mm:
+            per_chain[CHAIN_NAMES.index(chain)] = sigma
+        return per_chain[chain_index(layout)].reshape(1, 1, -1, 1)
 
     def rng(self, key: str) -> np.random.Generator:
         """The generator for one action (or any other named batch)."""
@@ -118,6 +141,7 @@ def perturb_observed(
     xyz = np.asarray(observed, dtype=np.float64).reshape(n, t, layout_size(layout), 3)
     rng = perturbation.rng(key)
     xyz = scale_bones(xyz, layout, perturbation.bone_scale, rng)
-    xyz = add_noise(xyz, perturbation.noise_mm, rng, perturbation.noise_frame == "global")
+    sigma = perturbation.joint_noise_mm(layout)
+    xyz = add_noise(xyz, sigma, rng, perturbation.noise_frame == "global")
     kept = drop_mask(n, t, perturbation.drop_frames, rng)
     return xyz.reshape(shape), kept

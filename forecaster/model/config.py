@@ -95,8 +95,9 @@ class ModelConfig:
         linear_forecast_frames: blend the forecast, frame by frame, with the ridge
             regression of the future on the last this many observed frames, fitted on the
             training windows (``linear_forecast.LinearForecast``; the blend's weights are
-            learned); 0 = off, otherwise in [1, observed]. xyz only. Can be added to a
-            trained model with ``train.init_from`` (docs/results.md).
+            learned); 0 = off, otherwise in [1, observed]. Fitted in mm (xyz) or rad
+            (expmap). Can be added to a trained model with ``train.init_from``
+            (docs/results.md).
         linear_forecast_mix: the network's initial weight in that blend, in (0, 1).
         mirror_average: the model's point forecast (latent z at its posterior mean) is the
             mean of two: the forecast of the window and the mirror image of the forecast of
@@ -182,11 +183,6 @@ class ModelConfig:
         if not 0 < self.linear_forecast_mix < 1:
             raise ForecasterError(
                 f"model.linear_forecast_mix must be in (0, 1), got {self.linear_forecast_mix}"
-            )
-        if self.linear_forecast_frames and self.representation != "xyz":
-            raise ForecasterError(
-                "model.linear_forecast_frames needs model.representation=xyz "
-                "(the regression is fitted in mm)"
             )
         if self.input_denoiser and self.representation != "xyz":
             raise ForecasterError(

@@ -6,8 +6,9 @@ the least-squares linear forecast from the last 5 frames scores 10.0 mm at 80 ms
 the Session 12 network's 10.6, and their blend is below both at every horizon
 (docs/results.md). :class:`LinearForecast` holds that predictor, a ridge regression
 (Hoerl & Kennard 1970) of the ``T_fut`` future frames on the last ``L`` observed frames,
-fitted once on the training windows in mm (:func:`fit_linear_forecast`; nothing of it is
-trained), and blends the two forecasts frame by frame,
+fitted once on the training windows in the features' own units, mm for xyz and rad for
+expmap (:func:`fit_linear_forecast`, penalty :data:`RIDGE`; nothing of it is trained),
+and blends the two forecasts frame by frame,
 
     future_t = m_t * network_t + (1 - m_t) * linear_t,   m_t = sigmoid(a_t),
 
@@ -31,11 +32,14 @@ from torch import nn
 
 from forecaster.model.denoising import set_buffers
 
-RIDGE_MM2 = 1.0  # ridge penalty, mm^2 per input coordinate (the covariance's scale)
+# ridge penalty per input coordinate, in the features' units squared: 1 mm^2 for positions;
+# 1e-7 rad^2 for expmap angles, where the linear forecast alone stops changing on S11 as
+# the penalty shrinks (larger ones smooth away its short-horizon accuracy)
+RIDGE: dict[str, float] = {"xyz": 1.0, "expmap": 1e-7}
 
 
 class LinearFit(NamedTuple):
-    """The regression, in mm.
+    """The regression, in the features' units (mm or rad).
 
     Attributes:
         input_mean: (L D,) mean of the last L observed frames over the training windows.
@@ -49,11 +53,12 @@ class LinearFit(NamedTuple):
 
 
 def fit_linear_forecast(
-    windows_mm: np.ndarray, frames: int, predicted: int, ridge: float = RIDGE_MM2
+    windows: np.ndarray, frames: int, predicted: int, ridge: float = RIDGE["xyz"]
 ) -> LinearFit:
     """Ridge regression of each window's last ``predicted`` frames on the ``frames`` before
-    them: (N, >= frames + predicted, D) windows in mm (any offset)."""
-    windows = np.asarray(windows_mm, np.float64)
+    them: (N, >= frames + predicted, D) windows in the features' units (any offset),
+    ``ridge`` in those units squared."""
+    windows = np.asarray(windows, np.float64)
     n = len(windows)
     past = windows[:, -predicted - frames : -predicted].reshape(n, -1)
     future = windows[:, -predicted:].reshape(n, -1)
@@ -76,14 +81,15 @@ class LinearForecast(nn.Module):
     def __init__(self, frames: int, predicted: int, n_features: int, mix: float) -> None:
         super().__init__()
         self.frames = frames
-        self.register_buffer("scale", torch.ones(n_features))  # mm per normalised unit
+        self.register_buffer("scale", torch.ones(n_features))  # units per normalised unit
         self.register_buffer("input_mean", torch.zeros(frames * n_features))
         self.register_buffer("output_mean", torch.zeros(predicted * n_features))
         self.register_buffer("weight", torch.zeros(frames * n_features, predicted * n_features))
         self.mix_logit = nn.Parameter(torch.full((predicted, 1), math.log(mix / (1 - mix))))
 
     def set_fit(self, fit: LinearFit, scale: np.ndarray) -> None:
-        """Set the regression (mm) and the features' mm per normalised unit ``scale`` (D,).
+        """Set the regression (feature units) and the features' units per normalised unit
+        ``scale`` (D,).
 
         Raises:
             ForecasterError: the regression's shapes do not fit this layer.
@@ -93,7 +99,7 @@ class LinearForecast(nn.Module):
     def linear(self, observed: torch.Tensor) -> torch.Tensor:
         """(B, T_obs, D) normalised windows -> (B, T_fut, D) the linear forecast."""
         past = (observed[:, -self.frames :] * self.scale).flatten(1) - self.input_mean
-        future = torch.addmm(self.output_mean, past, self.weight)  # mm
+        future = torch.addmm(self.output_mean, past, self.weight)  # feature units
         return future.view(observed.shape[0], -1, self.scale.shape[0]) / self.scale
 
     def forward(

@@ -235,8 +235,8 @@ class Generator(nn.Module):
         self.input_denoiser.set_prior(prior, scale)
 
     def set_linear_forecast(self, fit: LinearFit, scale: np.ndarray) -> None:
-        """Set the linear forecast's regression (mm) and the features' mm per normalised
-        unit ``scale`` (D,).
+        """Set the linear forecast's regression (feature units: mm or rad) and the features'
+        units per normalised unit ``scale`` (D,).
 
         Raises:
             ForecasterError: this generator has no linear forecast or the fit does not fit it.

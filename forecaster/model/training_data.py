@@ -42,7 +42,7 @@ from forecaster.data.h36m import (
 from forecaster.errors import ForecasterError
 from forecaster.model.config import RunConfig, TrainConfig
 from forecaster.model.denoising import WindowPrior, fit_window_prior
-from forecaster.model.linear_forecast import LinearFit, fit_linear_forecast
+from forecaster.model.linear_forecast import RIDGE, LinearFit, fit_linear_forecast
 from forecaster.model.losses import joint_feature_scale
 
 TRAIN_WINDOWS = 1 << 20  # windows of one pass; the training stream wraps around after it
@@ -79,10 +79,13 @@ class TrainingData:
     linear_fit: LinearFit | None = None
 
 
-def training_windows_mm(normalized: list[np.ndarray], std: np.ndarray, length: int) -> np.ndarray:
+def training_windows_unnormalised(
+    normalized: list[np.ndarray], std: np.ndarray, length: int
+) -> np.ndarray:
     """(N, length, D) every :data:`PRIOR_STRIDE`-th window of ``length`` frames of the
-    normalised training sequences, in mm (times ``std``, (D,)): what the input denoiser's
-    prior and the linear forecast are fitted on."""
+    normalised training sequences, in the features' units (times ``std``, (D,); mm for
+    xyz, rad for expmap, up to an offset): what the input denoiser's prior and the linear
+    forecast are fitted on."""
     windows = [
         seq[start : start + length] * std
         for seq in normalized
@@ -94,18 +97,18 @@ def training_windows_mm(normalized: list[np.ndarray], std: np.ndarray, length: i
 def training_window_prior(
     normalized: list[np.ndarray], std: np.ndarray, frames: int, recent_frames: int = 0
 ) -> WindowPrior:
-    """The input denoiser's prior: :func:`training_windows_mm` of ``frames`` frames, exact
-    over the last ``recent_frames``."""
-    return fit_window_prior(training_windows_mm(normalized, std, frames), recent_frames)
+    """The input denoiser's prior: :func:`training_windows_unnormalised` of ``frames``
+    frames (mm), exact over the last ``recent_frames``."""
+    return fit_window_prior(training_windows_unnormalised(normalized, std, frames), recent_frames)
 
 
 def training_linear_fit(
-    normalized: list[np.ndarray], std: np.ndarray, frames: int, predicted: int
+    normalized: list[np.ndarray], std: np.ndarray, frames: int, predicted: int, ridge: float
 ) -> LinearFit:
-    """The linear forecast's regression: :func:`training_windows_mm` of ``frames``
-    observed and ``predicted`` future frames."""
-    windows = training_windows_mm(normalized, std, frames + predicted)
-    return fit_linear_forecast(windows, frames, predicted)
+    """The linear forecast's regression: :func:`training_windows_unnormalised` of
+    ``frames`` observed and ``predicted`` future frames, penalty ``ridge`` (units^2)."""
+    windows = training_windows_unnormalised(normalized, std, frames + predicted)
+    return fit_linear_forecast(windows, frames, predicted, ridge)
 
 
 def prepare_data(
@@ -157,7 +160,13 @@ def prepare_data(
     linear = None
     if model.linear_forecast_frames:
         std = normalizer.std[normalizer.used]
-        linear = training_linear_fit(normalized, std, model.linear_forecast_frames, model.predicted)
+        linear = training_linear_fit(
+            normalized,
+            std,
+            model.linear_forecast_frames,
+            model.predicted,
+            RIDGE[model.representation],
+        )
     return TrainingData(
         windows, validation, normalizer, chains, velocity_std, protocol_sequences, prior, linear
     )

@@ -1,8 +1,8 @@
 """``forecaster evaluate``: score a baseline or a trained model with a pinned protocol.
 
 The scoring is :mod:`forecaster.evaluation.scoring`; this module loads the predictor and
-prints the table or its JSON. ``--input-noise-mm`` (``--noise-frame``), ``--bone-scale``
-and ``--drop-frames`` perturb the observed frames
+prints the table or its JSON. ``--input-noise-mm`` (``--chain-noise-mm``,
+``--noise-frame``), ``--bone-scale`` and ``--drop-frames`` perturb the observed frames
 (:mod:`forecaster.evaluation.perturbation`); frames that arrive are then replayed through
 the service's stream buffer
 (:func:`forecaster.serving.stream_buffer.replay`), which fills the dropped ones.
@@ -20,6 +20,7 @@ import numpy as np
 from forecaster.arguments import command_parser
 from forecaster.data.h36m import ACTIONS, note_test_subject
 from forecaster.data.proportions import PROPORTION_MODES, forecast_in_proportions
+from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation import protocols
 from forecaster.evaluation.baselines import BASELINES, Predictor, make_baseline
@@ -171,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     robust.add_argument("--input-noise-mm", type=float, default=0.0, metavar="S",
                         help="Gaussian jitter, std S mm per coordinate")  # fmt: skip
+    robust.add_argument("--chain-noise-mm", nargs="+", default=[], metavar="CHAIN=S",
+                        help="those chains' jitter instead of --input-noise-mm, e.g. "
+                        "torso=8 left_leg=30 (chains: " + ", ".join(CHAIN_NAMES) + ")")  # fmt: skip
     robust.add_argument("--noise-frame", choices=NOISE_FRAMES, default="relative",
                         help="where the jitter is drawn: on the root-relative joints, or "
                         "on the joints with the root, then made root-relative as the service "
@@ -201,6 +205,23 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--json", action="store_true", help="print JSON on stdout")
     parser.add_argument("--save-predictions", metavar="FILE.npz", help="srnn8 predictions")
     return parser
+
+
+def chain_noise(items: list[str]) -> tuple[tuple[str, float], ...]:
+    """``["torso=8", "left_leg=30"]`` -> ``(("torso", 8.0), ("left_leg", 30.0))``; a
+    malformed item is refused in one line (names and values are checked by
+    :class:`~forecaster.evaluation.perturbation.Perturbation`)."""
+    out = []
+    for item in items:
+        chain, sep, value = item.partition("=")
+        try:
+            sigma = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise ForecasterError(f"--chain-noise-mm takes CHAIN=S (mm), got {item!r}")
+        out.append((chain, sigma))
+    return tuple(out)
 
 
 def _xyz_layout(predictor: Predictor, protocol: str) -> str:
@@ -239,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
             args.drop_frames,
             args.perturb_seed,
             args.noise_frame,
+            chain_noise(args.chain_noise_mm),
         )
         transform = None
         if args.normalize_proportions != "off":

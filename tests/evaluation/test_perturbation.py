@@ -151,6 +151,49 @@ def test_the_command_refuses_perturbing_what_it_cannot_in_one_line(capsys) -> No
     assert main(["--protocol", "dense256", "--predictor", "model", "--checkpoint",
                  "benchmark", "--input-noise-mm", "5"]) != 0  # fmt: skip
     assert main(["--protocol", "dense256", "--bone-scale", "2"]) != 0
+    assert main(["--protocol", "dense256", "--chain-noise-mm", "legs:30"]) != 0
+    assert main(["--protocol", "dense256", "--chain-noise-mm", "legs=30"]) != 0
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 3 and all(line.startswith("forecaster evaluate") for line in lines)
+    assert len(lines) == 5 and all(line.startswith("forecaster evaluate") for line in lines)
     assert "dense256" in lines[0] and "xyz" in lines[1] and "bone scale" in lines[2]
+    assert "CHAIN=S" in lines[3] and "unknown chain 'legs'" in lines[4]
+
+
+def test_chain_noise_gives_each_chain_its_spread_and_the_rest_the_common_one() -> None:
+    frames = _frames(n=200)
+    p = Perturbation(noise_mm=5, seed=2, chain_noise_mm=(("left_leg", 30.0), ("torso", 0.0)))
+    noisy, _ = perturb_observed(frames, LAYOUT, p, "a")
+    noise = (noisy - frames).reshape(200, 25, 17, 3)
+    parts = chains(LAYOUT)
+    assert np.std(noise[:, :, list(parts["left_leg"])]) == pytest.approx(30, rel=0.03)
+    assert np.std(noise[:, :, list(parts["right_leg"])]) == pytest.approx(5, rel=0.03)
+    assert np.abs(noise[:, :, list(parts["torso"])]).max() == 0.0
+    assert p.active and Perturbation(chain_noise_mm=(("torso", 3.0),)).active
+    assert not Perturbation(chain_noise_mm=(("torso", 0.0),)).active
+
+
+def test_chain_noise_in_the_camera_frame_takes_the_roots_draw_from_the_torso() -> None:
+    frames = _frames(n=200)
+    p = Perturbation(seed=2, noise_frame="global", chain_noise_mm=(("torso", 10.0),))
+    noisy, _ = perturb_observed(frames, LAYOUT, p, "a")
+    noise = (noisy - frames).reshape(200, 25, 17, 3)
+    limbs = [j for name, joints in chains(LAYOUT).items() if name != "torso" for j in joints]
+    torso = [j for j in chains(LAYOUT)["torso"] if j != 0]
+    # a still limb moves with the hip's draw: minus the root's 10 mm
+    assert np.std(noise[:, :, limbs]) == pytest.approx(10, rel=0.03)
+    np.testing.assert_allclose(noise[:, :, limbs], noise[:, :, limbs[:1]].repeat(len(limbs), 2))
+    assert np.std(noise[:, :, torso]) == pytest.approx(10 * np.sqrt(2), rel=0.03)
+
+
+@pytest.mark.parametrize(
+    ("chain_noise", "message"),
+    [
+        ((("tail", 3.0),), "unknown chain 'tail'"),
+        ((("torso", -1.0),), "torso noise must be a number >= 0 mm"),
+        ((("torso", float("nan")),), "torso noise must be a number >= 0 mm"),
+        ((("torso", 1.0), ("torso", 2.0)), "each chain's noise may be given once"),
+    ],
+)
+def test_bad_chain_noise_is_refused(chain_noise, message) -> None:
+    with pytest.raises(ForecasterError, match=message):
+        Perturbation(chain_noise_mm=chain_noise)

@@ -13,7 +13,7 @@ from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.config import ModelConfig, apply_overrides
 from forecaster.model.export import INPUTS, example_inputs
-from forecaster.model.linear_forecast import LinearForecast, fit_linear_forecast
+from forecaster.model.linear_forecast import RIDGE, LinearForecast, fit_linear_forecast
 from forecaster.model.network import AMGAN
 from forecaster.model.train import Trainer, fit
 from tests.model.test_network import fake_chains, inputs, perturb
@@ -60,7 +60,6 @@ def test_a_fit_of_the_wrong_shape_is_refused():
     [
         ({"linear_forecast_frames": 26}, "linear_forecast_frames must be in"),
         ({"linear_forecast_frames": 5, "linear_forecast_mix": 1.0}, "linear_forecast_mix"),
-        ({"linear_forecast_frames": 5, "representation": "expmap"}, "needs model.repr"),
     ],
 )
 def test_bad_settings_are_refused(changes, message):
@@ -151,3 +150,42 @@ def test_a_steered_chain_follows_the_network_and_an_unsteered_forecast_is_the_bl
     first, rest = g.order[: g.chain_sizes[0]], g.order[g.chain_sizes[0] :]
     torch.testing.assert_close(steered[..., first], network[..., first])
     assert not torch.allclose(steered[..., rest], network[..., rest])  # still blended
+
+
+def test_an_expmap_run_fits_the_regression_in_radians_and_it_beats_zero_velocity(data_dir):
+    """On real joint angles (S11: fitted on subaction 1 of four actions, scored on walking's
+    subaction 2) the regression, with its penalty in rad^2, forecasts the next 200 ms
+    closer than repeating the last frame; with the positions' penalty (1, read as 1 rad^2)
+    it shrinks to the mean pose and does not."""
+    from forecaster.data.h36m import load_subjects
+    from forecaster.model.training_data import prepare_data, training_linear_fit
+
+    frames, actions = 3, ["walking", "eating", "smoking", "discussion"]
+    config = apply_overrides(
+        TINY_RUN, ["representation=expmap", "layout=h36m32", f"linear_forecast_frames={frames}"]
+    )
+    seqs = load_subjects(data_dir, ["S11"], actions)
+    fitted, scored = [seqs[("S11", a, 1)] for a in actions], seqs[("S11", "walking", 2)]
+    data = prepare_data(config, fitted, [0] * len(fitted), [scored], [0])
+    layer = Trainer(config, data).model.generator.linear_forecast
+    norm = data.normalizer
+    used, std, mean = norm.used, norm.std[norm.used], norm.mean[norm.used]
+    observed, predicted = config.model.observed, 5
+    starts = range(0, len(scored) - observed - predicted, 7)
+    windows = np.stack([scored[s : s + observed + predicted] for s in starts])
+    seen = torch.as_tensor(norm.normalize(windows[:, :observed]))
+    truth = windows[:, observed:, used]
+    repeated = np.repeat(windows[:, observed - 1 : observed, used], predicted, axis=1)
+
+    def error_of_linear() -> float:
+        with torch.no_grad():
+            forecast = layer.linear(seen).double().numpy()[:, :predicted] * std + mean
+        return float(np.abs(forecast - truth).mean())
+
+    zero_velocity = float(np.abs(repeated - truth).mean())
+    assert error_of_linear() < 0.8 * zero_velocity
+    stiff = training_linear_fit(
+        [norm.normalize(f) for f in fitted], std, frames, config.model.predicted, RIDGE["xyz"]
+    )
+    layer.set_fit(stiff, std)
+    assert error_of_linear() > zero_velocity
