@@ -30,7 +30,7 @@ from forecaster.model.control_inputs import PAPER_TRANSITION, control_inputs
 if TYPE_CHECKING:
     import torch
 
-    from forecaster.model.network import Generator
+    from forecaster.model.network import AMGAN, Generator
     from forecaster.model.training_data import TrainingData
 
 BANK_WINDOWS = 16_384  # training windows averaged into the bank (~1000 per action)
@@ -104,6 +104,38 @@ def _predictor(model: Any) -> Any:
             f"expected a TorchPredictor, an OnnxPredictor or a checkpoint, got {type(model)}"
         )
     return model
+
+
+def training_latent_bank(
+    model: AMGAN,
+    meta: Mapping[str, Any],
+    data_dir: str | Path | None = None,
+    windows: int = BANK_WINDOWS,
+) -> torch.Tensor:
+    """The latent bank ``forecaster package-model`` ships for a checkpoint.
+
+    A training run's checkpoints carry no bank (it is built once, from the final weights,
+    when a run is packaged); this builds the same one, :func:`build_latent_bank` over the
+    run's own training data, so a run can be measured as it would ship.
+
+    Args:
+        model: the checkpoint's model (``forecaster.model.checkpoint.load_checkpoint``).
+        meta: that checkpoint's other entries (its ``config`` and ``normalizer``).
+        data_dir: the Human3.6M expmap release (None: the default folder).
+        windows: how many training windows to average.
+
+    Raises:
+        ForecasterError: the data there do not match the checkpoint's normaliser.
+    """
+    from forecaster.model.training_data import load_data
+
+    data = load_data(meta["config"], data_dir)
+    if not np.allclose(data.normalizer.mean, np.asarray(meta["normalizer"]["mean"])):
+        raise ForecasterError(
+            f"the training data under {data_dir or 'the default data folder'} do not match "
+            "the checkpoint's normaliser (other data or representation?)"
+        )
+    return build_latent_bank(model.generator, data, windows)
 
 
 def build_latent_bank(

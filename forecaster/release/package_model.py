@@ -67,26 +67,18 @@ def package(
         ForecasterError: a missing or damaged checkpoint, data that does not match the
             run's normaliser, or an unwritable folder.
     """
-    import numpy as np
-
-    from forecaster.control.forecast import BANK_WINDOWS, build_latent_bank
+    from forecaster.control.forecast import BANK_WINDOWS, training_latent_bank
     from forecaster.data.canonical_frame import Template
+    from forecaster.data.features import Normalizer
     from forecaster.model.checkpoint import load_checkpoint, save_checkpoint
     from forecaster.model.export import export_model
-    from forecaster.model.training_data import load_data
 
     model, meta = load_checkpoint(run / checkpoint)
     config = meta["config"]
     if mirror_average:
         config = replace(config, model=replace(config.model, mirror_average=True))
         meta = {**meta, "config": config}
-    data = load_data(config, data_dir)
-    if not np.allclose(data.normalizer.mean, np.asarray(meta["normalizer"]["mean"])):
-        raise ForecasterError(
-            f"the training data under {data_dir or 'the default data folder'} does not match "
-            f"the normaliser of {run / checkpoint} (other data or representation?)"
-        )
-    bank = build_latent_bank(model.generator, data, windows or BANK_WINDOWS)
+    bank = training_latent_bank(model, meta, data_dir, windows or BANK_WINDOWS)
     model.generator.set_latent_bank(bank)
     extra: dict[str, Any] = {
         "latent_bank": bank,
@@ -99,7 +91,9 @@ def package(
     }
     if config.model.representation == "xyz":
         layout = config.model.layout
-        extra["torso_template"] = Template.from_normalizer(data.normalizer, layout).to_dict(layout)
+        extra["torso_template"] = Template.from_normalizer(
+            Normalizer.from_dict(meta["normalizer"]), layout
+        ).to_dict(layout)
     out_dir.mkdir(parents=True, exist_ok=True)
     shipped = out_dir / f"{name}.pt"
     save_checkpoint(  # no sidecar: MANIFEST.json checks shipped files

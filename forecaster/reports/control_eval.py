@@ -36,11 +36,12 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from forecaster.arguments import at_least, command_parser
-from forecaster.control.forecast import forecast
+from forecaster.control.forecast import forecast, training_latent_bank
 from forecaster.data.features import to_features
 from forecaster.data.h36m import (
     ACTIONS,
@@ -55,7 +56,10 @@ from forecaster.evaluation import control_metrics as cm
 from forecaster.evaluation.protocols import HORIZONS_MS, draw_windows, horizon_frames
 from forecaster.model.action_classifier import VIEWS, ClassifierBank
 from forecaster.model.control_inputs import PAPER_TRANSITION
-from forecaster.model.shipped import MODELS_DIR
+from forecaster.model.shipped import MODELS_DIR, NAMES, resolve
+
+if TYPE_CHECKING:
+    from forecaster.model.runtime import OnnxPredictor, TorchPredictor
 
 CLASSIFIER = MODELS_DIR / "classifier.pt"
 CROSS_CHECKS = (MODELS_DIR / "classifier_gru.pt", MODELS_DIR / "classifier_mlp.pt")
@@ -259,6 +263,50 @@ def write_examples(predictor, seqs: dict, subject: str, transition: int, out: Pa
         raise ForecasterError(f"cannot write examples to {out}: {error}") from None
 
 
+def load_as_packaged(
+    checkpoint: str, runtime: str, data_dir: str | None
+) -> TorchPredictor | OnnxPredictor:
+    """The predictor of ``checkpoint`` with the latent bank it would ship with.
+
+    A shipped model or a packaged file carries its latent bank (the action-transfer
+    targets); a training run's checkpoint carries none, and scored as it is every
+    transfer would aim at zeros. For such a file this builds the bank ``forecaster
+    package-model`` would ship (:func:`forecaster.control.forecast.training_latent_bank`)
+    and says so on stderr.
+
+    Raises:
+        ForecasterError: a missing or damaged file, or training data that do not fit it.
+    """
+    from forecaster.model.runtime import load_predictor
+
+    if checkpoint in NAMES or checkpoint.endswith(".onnx"):
+        return load_predictor(checkpoint, runtime)
+    from forecaster.data.features import Normalizer
+    from forecaster.model.checkpoint import load_checkpoint
+    from forecaster.model.export import export_model
+    from forecaster.model.runtime import OnnxPredictor, TorchPredictor
+
+    model, meta = load_checkpoint(resolve(checkpoint, ".pt"))
+    name = Path(checkpoint).stem
+    if "latent_bank" not in meta:
+        print(
+            f"note: {checkpoint} has no latent bank (a training run's checkpoint); "
+            "building the one forecaster package-model would ship, from the training subjects",
+            file=sys.stderr,
+        )
+        meta["latent_bank"] = training_latent_bank(model, meta, data_dir)
+        model.generator.set_latent_bank(meta["latent_bank"])
+    if runtime == "onnx":
+        return OnnxPredictor(export_model(model, meta, name))
+    return TorchPredictor(
+        model.generator,
+        Normalizer.from_dict(meta["normalizer"]),
+        meta["config"].model,
+        name,
+        meta.get("torso_template"),
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = command_parser(
         "forecaster evaluate-control",
@@ -301,10 +349,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def body() -> int:
-        from forecaster.model.runtime import load_predictor
-
         note_test_subject(args.subject)
-        predictor = load_predictor(args.checkpoint, args.runtime)
+        predictor = load_as_packaged(args.checkpoint, args.runtime, args.data_dir)
         if predictor.representation != "xyz":
             raise ForecasterError("evaluate-control needs an xyz model (e.g. 'default')")
         bank = ClassifierBank.load(args.classifier)

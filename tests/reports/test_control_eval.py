@@ -185,3 +185,52 @@ def test_cross_check_banks_need_distinct_names_and_every_view(tmp_path, capsys):
     assert evaluate_control.main(["--cross-check", str(tmp_path / "body_only.pt")]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "lacks the views torso" in err[0]
+
+
+def test_a_run_checkpoint_is_scored_with_the_bank_package_model_would_ship(
+    tmp_path, capsys, monkeypatch
+):
+    from forecaster.control.forecast import build_latent_bank, forecast
+    from forecaster.model import training_data
+    from forecaster.model.checkpoint import load_checkpoint, save_checkpoint
+    from forecaster.model.config import RunConfig, TrainConfig
+    from forecaster.release.package_model import package
+    from tests.model.test_train import synthetic_data
+    from tests.tiny_model import CONFIG, tiny_model
+
+    config = RunConfig(model=CONFIG, train=TrainConfig(protocol_validation=False))
+    data = synthetic_data(config)
+    monkeypatch.setattr(training_data, "load_data", lambda config, data_dir=None: data)
+    model, _ = tiny_model()
+    run = tmp_path / "run"
+    run.mkdir()
+    # as forecaster train writes it: the run's normaliser, no latent bank
+    save_checkpoint(run / "last.pt", model, config, 7, data.normalizer.to_dict())
+    package(run, "default", tmp_path / "pkg", None, None, checkpoint="last.pt")
+    expected = build_latent_bank(model.generator, data)
+    assert expected.abs().sum() > 0
+    shipped, _ = load_checkpoint(tmp_path / "pkg" / "default.pt")
+    torch.testing.assert_close(shipped.generator.latent_bank, expected)
+
+    window = RNG.normal(0, 50, (1, CONFIG.observed, 51)) + 200.0
+    window[..., :3] = 0.0
+    for runtime in ("torch", "onnx"):
+        predictor = evaluate_control.load_as_packaged(str(run / "last.pt"), runtime, None)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "has no latent bank" in err[0], err
+        packaged = evaluate_control.load_as_packaged(
+            str(tmp_path / "pkg" / "default.pt"), runtime, None
+        )
+        assert capsys.readouterr().err == ""  # a packaged file carries its bank: no note
+        for action in ACTIONS[:3]:  # the synthetic data's labels: rows of the bank with windows
+            moved = forecast(predictor, window, action=action, seed=0)
+            as_shipped = forecast(packaged, window, action=action, seed=0)
+            np.testing.assert_allclose(moved, as_shipped, atol=1e-3)
+    # loaded as it is, the run's checkpoint aims every transfer at zeros: other forecasts
+    from forecaster.model.runtime import TorchPredictor
+
+    bare = forecast(
+        TorchPredictor.from_checkpoint(run / "last.pt"), window, action=ACTIONS[1], seed=0
+    )
+    as_shipped = forecast(packaged, window, action=ACTIONS[1], seed=0)
+    assert np.abs(bare - as_shipped).max() > 1.0
