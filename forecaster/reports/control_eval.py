@@ -51,7 +51,7 @@ from forecaster.data.h36m import (
     note_test_subject,
 )
 from forecaster.data.skeleton import CHAIN_NAMES
-from forecaster.errors import ForecasterError, run_guarded
+from forecaster.errors import ForecasterError, note, run_guarded
 from forecaster.evaluation import control_metrics as cm
 from forecaster.evaluation.protocols import HORIZONS_MS, draw_windows, horizon_frames
 from forecaster.model.action_classifier import VIEWS, ClassifierBank
@@ -272,7 +272,7 @@ def load_as_packaged(
     targets); a training run's checkpoint carries none, and scored as it is every
     transfer would aim at zeros. For such a file this builds the bank ``forecaster
     package-model`` would ship (:func:`forecaster.control.forecast.training_latent_bank`)
-    and says so on stderr.
+    and says so in a note.
 
     Raises:
         ForecasterError: a missing or damaged file, or training data that do not fit it.
@@ -289,10 +289,9 @@ def load_as_packaged(
     model, meta = load_checkpoint(resolve(checkpoint, ".pt"))
     name = Path(checkpoint).stem
     if "latent_bank" not in meta:
-        print(
-            f"note: {checkpoint} has no latent bank (a training run's checkpoint); "
-            "building the one forecaster package-model would ship, from the training subjects",
-            file=sys.stderr,
+        note(
+            f"{checkpoint} has no latent bank (a training run's checkpoint): building the "
+            "one forecaster package-model would ship, from the training subjects"
         )
         meta["latent_bank"] = training_latent_bank(model, meta, data_dir)
         model.generator.set_latent_bank(meta["latent_bank"])

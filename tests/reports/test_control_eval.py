@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import torch
 
 from forecaster.data.h36m import ACTIONS, load_subjects
 from forecaster.data.skeleton import CHAIN_NAMES
-from forecaster.errors import ForecasterError
+from forecaster.errors import ForecasterError, ForecasterNote
 from forecaster.evaluation import control_metrics as cm
 from forecaster.model.action_classifier import (
     VIEWS,
@@ -187,9 +188,7 @@ def test_cross_check_banks_need_distinct_names_and_every_view(tmp_path, capsys):
     assert len(err) == 1 and "lacks the views torso" in err[0]
 
 
-def test_a_run_checkpoint_is_scored_with_the_bank_package_model_would_ship(
-    tmp_path, capsys, monkeypatch
-):
+def test_a_run_checkpoint_is_scored_with_the_bank_package_model_would_ship(tmp_path, monkeypatch):
     from forecaster.control.forecast import build_latent_bank, forecast
     from forecaster.model import training_data
     from forecaster.model.checkpoint import load_checkpoint, save_checkpoint
@@ -215,13 +214,13 @@ def test_a_run_checkpoint_is_scored_with_the_bank_package_model_would_ship(
     window = RNG.normal(0, 50, (1, CONFIG.observed, 51)) + 200.0
     window[..., :3] = 0.0
     for runtime in ("torch", "onnx"):
-        predictor = evaluate_control.load_as_packaged(str(run / "last.pt"), runtime, None)
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and "has no latent bank" in err[0], err
-        packaged = evaluate_control.load_as_packaged(
-            str(tmp_path / "pkg" / "default.pt"), runtime, None
-        )
-        assert capsys.readouterr().err == ""  # a packaged file carries its bank: no note
+        with pytest.warns(ForecasterNote, match="has no latent bank"):
+            predictor = evaluate_control.load_as_packaged(str(run / "last.pt"), runtime, None)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", ForecasterNote)  # a packaged file: no note
+            packaged = evaluate_control.load_as_packaged(
+                str(tmp_path / "pkg" / "default.pt"), runtime, None
+            )
         for action in ACTIONS[:3]:  # the synthetic data's labels: rows of the bank with windows
             moved = forecast(predictor, window, action=action, seed=0)
             as_shipped = forecast(packaged, window, action=action, seed=0)
