@@ -18,7 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from forecaster.control.stream_controls import Controls
-from forecaster.errors import ForecasterError
+from forecaster.errors import ForecasterError, note
 from forecaster.evaluation.baselines import BASELINES, Predictor, make_baseline
 
 PREDICTORS: tuple[str, ...] = (*sorted(BASELINES), "model")
@@ -94,6 +94,7 @@ def _make_model_predictor(checkpoint: str | None, runtime: str, layout: str) -> 
     model's transfer/chain-control inputs and windows move into the model's canonical
     frame (``forecaster.serving.model_predictor``).
     """
+    from forecaster.model.checkpoint import has_latent_bank
     from forecaster.model.runtime import load_predictor  # torch and onnxruntime: lazily
     from forecaster.serving.model_predictor import ModelStreamPredictor
 
@@ -101,4 +102,11 @@ def _make_model_predictor(checkpoint: str | None, runtime: str, layout: str) -> 
         import torch  # ZeroMQ I/O threads and co-located producers share the cores
 
         torch.set_num_threads(1)
-    return ModelStreamPredictor(load_predictor(checkpoint or "default", runtime), layout)
+    predictor = load_predictor(checkpoint or "default", runtime)
+    if checkpoint and checkpoint.endswith(".pt") and not has_latent_bank(checkpoint):
+        note(
+            f"{checkpoint} has no latent bank (a training run's checkpoint): set_action and "
+            "chain overrides will aim at no action in particular; package it first "
+            "(forecaster package-model)"
+        )
+    return ModelStreamPredictor(predictor, layout)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -179,3 +180,22 @@ def test_a_stored_template_is_used_only_for_the_current_joints():
         np.testing.assert_array_equal(
             Template.for_model(old, normalizer, "h36m17").positions, derived.positions
         )
+
+
+def test_a_checkpoint_without_a_latent_bank_is_served_with_a_note(tmp_path):
+    from forecaster.errors import ForecasterNote
+    from forecaster.model.checkpoint import has_latent_bank, read_checkpoint, save_checkpoint
+    from forecaster.model.config import RunConfig
+    from tests.tiny_model import CONFIG, tiny_model
+
+    packaged = save_tiny_checkpoint(tmp_path / "packaged.pt")
+    model, normalizer = tiny_model()
+    run = tmp_path / "last.pt"  # as forecaster train writes it: no bank
+    save_checkpoint(run, model, RunConfig(model=CONFIG), 3, normalizer.to_dict())
+    assert has_latent_bank(packaged) and not has_latent_bank(run)
+    assert "latent_bank" not in read_checkpoint(run)
+    with pytest.warns(ForecasterNote, match="no latent bank.*package-model"):
+        make_stream_predictor("model", str(run), "torch", "h36m17")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ForecasterNote)
+        make_stream_predictor("model", str(packaged), "torch", "h36m17")
