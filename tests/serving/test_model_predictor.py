@@ -199,3 +199,19 @@ def test_a_checkpoint_without_a_latent_bank_is_served_with_a_note(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error", ForecasterNote)
         make_stream_predictor("model", str(packaged), "torch", "h36m17")
+
+
+def test_the_service_on_onnxruntime_does_not_load_torch():
+    # torch costs the service ~170 MB of memory; the shipped graph runs without it
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from forecaster.serving.predictors import make_stream_predictor\n"
+        "make_stream_predictor('model', None, 'onnx', 'h36m17')\n"
+        "make_stream_predictor('model', 'default', 'onnx', 'h36m17')\n"
+        "print('torch' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
