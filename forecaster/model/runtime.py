@@ -31,7 +31,7 @@ from forecaster.model.config import ModelConfig
 from forecaster.model.control_inputs import Actions, chain_action_indices
 
 if TYPE_CHECKING:
-    from forecaster.model.network import Generator
+    from forecaster.model.network import AMGAN, Generator
 
 
 class _RawPredictor:
@@ -217,12 +217,16 @@ class TorchPredictor(_RawPredictor):
         from forecaster.model.checkpoint import load_checkpoint
 
         model, meta = load_checkpoint(path)
-        normalizer = Normalizer.from_dict(meta["normalizer"])
+        return cls.from_loaded(model, meta, name or Path(path).stem)
+
+    @classmethod
+    def from_loaded(cls, model: AMGAN, meta: dict[str, Any], name: str) -> TorchPredictor:
+        """From what :func:`forecaster.model.checkpoint.load_checkpoint` returned."""
         return cls(
             model.generator,
-            normalizer,
+            Normalizer.from_dict(meta["normalizer"]),
             meta["config"].model,
-            name or Path(path).stem,
+            name,
             meta.get("torso_template"),
         )
 

@@ -281,7 +281,6 @@ def load_as_packaged(
 
     if checkpoint in NAMES or checkpoint.endswith(".onnx"):
         return load_predictor(checkpoint, runtime)
-    from forecaster.data.features import Normalizer
     from forecaster.model.checkpoint import load_checkpoint
     from forecaster.model.export import export_model
     from forecaster.model.runtime import OnnxPredictor, TorchPredictor
@@ -297,13 +296,7 @@ def load_as_packaged(
         model.generator.set_latent_bank(meta["latent_bank"])
     if runtime == "onnx":
         return OnnxPredictor(export_model(model, meta, name))
-    return TorchPredictor(
-        model.generator,
-        Normalizer.from_dict(meta["normalizer"]),
-        meta["config"].model,
-        name,
-        meta.get("torso_template"),
-    )
+    return TorchPredictor.from_loaded(model, meta, name)
 
 
 def main(argv: list[str] | None = None) -> int:

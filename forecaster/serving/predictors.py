@@ -87,14 +87,6 @@ def make_stream_predictor(
     return IgnoresControls(make_baseline(name))
 
 
-def _has_latent_bank(path: str) -> bool:
-    # a .pt file loads through torch anyway; a shipped name or an .onnx graph never gets
-    # here, so a service on onnxruntime does not import torch
-    from forecaster.model.checkpoint import has_latent_bank
-
-    return has_latent_bank(path)
-
-
 def _make_model_predictor(checkpoint: str | None, runtime: str, layout: str) -> StreamPredictor:
     """The trained AM-GAN behind the :class:`StreamPredictor` interface.
 
@@ -110,10 +102,15 @@ def _make_model_predictor(checkpoint: str | None, runtime: str, layout: str) -> 
 
         torch.set_num_threads(1)
     predictor = load_predictor(checkpoint or "default", runtime)
-    if checkpoint and checkpoint.endswith(".pt") and not _has_latent_bank(checkpoint):
-        note(
-            f"{checkpoint} has no latent bank (a training run's checkpoint): set_action and "
-            "chain overrides will aim at no action in particular; package it first "
-            "(forecaster package-model)"
-        )
+    if checkpoint and checkpoint.endswith(".pt"):
+        # a .pt file loads through torch anyway; a name or an .onnx graph does not get here,
+        # so a service on onnxruntime never imports torch
+        from forecaster.model.checkpoint import has_latent_bank
+
+        if not has_latent_bank(checkpoint):
+            note(
+                f"{checkpoint} has no latent bank (a training run's checkpoint): set_action "
+                "and chain overrides will aim at no action in particular; package it first "
+                "(forecaster package-model)"
+            )
     return ModelStreamPredictor(predictor, layout)
