@@ -284,6 +284,12 @@ class TrainConfig:
         train_on_validation: also train on the validation subject (S11), the literature's
             protocol for final benchmark weights (choose the schedule on a run without
             it); validation then scores windows the model has seen.
+        teacher: a trained checkpoint (say a wider model of the same data) whose forecasts
+            are a second ground truth (``forecaster.model.distillation``; "" = none).
+        teacher_weight: weight of the ground-truth loss to the teacher's forecast (0 = off).
+        teacher_reads_clean: the teacher forecasts from each window as it was before the
+            noise and bone-scale augmentations, the student from the perturbed one
+            (learning using privileged information); off: both read the same input.
     """
 
     alpha: float = 0.003
@@ -331,6 +337,9 @@ class TrainConfig:
     augment_perturbed_share: float = 1.0
     ema_decay: float = 0.0
     train_on_validation: bool = False
+    teacher: str = ""
+    teacher_weight: float = 0.0
+    teacher_reads_clean: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("train.ground_truth_loss", self.ground_truth_loss, GROUND_TRUTH_LOSSES)
@@ -382,7 +391,9 @@ class TrainConfig:
         for name in ("augment_mirror", "augment_speed", "augment_bone_scale", "ema_decay"):
             if not 0 <= getattr(self, name) < 1:
                 raise ForecasterError(f"train.{name} must be in [0, 1), got {getattr(self, name)}")
-        for name in ("velocity_weight", "horizon_weight_power", "weight_decay"):
+        if self.teacher_weight > 0 and not self.teacher:
+            raise ForecasterError("train.teacher_weight > 0 needs train.teacher (a checkpoint)")
+        for name in ("velocity_weight", "horizon_weight_power", "weight_decay", "teacher_weight"):
             if not getattr(self, name) >= 0:  # NaN too
                 raise ForecasterError(f"train.{name} must be >= 0, got {getattr(self, name)}")
         if self.augment_noise_mm < 0 or self.augment_rotation_deg < 0:

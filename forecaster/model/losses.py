@@ -294,12 +294,14 @@ def generator_objective(
     out: GeneratorOutput,
     train: TrainConfig,
     feature_scale: torch.Tensor | None = None,
+    teacher_future: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """What the generator minimises: eq. 6 summed over the chains, eq. 9, and the KL term.
 
     ``sum_j (alpha L_chain_j + gamma L_gt_j) + beta L_stability + lambda_ L_pose
     + mu L_consistency + eta L_gt + kl_weight KL`` (+ ``velocity_weight`` times the
-    velocity ground truth, when set); the ground-truth terms weigh the future frames by
+    velocity ground truth, when set; + ``teacher_weight`` times the ground truth to a
+    teacher's forecast, when given); the ground-truth terms weigh the future frames by
     ``horizon_weight_power`` (:func:`horizon_weights`); the real-sequence scores enter
     the Wasserstein terms as constants.
 
@@ -310,6 +312,8 @@ def generator_objective(
         out: the generator's output, attached to its graph.
         train: the loss weights.
         feature_scale: (D,) for the ``mpjpe`` ground-truth loss (:func:`joint_feature_scale`).
+        teacher_future: (B, T_fut, D) a frozen teacher's forecast of the same windows
+            (``forecaster.model.distillation``), or None.
 
     Returns:
         The scalar objective and its unweighted terms.
@@ -335,7 +339,12 @@ def generator_objective(
         terms["gt_velocity"] = velocity_ground_truth(
             observed[:, -1], out.future, future, kind, feature_scale, frame_weights
         )
+    if teacher_future is not None:
+        terms["gt_teacher"] = ground_truth(
+            out.future, teacher_future, kind, feature_scale, frame_weights
+        )
     weights = {
+        "gt_teacher": train.teacher_weight,
         "gt_velocity": train.velocity_weight,
         "gt_chain": train.gamma,
         "gt_pose": train.eta,

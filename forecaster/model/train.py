@@ -50,6 +50,7 @@ from forecaster.errors import ForecasterError, run_guarded
 from forecaster.model import losses
 from forecaster.model.checkpoint import read_checkpoint, save_checkpoint
 from forecaster.model.config import PRESETS, RunConfig, apply_overrides, load_config, preset
+from forecaster.model.distillation import Teacher
 from forecaster.model.network import AMGAN, GeneratorOutput
 from forecaster.model.run_log import RunLog
 from forecaster.model.steering import STEER_TERMS, Steering
@@ -88,6 +89,7 @@ class Trainer:
         if train.init_from:
             _load_initial_weights(self.model, train.init_from)
         self.steering = Steering(config, data, self.model) if train.steer_weight > 0 else None
+        self.teacher = Teacher(config, data) if train.teacher_weight > 0 else None
         self.generator_optimizer = torch.optim.AdamW(
             self.model.generator.parameters(),
             lr=train.lr,
@@ -184,8 +186,9 @@ class Trainer:
         return train.lr * ratio
 
     def _batches(self, rng: torch.Generator) -> list[tuple[torch.Tensor, ...]]:
-        """This step's (observed, future, per-chain actions, labels) batches, one per critic
-        update (the per-chain actions with label dropout, the labels without)."""
+        """This step's (observed, future, per-chain actions, labels, clean observed)
+        batches, one per critic update (the per-chain actions with label dropout, the
+        labels without; the observed frames before the noise and bone-scale augmentations)."""
         train = self.config.train
         count = train.critic_steps if self.critic_optimizer is not None else 1
         dataset = self.data.train
@@ -195,9 +198,10 @@ class Trainer:
             items = [dataset[(start + i) % len(dataset)] for i in range(train.batch_size)]
             observed, future, action = (torch.stack(column) for column in zip(*items, strict=True))
             mirrored = torch.zeros(len(items), dtype=torch.bool)
+            clean = observed
             if self._augment:
                 seed = np.random.SeedSequence([train.seed, self.step, self.rank, j])
-                observed, future, mirrored = augment_batch(
+                observed, future, mirrored, clean = augment_batch(
                     observed, future, self.config, self.data.normalizer, np.random.default_rng(seed)
                 )
             n_chains = len(self.model.chain_names)
@@ -205,7 +209,7 @@ class Trainer:
             drop = torch.rand(actions.shape, generator=rng) < train.action_dropout
             if train.augment_mirror_unlabelled:
                 drop |= mirrored[:, None]
-            batches.append((observed, future, actions.masked_fill(drop, -1), action))
+            batches.append((observed, future, actions.masked_fill(drop, -1), action, clean))
         return batches
 
     def _noise(self, observed: torch.Tensor, rng: torch.Generator) -> torch.Tensor:
@@ -222,18 +226,22 @@ class Trainer:
             group["lr"] = self.learning_rate(self.step)
         batches = self._batches(rng)
         logs: dict[str, float] = {}
-        for observed, future, actions, _ in batches[:-1]:
+        for observed, future, actions, _, _ in batches[:-1]:
             with torch.no_grad():
                 fake = self.model.generator.generate(observed, actions, self._noise(observed, rng))
             logs = self._critic_update(observed, future, fake, rng)
-        observed, future, actions, labels = batches[-1]
+        observed, future, actions, labels, clean = batches[-1]
         out = self.model.generator.generate(observed, actions, self._noise(observed, rng))
         if self.critic_optimizer is not None:
             logs = self._critic_update(observed, future, _detached(out), rng)
         steer = None
         if self.steering is not None:
             steer = self.steering.loss(self.model, observed, future, actions, labels, out.mu, rng)
-        logs.update(self._generator_update(observed, future, out, steer))
+        teacher = None
+        if self.teacher is not None:
+            seen = clean if self.config.train.teacher_reads_clean else observed
+            teacher = self.teacher.forecast(seen, actions)
+        logs.update(self._generator_update(observed, future, out, steer, teacher))
         if self.ema is not None:
             self.ema.update_parameters(self.model.generator)
         self.step += 1
@@ -251,13 +259,16 @@ class Trainer:
         self.critic_optimizer.step()
         return logs
 
-    def _generator_update(self, observed, future, out, steer=None) -> dict[str, float]:
-        """One generator step (the critics are frozen for it), plus the steering loss."""
+    def _generator_update(
+        self, observed, future, out, steer=None, teacher=None
+    ) -> dict[str, float]:
+        """One generator step (the critics are frozen for it), plus the steering loss and
+        the teacher's term (``teacher``: its forecast)."""
         for p in self.critic_params:
             p.requires_grad_(False)
         try:
             total, terms = losses.generator_objective(
-                self.model, observed, future, out, self.config.train, self.feature_scale
+                self.model, observed, future, out, self.config.train, self.feature_scale, teacher
             )
         finally:
             for p in self.critic_params:
@@ -332,6 +343,8 @@ def loss_names(config: RunConfig) -> list[str]:
     names = ["loss", "gt_chain", "gt_pose", "consistency", "kl"]
     if config.train.velocity_weight > 0:
         names.append("gt_velocity")
+    if config.train.teacher_weight > 0:
+        names.append("gt_teacher")
     if config.model.local_critics:
         names += ["w_chain", "stability", "critic_w_chain", "gp_local"]
     if config.model.global_critic:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -238,13 +239,31 @@ def _augments_positions(train: TrainConfig, mirroring: bool = True) -> bool:
     )
 
 
+class AugmentedBatch(NamedTuple):
+    """What :func:`augment_batch` makes of a batch.
+
+    Attributes:
+        observed: (B, T_obs, D) float32, normalised: what the model reads.
+        future: (B, predicted, D) float32, normalised: what it is scored against.
+        mirrored: (B,) bool, which windows were mirrored.
+        clean_observed: (B, T_obs, D) the observed frames before the bone-scale and noise
+            perturbations (mirrored, rotated and resampled as ``observed`` is): what a
+            teacher reads under ``train.teacher_reads_clean``.
+    """
+
+    observed: torch.Tensor
+    future: torch.Tensor
+    mirrored: torch.Tensor
+    clean_observed: torch.Tensor
+
+
 def augment_batch(
     observed: torch.Tensor,
     future: torch.Tensor,
     config: RunConfig,
     normalizer: Normalizer,
     rng: np.random.Generator,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> AugmentedBatch:
     """Apply the run's augmentations to a batch of normalised training windows.
 
     Speed first (on the normalised features: linear in time), then, on xyz positions in
@@ -264,14 +283,14 @@ def augment_batch(
         rng: this step's generator.
 
     Returns:
-        ``(observed, future, mirrored)``: (B, T_obs, D) and (B, predicted, D) float32, and
-        which windows were mirrored, (B,) bool.
+        The :class:`AugmentedBatch`.
     """
     model, train = config.model, config.train
     n_obs, n_fut = model.observed, model.predicted
     batch = observed.shape[0]
     window = torch.cat([observed, future], 1).numpy()
     flip = np.zeros(batch, dtype=bool)
+    clean = None
     if train.augment_speed > 0:
         speed = rng.uniform(1 - train.augment_speed, 1 + train.augment_speed, batch)
         window = resample_speed(window, speed, n_obs + n_fut)
@@ -304,7 +323,16 @@ def augment_batch(
             if train.augment_noise_camera_share
             else False
         )
+        clean = normalizer.normalize(xyz[:, :n_obs].reshape(batch, n_obs, -1))
         xyz[:, :n_obs] = add_noise(seen, sigma, rng, camera)
         window = normalizer.normalize(xyz.reshape(raw.shape))
     window = torch.from_numpy(np.ascontiguousarray(window, dtype=np.float32))
-    return window[:, :n_obs], window[:, n_obs : n_obs + n_fut], torch.from_numpy(flip)
+    observed = window[:, :n_obs]
+    if clean is not None:
+        clean = torch.from_numpy(np.ascontiguousarray(clean, dtype=np.float32))
+    return AugmentedBatch(
+        observed,
+        window[:, n_obs : n_obs + n_fut],
+        torch.from_numpy(flip),
+        observed if clean is None else clean,
+    )

@@ -79,7 +79,7 @@ def test_steering_trains_the_action_pathway(classifier_path):
     with torch.no_grad():  # an untrained decoder's output layer is zero: no gradient yet
         for p in trainer.model.generator.parameters():
             p.add_(0.1 * torch.randn(p.shape, generator=torch.Generator().manual_seed(2)))
-    observed, future, actions, labels = trainer._batches(torch.Generator().manual_seed(0))[-1]
+    observed, future, actions, labels, _ = trainer._batches(torch.Generator().manual_seed(0))[-1]
     out = trainer.model.generator.generate(observed, actions)
     rng = torch.Generator().manual_seed(1)
     total, terms = trainer.steering.loss(
@@ -102,7 +102,9 @@ def test_several_steering_banks_each_score_the_forecast(classifier_path, tmp_pat
         config = steered(paths, "action_dropout=0.0")
         trainer = Trainer(config, synthetic_data(config))
         assert len(trainer.steering.banks) == (2 if name == "both" else 1)
-        observed, future, actions, labels = trainer._batches(torch.Generator().manual_seed(0))[-1]
+        observed, future, actions, labels, _ = trainer._batches(torch.Generator().manual_seed(0))[
+            -1
+        ]
         out = trainer.model.generator.generate(observed, actions)
         _, terms = trainer.steering.loss(
             trainer.model,

@@ -58,11 +58,30 @@ def test_noise_and_bone_scale_touch_only_the_observed_frames() -> None:
     observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(8)],
                                                           strict=True))  # fmt: skip
     rng = np.random.default_rng(0)
-    aug_obs, aug_fut, mirrored = augment_batch(observed, future, config, data.normalizer, rng)
+    aug_obs, aug_fut, mirrored, clean = augment_batch(
+        observed, future, config, data.normalizer, rng
+    )
     assert not mirrored.any()
     assert aug_obs.shape == observed.shape and aug_fut.shape == future.shape
     torch.testing.assert_close(aug_fut, future, atol=1e-4, rtol=0)
     assert (aug_obs - observed).abs().mean() > 0.01
+    torch.testing.assert_close(clean, observed, atol=1e-4, rtol=0)  # what a teacher reads
+
+
+def test_the_clean_observed_frames_are_mirrored_with_the_window_but_not_perturbed() -> None:
+    config = apply_overrides(TINY, ["augment_noise_mm=20", "augment_mirror=0.5"])
+    data = synthetic_data(config)
+    observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(16)],
+                                                          strict=True))  # fmt: skip
+    plain = apply_overrides(TINY, ["augment_mirror=0.5"])  # the same draws, no noise after
+    batch = augment_batch(observed, future, config, data.normalizer, np.random.default_rng(4))
+    mirrored_only = augment_batch(
+        observed, future, plain, data.normalizer, np.random.default_rng(4)
+    )
+    assert batch.mirrored.any() and not batch.mirrored.all()
+    torch.testing.assert_close(batch.mirrored, mirrored_only.mirrored)
+    torch.testing.assert_close(batch.clean_observed, mirrored_only.observed, atol=1e-4, rtol=0)
+    assert (batch.observed - batch.clean_observed).abs().mean() > 0.01
 
 
 def test_the_perturbed_share_leaves_the_other_windows_clean() -> None:
@@ -73,7 +92,7 @@ def test_the_perturbed_share_leaves_the_other_windows_clean() -> None:
     observed, _, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(64)],
                                                    strict=True))  # fmt: skip
     future = torch.stack([data.train[i][1] for i in range(64)])
-    aug_obs, _, _ = augment_batch(
+    aug_obs, _, _, _ = augment_batch(
         observed, future, config, data.normalizer, np.random.default_rng(0)
     )
     moved = (aug_obs - observed).abs().amax(dim=(1, 2)) > 1e-4
@@ -89,7 +108,7 @@ def test_camera_frame_jitter_moves_every_joint_of_a_frame_together() -> None:
                                                         strict=True))  # fmt: skip
 
     def jitter(config: RunConfig) -> np.ndarray:
-        aug_obs, _, _ = augment_batch(
+        aug_obs, _, _, _ = augment_batch(
             observed, future, config, data.normalizer, np.random.default_rng(0)
         )
         moved = data.normalizer.denormalize(aug_obs.numpy()) - data.normalizer.denormalize(
@@ -107,7 +126,7 @@ def test_off_by_default_so_existing_runs_reproduce() -> None:
     data = synthetic_data(TINY)
     trainer = Trainer(TINY, data)
     assert trainer.ema is None and not trainer._augment
-    observed, future, _, _ = trainer._batches(torch.Generator().manual_seed(0))[0]
+    observed, future, _, _, _ = trainer._batches(torch.Generator().manual_seed(0))[0]
     items = [data.train[i] for i in range(TINY.train.batch_size)]
     torch.testing.assert_close(observed, torch.stack([o for o, _, _ in items]))
     torch.testing.assert_close(future, torch.stack([f for _, f, _ in items]))
@@ -125,8 +144,8 @@ def test_expmap_runs_mirror_joint_angles_and_refuse_position_augmentations() -> 
     data = prepare_data(config, sequences, [0, 1], sequences[:1], [0])
     observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(16)],
                                                           strict=True))  # fmt: skip
-    aug_obs, aug_fut, mirrored = augment_batch(observed, future, config, data.normalizer,
-                                               np.random.default_rng(3))  # fmt: skip
+    aug_obs, aug_fut, mirrored, _ = augment_batch(observed, future, config, data.normalizer,
+                                                  np.random.default_rng(3))  # fmt: skip
     before = data.normalizer.denormalize(torch.cat([observed, future], 1).numpy())
     after = data.normalizer.denormalize(torch.cat([aug_obs, aug_fut], 1).numpy())
     same = np.isclose(after, before, atol=1e-4).all(axis=(1, 2))
@@ -145,7 +164,7 @@ def test_mirrored_windows_can_train_without_their_action_label() -> None:
         config = apply_overrides(TINY, [*options, flag])
         data = synthetic_data(config)
         trainer = Trainer(config, data)
-        observed, _, actions, labels = trainer._batches(torch.Generator().manual_seed(0))[0]
+        observed, _, actions, labels, _ = trainer._batches(torch.Generator().manual_seed(0))[0]
         clean = torch.stack([data.train[i][0] for i in range(config.train.batch_size)])
         mirrored = (observed - clean).abs().amax(dim=(1, 2)) > 1e-4
         assert mirrored.any() and not mirrored.all()

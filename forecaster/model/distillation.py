@@ -1,0 +1,84 @@
+"""A frozen teacher whose forecasts a training run also learns from (knowledge distillation).
+
+Hinton et al. 2015 ("Distilling the Knowledge in a Neural Network") train a network on
+another's outputs as well as on the labels; for regression the teacher's output is a
+second, smoother target. The teacher here is a trained ``forecaster`` model of the same
+representation, layout and data (``train.teacher``), run in eval mode (z = its posterior
+mean, as the service forecasts); its forecast is scored with the run's ground-truth loss
+and horizon weights and weighed by ``train.teacher_weight``
+(:func:`forecaster.model.losses.generator_objective`).
+
+With ``train.teacher_reads_clean`` the teacher forecasts from each training window as it
+was before the noise and bone-scale augmentations while the student reads the perturbed
+one: learning using privileged information (Vapnik and Vashist 2009; Lopez-Paz et al.
+2016, "Unifying distillation and privileged information"). The best a student can do from
+a perturbed window is the expectation of the future given it, which is also the
+expectation of the clean-input forecast given it, so the teacher's target has the same
+optimum as the real future with less of the future's own spread in it. The shipped
+``default`` is trained so, with itself as the teacher (docs/results.md, "A teacher's
+forecast as a second target"); a teacher reading the same input, or a wider one, bought
+nothing there. The teacher costs training time only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from forecaster.errors import ForecasterError
+from forecaster.model.checkpoint import load_checkpoint
+from forecaster.model.config import RunConfig
+from forecaster.model.training_data import TrainingData
+
+# what the student and the teacher must share for the teacher's forecast to be a target
+SHARED_MODEL_FIELDS = ("representation", "layout", "observed", "predicted", "n_actions")
+
+
+class Teacher:
+    """The frozen teacher of one run.
+
+    Args:
+        config: the student's run configuration (``train.teacher``).
+        data: the student's training data (its normaliser must be the teacher's).
+
+    Raises:
+        ForecasterError: a teacher that cannot be loaded, or one that reads or writes
+            other features than the student (named).
+    """
+
+    def __init__(self, config: RunConfig, data: TrainingData) -> None:
+        path = config.train.teacher
+        model, meta = load_checkpoint(path)
+        theirs = meta["config"].model
+        for name in SHARED_MODEL_FIELDS:
+            if getattr(theirs, name) != getattr(config.model, name):
+                raise ForecasterError(
+                    f"train.teacher {path}: model.{name} is {getattr(theirs, name)!r}, "
+                    f"this run's is {getattr(config.model, name)!r}"
+                )
+        if meta["chain_dims"] != data.chain_dims or not _same_normalizer(
+            meta["normalizer"], data.normalizer.to_dict()
+        ):
+            raise ForecasterError(
+                f"train.teacher {path}: its features are normalised differently from this "
+                "run's (another training set?); a teacher must read the student's features"
+            )
+        model.requires_grad_(False)
+        self.generator = model.generator.eval()
+
+    @torch.no_grad()
+    def forecast(self, observed: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """(B, T_obs, D) observed, (B, C) per-chain actions -> (B, T_fut, D) the teacher's
+        forecast with z = its posterior mean."""
+        return self.generator.generate(observed, actions).future
+
+
+def _same_normalizer(a: dict, b: dict) -> bool:
+    """Whether two ``Normalizer.to_dict()`` dicts hold the same statistics (to 1e-6)."""
+    if a.keys() != b.keys():
+        return False
+    for key in a:
+        x, y = np.asarray(a[key]), np.asarray(b[key])
+        if x.shape != y.shape or not np.allclose(x, y, rtol=1e-6, atol=1e-6):
+            return False
+    return True

@@ -1,0 +1,113 @@
+"""A frozen teacher's forecast as a second ground truth (forecaster.model.distillation)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from forecaster.errors import ForecasterError
+from forecaster.model import losses
+from forecaster.model.checkpoint import load_checkpoint
+from forecaster.model.config import TrainConfig, apply_overrides
+from forecaster.model.distillation import Teacher
+from forecaster.model.train import Trainer, fit
+from tests.model.test_train import TINY, state, synthetic_data
+
+
+@pytest.fixture(scope="module")
+def teacher_run(tmp_path_factory):
+    """A wider tiny model trained on the student's data: (its last.pt, the data)."""
+    data = synthetic_data(TINY)
+    folder = tmp_path_factory.mktemp("teacher")
+    config = apply_overrides(TINY, ["encoder_hidden=24", "decoder_hidden=24"])
+    fit(config, data, folder, progress=False)
+    return folder / "last.pt", data
+
+
+def student(teacher_path, weight: float = 1.0):
+    return apply_overrides(TINY, [f"teacher={teacher_path}", f"teacher_weight={weight}"])
+
+
+def test_the_teacher_term_is_the_ground_truth_loss_to_the_teachers_forecast(teacher_run):
+    _, data = teacher_run
+    trainer = Trainer(TINY, data)
+    observed, future = data.validation[0][:4], data.validation[1][:4]
+    out = trainer.model.generator.generate(observed)
+    train = TrainConfig(teacher="x", teacher_weight=0.5, horizon_weight_power=0.5)
+    _, terms = losses.generator_objective(trainer.model, observed, future, out, train, None, future)
+    # a teacher that forecasts the real future is scored exactly as the real future is
+    torch.testing.assert_close(terms["gt_teacher"], terms["gt_pose"])
+    total_with, _ = losses.generator_objective(
+        trainer.model, observed, future, out, train, None, future
+    )
+    total_without, plain = losses.generator_objective(
+        trainer.model, observed, future, out, train, None, None
+    )
+    assert "gt_teacher" not in plain
+    torch.testing.assert_close(total_with - total_without, 0.5 * terms["gt_teacher"])
+
+
+def test_the_teacher_forecasts_with_its_posterior_mean_and_stays_frozen(teacher_run):
+    path, data = teacher_run
+    trainer = Trainer(student(path), data)
+    reference, _ = load_checkpoint(path)
+    observed = data.validation[0][:3]
+    actions = torch.zeros(3, len(reference.chain_names), dtype=torch.long)
+    with torch.no_grad():
+        expected = reference.generator(observed, actions)
+    torch.testing.assert_close(trainer.teacher.forecast(observed, actions), expected)
+    frozen = state(trainer.teacher.generator)
+    logs = [trainer.train_step() for _ in range(2)]
+    assert all("gt_teacher" in row and row["gt_teacher"] > 0 for row in logs)
+    after = state(trainer.teacher.generator)
+    assert all(torch.equal(frozen[k], after[k]) for k in frozen)
+
+
+def test_the_teacher_moves_the_students_update(teacher_run):
+    path, data = teacher_run
+    updates = []
+    for weight in (0.0, 5.0):
+        config = student(path, weight) if weight else TINY
+        trainer = Trainer(config, data)
+        before = state(trainer.model.generator)
+        trainer.train_step()
+        after = state(trainer.model.generator)
+        updates.append({k: after[k] - before[k] for k in before})
+    assert any(not torch.allclose(updates[0][k], updates[1][k]) for k in updates[0])
+
+
+def test_a_teacher_of_other_features_is_refused_in_one_line(teacher_run, tmp_path):
+    path, _ = teacher_run
+    other = synthetic_data(TINY, seed=3)  # another training set: another normaliser
+    with pytest.raises(ForecasterError, match="normalised differently"):
+        Teacher(student(path), other)
+    longer = apply_overrides(TINY, ["predicted=5"])
+    fit(longer, synthetic_data(longer), tmp_path / "long", progress=False)
+    with pytest.raises(ForecasterError, match="model.predicted is 5"):
+        Teacher(student(tmp_path / "long" / "last.pt"), synthetic_data(TINY))
+    with pytest.raises(ForecasterError, match="checkpoint not found"):
+        Teacher(student(tmp_path / "missing.pt"), synthetic_data(TINY))
+
+
+def test_a_teacher_weight_needs_a_teacher():
+    with pytest.raises(ForecasterError, match="needs train.teacher"):
+        TrainConfig(teacher_weight=1.0)
+
+
+@pytest.mark.parametrize("reads_clean", [False, True])
+def test_the_teacher_reads_the_clean_window_only_when_asked(teacher_run, reads_clean):
+    path, data = teacher_run
+    options = [
+        "augment_noise_mm=30",
+        "augment_bone_scale=0.1",
+        f"teacher_reads_clean={str(reads_clean).lower()}",
+    ]
+    trainer = Trainer(apply_overrides(student(path), options), data)
+    observed, _, _, _, clean = trainer._batches(torch.Generator().manual_seed(0))[-1]
+    assert (observed - clean).abs().mean() > 0.01
+    seen = []
+    forecast = trainer.teacher.forecast
+    trainer.teacher.forecast = lambda x, actions: seen.append(x) or forecast(x, actions)
+    trainer.step = 0  # the batch drawn above is step 0's
+    trainer.train_step()
+    torch.testing.assert_close(seen[0], clean if reads_clean else observed)
