@@ -284,8 +284,9 @@ class TrainConfig:
         train_on_validation: also train on the validation subject (S11), the literature's
             protocol for final benchmark weights (choose the schedule on a run without
             it); validation then scores windows the model has seen.
-        teacher: a trained checkpoint (say a wider model of the same data) whose forecasts
-            are a second ground truth (``forecaster.model.distillation``; "" = none).
+        teacher: a trained checkpoint of the same data (the shipped default's run uses the
+            model it fine-tunes) whose forecasts are a second ground truth
+            (``forecaster.model.distillation``; "" = none).
         teacher_weight: weight of the ground-truth loss to the teacher's forecast (0 = off).
         teacher_reads_clean: the teacher forecasts from each window as it was before the
             noise and bone-scale augmentations, the student from the perturbed one
