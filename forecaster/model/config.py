@@ -394,6 +394,15 @@ class TrainConfig:
                 raise ForecasterError(f"train.{name} must be in [0, 1), got {getattr(self, name)}")
         if self.teacher_weight > 0 and not self.teacher:
             raise ForecasterError("train.teacher_weight > 0 needs train.teacher (a checkpoint)")
+        if self.teacher and not self.teacher_weight > 0:
+            raise ForecasterError("train.teacher needs train.teacher_weight > 0 (its loss weight)")
+        if self.teacher_reads_clean and not self.teacher:
+            raise ForecasterError("train.teacher_reads_clean needs train.teacher (a checkpoint)")
+        if self.teacher_reads_clean and not (self.augment_noise_mm or self.augment_bone_scale):
+            raise ForecasterError(
+                "train.teacher_reads_clean needs train.augment_noise_mm or "
+                "train.augment_bone_scale (without them the teacher reads what the model reads)"
+            )
         for name in ("velocity_weight", "horizon_weight_power", "weight_decay", "teacher_weight"):
             if not getattr(self, name) >= 0:  # NaN too
                 raise ForecasterError(f"train.{name} must be >= 0, got {getattr(self, name)}")

@@ -11,13 +11,15 @@ and horizon weights and weighed by ``train.teacher_weight``
 With ``train.teacher_reads_clean`` the teacher forecasts from each training window as it
 was before the noise and bone-scale augmentations while the student reads the perturbed
 one: learning using privileged information (Vapnik and Vashist 2009; Lopez-Paz et al.
-2016, "Unifying distillation and privileged information"). The best a student can do from
-a perturbed window is the expectation of the future given it, which is also the
-expectation of the clean-input forecast given it, so the teacher's target has the same
-optimum as the real future with less of the future's own spread in it. The shipped
-``default`` is trained so, with itself as the teacher (docs/results.md, "A teacher's
-forecast as a second target"); a teacher reading the same input, or a wider one, bought
-nothing there. The teacher costs training time only.
+2016, "Unifying distillation and privileged information"). Under a squared loss and a
+teacher that forecast the clean-input expectation exactly, that target would have the
+real future's optimum with less of the future's own spread in it; with the mpjpe loss and
+a real teacher it is a second, smoother target that pulls the student toward the forecast
+it would make from clean input. The shipped ``default`` is trained so, with its
+predecessor as the teacher (docs/results.md, "A teacher's forecast as a second target");
+a teacher reading the same input bought nothing there, and a wider student no better than
+the 64-unit one ("Wider GRUs") left no wider teacher worth training. The teacher costs
+training time only.
 """
 
 from __future__ import annotations

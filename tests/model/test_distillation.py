@@ -58,9 +58,13 @@ def test_the_teacher_forecasts_with_its_posterior_mean_and_stays_frozen(teacher_
     torch.testing.assert_close(trainer.teacher.forecast(observed, actions), expected)
     frozen = state(trainer.teacher.generator)
     logs = [trainer.train_step() for _ in range(2)]
+    trainer.validate()
     assert all("gt_teacher" in row and row["gt_teacher"] > 0 for row in logs)
     after = state(trainer.teacher.generator)
     assert all(torch.equal(frozen[k], after[k]) for k in frozen)
+    teacher = trainer.teacher.generator
+    assert not teacher.training and not any(p.requires_grad for p in teacher.parameters())
+    assert trainer.teacher.forecast(observed, actions).grad_fn is None
 
 
 def test_the_teacher_moves_the_students_update(teacher_run):
@@ -79,8 +83,9 @@ def test_the_teacher_moves_the_students_update(teacher_run):
 def test_a_teacher_of_other_features_is_refused_in_one_line(teacher_run, tmp_path):
     path, _ = teacher_run
     other = synthetic_data(TINY, seed=3)  # another training set: another normaliser
-    with pytest.raises(ForecasterError, match="normalised differently"):
+    with pytest.raises(ForecasterError, match="normalised differently") as refused:
         Teacher(student(path), other)
+    assert "\n" not in str(refused.value)
     longer = apply_overrides(TINY, ["predicted=5"])
     fit(longer, synthetic_data(longer), tmp_path / "long", progress=False)
     with pytest.raises(ForecasterError, match="model.predicted is 5"):
@@ -89,9 +94,18 @@ def test_a_teacher_of_other_features_is_refused_in_one_line(teacher_run, tmp_pat
         Teacher(student(tmp_path / "missing.pt"), synthetic_data(TINY))
 
 
-def test_a_teacher_weight_needs_a_teacher():
-    with pytest.raises(ForecasterError, match="needs train.teacher"):
+def test_teacher_settings_that_would_do_nothing_are_refused():
+    with pytest.raises(ForecasterError, match="needs train.teacher "):
         TrainConfig(teacher_weight=1.0)
+    with pytest.raises(ForecasterError, match="needs train.teacher_weight"):
+        TrainConfig(teacher="x.pt")
+    with pytest.raises(ForecasterError, match="teacher_reads_clean needs train.teacher "):
+        TrainConfig(teacher_reads_clean=True, augment_noise_mm=5.0)
+    with pytest.raises(ForecasterError, match="teacher reads what the model reads"):
+        TrainConfig(teacher="x.pt", teacher_weight=1.0, teacher_reads_clean=True)
+    TrainConfig(
+        teacher="x.pt", teacher_weight=1.0, teacher_reads_clean=True, augment_bone_scale=0.1
+    )
 
 
 @pytest.mark.parametrize("reads_clean", [False, True])

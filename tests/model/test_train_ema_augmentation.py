@@ -68,12 +68,13 @@ def test_noise_and_bone_scale_touch_only_the_observed_frames() -> None:
     torch.testing.assert_close(clean, observed, atol=1e-4, rtol=0)  # what a teacher reads
 
 
-def test_the_clean_observed_frames_are_mirrored_with_the_window_but_not_perturbed() -> None:
-    config = apply_overrides(TINY, ["augment_noise_mm=20", "augment_mirror=0.5"])
+def test_the_clean_observed_frames_are_resampled_mirrored_and_rotated_but_not_perturbed() -> None:
+    whole_window = ["augment_mirror=0.5", "augment_rotation_deg=30", "augment_speed=0.1"]
+    config = apply_overrides(TINY, ["augment_noise_mm=20", "augment_bone_scale=0.1", *whole_window])
     data = synthetic_data(config)
     observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(16)],
                                                           strict=True))  # fmt: skip
-    plain = apply_overrides(TINY, ["augment_mirror=0.5"])  # the same draws, no noise after
+    plain = apply_overrides(TINY, whole_window)  # the same draws, no perturbation after
     batch = augment_batch(observed, future, config, data.normalizer, np.random.default_rng(4))
     mirrored_only = augment_batch(
         observed, future, plain, data.normalizer, np.random.default_rng(4)
