@@ -127,10 +127,11 @@ def training_latent_bank(
     Raises:
         ForecasterError: the data there do not match the checkpoint's normaliser.
     """
+    from forecaster.data.features import Normalizer
     from forecaster.model.training_data import load_data
 
     data = load_data(meta["config"], data_dir)
-    if not np.allclose(data.normalizer.mean, np.asarray(meta["normalizer"]["mean"])):
+    if not data.normalizer.matches(Normalizer.from_dict(meta["normalizer"])):
         raise ForecasterError(
             f"the training data under {data_dir or 'the default data folder'} do not match "
             "the checkpoint's normaliser (other data or representation?)"

@@ -122,6 +122,16 @@ class Normalizer:
     def n_used(self) -> int:
         return int(self.used.sum())
 
+    def matches(self, other: Normalizer) -> bool:
+        """Whether ``other`` holds the same statistics (to float precision): a model fitted
+        with one reads the features the other makes."""
+        return (
+            self.mean.shape == other.mean.shape
+            and np.array_equal(self.used, other.used)
+            and np.allclose(self.mean, other.mean)
+            and np.allclose(self.std, other.std)
+        )
+
     def normalize(self, x: np.ndarray) -> np.ndarray:
         """(..., D) raw -> (..., n_used) float32 normalised."""
         return ((x - self.mean) / self.std)[..., self.used].astype(np.float32)

@@ -24,9 +24,9 @@ training time only.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
+from forecaster.data.features import Normalizer
 from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.config import RunConfig
@@ -58,8 +58,8 @@ class Teacher:
                     f"train.teacher {path}: model.{name} is {getattr(theirs, name)!r}, "
                     f"this run's is {getattr(config.model, name)!r}"
                 )
-        if meta["chain_dims"] != data.chain_dims or not _same_normalizer(
-            meta["normalizer"], data.normalizer.to_dict()
+        if meta["chain_dims"] != data.chain_dims or not data.normalizer.matches(
+            Normalizer.from_dict(meta["normalizer"])
         ):
             raise ForecasterError(
                 f"train.teacher {path}: its features are normalised differently from this "
@@ -73,14 +73,3 @@ class Teacher:
         """(B, T_obs, D) observed, (B, C) per-chain actions -> (B, T_fut, D) the teacher's
         forecast with z = its posterior mean."""
         return self.generator.generate(observed, actions).future
-
-
-def _same_normalizer(a: dict, b: dict) -> bool:
-    """Whether two ``Normalizer.to_dict()`` dicts hold the same statistics (to 1e-6)."""
-    if a.keys() != b.keys():
-        return False
-    for key in a:
-        x, y = np.asarray(a[key]), np.asarray(b[key])
-        if x.shape != y.shape or not np.allclose(x, y, rtol=1e-6, atol=1e-6):
-            return False
-    return True

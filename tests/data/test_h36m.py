@@ -86,6 +86,10 @@ def test_normalizer_uses_training_std(data_dir):
     x = next(iter(seqs.values()))
     back = norm.denormalize(norm.normalize(x), fill=x)
     assert np.allclose(back, x, atol=1e-4)
+    # a checkpoint's copy of it (to_dict, from_dict) matches; another subject's does not
+    assert norm.matches(Normalizer.from_dict(norm.to_dict()))
+    other = Normalizer.fit(list(h36m.load_subjects(data_dir, ["S6"], ["walking"]).values()))
+    assert not norm.matches(other)
 
 
 def test_windows_reproducible_and_fast(data_dir):
