@@ -291,6 +291,9 @@ class TrainConfig:
         teacher_reads_clean: the teacher forecasts from each window as it was before the
             noise and bone-scale augmentations, the student from the perturbed one
             (learning using privileged information); off: both read the same input.
+        teacher_mirror_average: the teacher's forecast is the mean of its forecast and the
+            mirror image of its forecast of the mirrored window, as ``model.mirror_average``
+            serves (a two-member ensemble distilled into one model at no serving cost).
     """
 
     alpha: float = 0.003
@@ -341,6 +344,7 @@ class TrainConfig:
     teacher: str = ""
     teacher_weight: float = 0.0
     teacher_reads_clean: bool = False
+    teacher_mirror_average: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("train.ground_truth_loss", self.ground_truth_loss, GROUND_TRUTH_LOSSES)
@@ -398,6 +402,8 @@ class TrainConfig:
             raise ForecasterError("train.teacher needs train.teacher_weight > 0 (its loss weight)")
         if self.teacher_reads_clean and not self.teacher:
             raise ForecasterError("train.teacher_reads_clean needs train.teacher (a checkpoint)")
+        if self.teacher_mirror_average and not self.teacher:
+            raise ForecasterError("train.teacher_mirror_average needs train.teacher (a checkpoint)")
         if self.teacher_reads_clean and not (self.augment_noise_mm or self.augment_bone_scale):
             raise ForecasterError(
                 "train.teacher_reads_clean needs train.augment_noise_mm or "

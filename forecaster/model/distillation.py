@@ -18,14 +18,22 @@ a real teacher it is a second, smoother target that pulls the student toward the
 it would make from clean input. The shipped ``default`` is trained so, with its
 predecessor as the teacher (docs/results.md, "A teacher's forecast as a second target");
 a teacher reading the same input bought nothing there, and a wider student no better than
-the 64-unit one ("Wider GRUs") left no wider teacher worth training. The teacher costs
-training time only.
+the 64-unit one ("Wider GRUs") left no wider teacher worth training.
+
+With ``train.teacher_mirror_average`` the teacher's forecast is the mean of its forecast
+and the mirror image of its forecast of the window's mirror image (the left and right
+chains, and their action labels, swapped), as ``model.mirror_average`` serves
+(``forecaster.model.runtime``): a two-member ensemble whose mean is a better target than
+either member (Hinton et al. 2015; Furlanello et al. 2018, "Born-Again Neural Networks"),
+learned by one model that is then served alone. The teacher costs training time only.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
+from forecaster.data.augmentation import mirror_chain_order, mirror_features
 from forecaster.data.features import Normalizer
 from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import load_checkpoint
@@ -67,9 +75,26 @@ class Teacher:
             )
         model.requires_grad_(False)
         self.generator = model.generator.eval()
+        self.mirror_average = config.train.teacher_mirror_average
+        self.normalizer = data.normalizer
+        self.representation = config.model.representation
+        self.layout = config.model.layout
+        self.swap = list(mirror_chain_order(model.chain_names))
 
     @torch.no_grad()
     def forecast(self, observed: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """(B, T_obs, D) observed, (B, C) per-chain actions -> (B, T_fut, D) the teacher's
-        forecast with z = its posterior mean."""
-        return self.generator.generate(observed, actions).future
+        forecast with z = its posterior mean (mirror-averaged with
+        ``train.teacher_mirror_average``)."""
+        if not self.mirror_average:
+            return self.generator.generate(observed, actions).future
+        batch = observed.shape[0]
+        window = torch.cat([observed, self._mirror(observed)])
+        future = self.generator.generate(window, torch.cat([actions, actions[:, self.swap]]))
+        return 0.5 * (future.future[:batch] + self._mirror(future.future[batch:]))
+
+    def _mirror(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, T, D) normalised features -> their left/right mirror image, normalised."""
+        raw = self.normalizer.denormalize(frames.numpy())
+        flipped = mirror_features(raw, self.representation, self.layout)
+        return torch.from_numpy(np.ascontiguousarray(self.normalizer.normalize(flipped)))

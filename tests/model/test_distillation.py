@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
 import pytest
 import torch
 
@@ -10,6 +13,7 @@ from forecaster.model import losses
 from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.config import TrainConfig, apply_overrides
 from forecaster.model.distillation import Teacher
+from forecaster.model.runtime import TorchPredictor
 from forecaster.model.train import Trainer, fit
 from tests.model.test_train import TINY, state, synthetic_data
 
@@ -106,6 +110,8 @@ def test_teacher_settings_that_would_do_nothing_are_refused():
     TrainConfig(
         teacher="x.pt", teacher_weight=1.0, teacher_reads_clean=True, augment_bone_scale=0.1
     )
+    with pytest.raises(ForecasterError, match="teacher_mirror_average needs train.teacher "):
+        TrainConfig(teacher_mirror_average=True)
 
 
 @pytest.mark.parametrize("reads_clean", [False, True])
@@ -125,3 +131,31 @@ def test_the_teacher_reads_the_clean_window_only_when_asked(teacher_run, reads_c
     trainer.step = 0  # the batch drawn above is step 0's
     trainer.train_step()
     torch.testing.assert_close(seen[0], clean if reads_clean else observed)
+
+
+def test_the_mirror_averaged_teacher_forecasts_what_the_served_mirror_average_does(teacher_run):
+    path, data = teacher_run
+    config = apply_overrides(student(path), ["teacher_mirror_average=true"])
+    teacher = Teacher(config, data)
+    reference, _ = load_checkpoint(path)
+    served = TorchPredictor(
+        reference.generator,
+        data.normalizer,
+        dataclasses.replace(config.model, mirror_average=True),
+    )
+    observed = data.validation[0][:3]
+    assert len(reference.chain_names) == 5  # torso, two arms, two legs
+    codes = np.array([[0, 1, 2, 0, 1], [1, 1, 1, 1, 1], [-1, 2, -1, 0, 0]])  # differ by chain
+    raw = data.normalizer.denormalize(observed.numpy())
+    expected = served.predict(raw, config.model.predicted, actions=codes)
+    got = teacher.forecast(observed, torch.from_numpy(codes))
+    np.testing.assert_allclose(
+        data.normalizer.denormalize(got.numpy()), expected, rtol=1e-4, atol=1e-3
+    )
+    # mirror-averaged: the forecast of a mirrored window is the mirror image of the forecast
+    swap = teacher.swap
+    mirrored = teacher.forecast(teacher._mirror(observed), torch.from_numpy(codes[:, swap]))
+    torch.testing.assert_close(teacher._mirror(mirrored), got, rtol=1e-4, atol=1e-4)
+    # and it is not the plain forecast (the two members differ)
+    plain = Teacher(student(path), data).forecast(observed, torch.from_numpy(codes))
+    assert (plain - got).abs().max() > 1e-4
