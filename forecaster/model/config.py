@@ -294,6 +294,10 @@ class TrainConfig:
         teacher_mirror_average: the teacher's forecast is the mean of its forecast and the
             mirror image of its forecast of the mirrored window, as ``model.mirror_average``
             serves (a two-member ensemble distilled into one model at no serving cost).
+        teacher_steer_weight: weight of the ground-truth loss of the steering loss's
+            controlled forecasts to the teacher's forecast under the same controls and
+            draws (its own codes for the target windows): the control the teacher had is
+            kept while the rest of the recipe moves the uncontrolled forecast (0 = off).
     """
 
     alpha: float = 0.003
@@ -345,6 +349,7 @@ class TrainConfig:
     teacher_weight: float = 0.0
     teacher_reads_clean: bool = False
     teacher_mirror_average: bool = False
+    teacher_steer_weight: float = 0.0
 
     def __post_init__(self) -> None:
         _check_choice("train.ground_truth_loss", self.ground_truth_loss, GROUND_TRUTH_LOSSES)
@@ -402,6 +407,11 @@ class TrainConfig:
             raise ForecasterError("train.teacher needs train.teacher_weight > 0 (its loss weight)")
         if self.teacher_reads_clean and not self.teacher:
             raise ForecasterError("train.teacher_reads_clean needs train.teacher (a checkpoint)")
+        if self.teacher_steer_weight and not (self.teacher and self.steer_weight > 0):
+            raise ForecasterError(
+                "train.teacher_steer_weight needs train.teacher and train.steer_weight > 0 "
+                "(it scores the steered forecasts against the teacher's)"
+            )
         if self.teacher_mirror_average and not self.teacher:
             raise ForecasterError("train.teacher_mirror_average needs train.teacher (a checkpoint)")
         if self.teacher_reads_clean and not (self.augment_noise_mm or self.augment_bone_scale):
@@ -409,7 +419,13 @@ class TrainConfig:
                 "train.teacher_reads_clean needs train.augment_noise_mm or "
                 "train.augment_bone_scale (without them the teacher reads what the model reads)"
             )
-        for name in ("velocity_weight", "horizon_weight_power", "weight_decay", "teacher_weight"):
+        for name in (
+            "velocity_weight",
+            "horizon_weight_power",
+            "weight_decay",
+            "teacher_weight",
+            "teacher_steer_weight",
+        ):
             if not getattr(self, name) >= 0:  # NaN too
                 raise ForecasterError(f"train.{name} must be >= 0, got {getattr(self, name)}")
         if self.augment_noise_mm < 0 or self.augment_rotation_deg < 0:

@@ -25,7 +25,13 @@ and the mirror image of its forecast of the window's mirror image (the left and 
 chains, and their action labels, swapped), as ``model.mirror_average`` serves
 (``forecaster.model.runtime``): a two-member ensemble whose mean is a better target than
 either member (Hinton et al. 2015; Furlanello et al. 2018, "Born-Again Neural Networks"),
-learned by one model that is then served alone. The teacher costs training time only.
+learned by one model that is then served alone.
+
+With ``train.teacher_steer_weight`` the steering loss's controlled forecasts
+(``forecaster.model.steering``) are also scored against the teacher's forecast under the
+same controls and draws, the target codes its own posterior means of the same donor
+windows (:meth:`Teacher.controlled`): the rest of the recipe moves the uncontrolled
+forecast, and this keeps the control the teacher had. The teacher costs training time only.
 """
 
 from __future__ import annotations
@@ -92,6 +98,34 @@ class Teacher:
         window = torch.cat([observed, self._mirror(observed)])
         future = self.generator.generate(window, torch.cat([actions, actions[:, self.swap]]))
         return 0.5 * (future.future[:batch] + self._mirror(future.future[batch:]))
+
+    @torch.no_grad()
+    def controlled(
+        self,
+        observed: torch.Tensor,
+        actions: torch.Tensor,
+        noise: torch.Tensor,
+        targets: torch.Tensor,
+        blend: torch.Tensor,
+        donor: torch.Tensor,
+    ) -> torch.Tensor:
+        """The teacher's forecast of the first n rows under control.
+
+        Args:
+            observed: (B, T_obs, D) the batch's observed frames (the donors are its rows).
+            actions: (n, C) the rows' source labels.
+            noise: (n, C, L) the draws the student's controlled forecast used.
+            targets: (n, C) target actions; blend: (n, C, T_fut) control weights.
+            donor: (n,) the batch row whose code is each row's target.
+
+        Returns:
+            (n, T_fut, D) the teacher's controlled forecast (no mirror averaging).
+        """
+        codes = self.generator.posterior(observed)[0]
+        rows = actions.shape[0]
+        return self.generator.generate(
+            observed[:rows], actions, noise, targets, blend, codes[donor]
+        ).future
 
     def _mirror(self, frames: torch.Tensor) -> torch.Tensor:
         """(B, T, D) normalised features -> their left/right mirror image, normalised."""

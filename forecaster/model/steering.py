@@ -36,6 +36,8 @@ Only ``xyz`` models of the classifier's layout can be steered.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 import torch.nn.functional as F
 
@@ -56,6 +58,10 @@ STEER_TERMS = (
     "steer_accel",
     "steer_hit",
 )
+# (n, noise, targets, blend, donor) -> (n, T_fut, D) a teacher's forecast under those controls
+ControlledTarget = Callable[
+    [int, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor
+]
 ACCEL_WINDOWS = 2048  # training windows whose accelerations set the hinge's threshold
 ACCEL_PERCENTILE = 99.0
 
@@ -163,6 +169,8 @@ class Steering:
         labels: torch.Tensor,
         codes: torch.Tensor,
         rng: torch.Generator,
+        teacher: ControlledTarget | None = None,
+        feature_scale: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The weighted steering loss and its unweighted terms.
 
@@ -174,6 +182,9 @@ class Steering:
             labels: (B,) true action labels.
             codes: (B, C, L) posterior means of the batch (the donors' target codes).
             rng: this step's generator.
+            teacher: the teacher's forecast under the same controls
+                (``train.teacher_steer_weight``; ``Teacher.controlled``), or None.
+            feature_scale: for an ``mpjpe`` ground-truth loss to the teacher's forecast.
         """
         train = self.train
         rows = max(2, round(train.steer_fraction * observed.shape[0]))
@@ -216,6 +227,12 @@ class Steering:
             + train.mu * terms["steer_consistency"]
             + train.steer_accel * terms["steer_accel"]
         )
+        if teacher is not None:
+            wanted_future = teacher(rows, noise, targets, blend, donor)
+            terms["steer_teacher"] = losses.ground_truth(
+                out.future, wanted_future, train.ground_truth_loss, feature_scale
+            )
+            total = total + train.teacher_steer_weight * terms["steer_teacher"]
         hits = [(x.argmax(-1) == want).float().mean() for x in logit]
         terms["steer_hit"] = torch.stack(hits).mean().detach()
         return total, terms

@@ -234,12 +234,24 @@ class Trainer:
         out = self.model.generator.generate(observed, actions, self._noise(observed, rng))
         if self.critic_optimizer is not None:
             logs = self._critic_update(observed, future, _detached(out), rng)
+        train = self.config.train
+        seen = clean if train.teacher_reads_clean else observed
         steer = None
         if self.steering is not None:
-            steer = self.steering.loss(self.model, observed, future, actions, labels, out.mu, rng)
+            controlled = None
+            if train.teacher_steer_weight > 0:
+
+                def controlled(rows, noise, targets, blend, donor):
+                    return self.teacher.controlled(
+                        seen, actions[:rows], noise, targets, blend, donor
+                    )
+
+            steer = self.steering.loss(
+                self.model, observed, future, actions, labels, out.mu, rng, controlled,
+                self.feature_scale,
+            )  # fmt: skip
         teacher = None
         if self.teacher is not None:
-            seen = clean if self.config.train.teacher_reads_clean else observed
             teacher = self.teacher.forecast(seen, actions)
         logs.update(self._generator_update(observed, future, out, steer, teacher))
         if self.ema is not None:
@@ -351,6 +363,8 @@ def loss_names(config: RunConfig) -> list[str]:
         names += ["w_pose", "critic_w_pose", "gp_global"]
     if config.train.steer_weight > 0:
         names += list(STEER_TERMS)
+    if config.train.teacher_steer_weight > 0:
+        names.append("steer_teacher")
     return names
 
 

@@ -14,7 +14,7 @@ from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.config import TrainConfig, apply_overrides
 from forecaster.model.distillation import Teacher
 from forecaster.model.runtime import TorchPredictor
-from forecaster.model.train import Trainer, fit
+from forecaster.model.train import Trainer, fit, loss_names
 from tests.model.test_train import TINY, state, synthetic_data
 
 
@@ -159,3 +159,52 @@ def test_the_mirror_averaged_teacher_forecasts_what_the_served_mirror_average_do
     # and it is not the plain forecast (the two members differ)
     plain = Teacher(student(path), data).forecast(observed, torch.from_numpy(codes))
     assert (plain - got).abs().max() > 1e-4
+
+
+def test_the_steered_forecasts_are_scored_against_the_teachers_under_the_same_controls(
+    teacher_run, tmp_path
+):
+    from tests.model.test_steering import save_bank
+
+    path, data = teacher_run
+    bank = save_bank(tmp_path / "steer.pt")
+    options = [
+        "steer_weight=1.0",
+        f"steer_classifier={bank}",
+        "action_dropout=0.0",
+        "teacher_steer_weight=2.0",
+    ]
+    with pytest.raises(ForecasterError, match="teacher_steer_weight needs"):
+        apply_overrides(TINY, options[:3] + ["teacher_steer_weight=2.0"])
+    wider = apply_overrides(student(path), ["encoder_hidden=24", "decoder_hidden=24"])
+    # a student that starts as its teacher: the same controlled forecast, a zero term
+    same = Trainer(apply_overrides(wider, [*options, f"init_from={path}"]), data)
+    # a student of other weights: the term is its distance from the teacher's forecast
+    other = Trainer(apply_overrides(wider, options), data)
+    for trainer, zero in ((same, True), (other, False)):
+        trainer.model.eval()  # z = the posterior mean, as the teacher forecasts
+        observed, future, actions, labels, clean = trainer._batches(
+            torch.Generator().manual_seed(0)
+        )[-1]
+        out = trainer.model.generator.generate(observed, actions)
+
+        def controlled(rows, noise, targets, blend, donor, teacher=trainer.teacher, seen=clean,
+                       labelled=actions):  # fmt: skip
+            return teacher.controlled(seen, labelled[:rows], noise, targets, blend, donor)
+
+        rng = torch.Generator().manual_seed(1)
+        total, terms = trainer.steering.loss(
+            trainer.model, observed, future, actions, labels, out.mu, rng, controlled,
+            trainer.feature_scale,
+        )  # fmt: skip
+        rng = torch.Generator().manual_seed(1)
+        plain, _ = trainer.steering.loss(
+            trainer.model, observed, future, actions, labels, out.mu, rng
+        )
+        assert torch.isclose(total - plain, 2.0 * terms["steer_teacher"], atol=1e-6)
+        if zero:
+            assert terms["steer_teacher"].item() < 1e-5
+        else:
+            assert terms["steer_teacher"].item() > 1e-3
+    logs = other.train_step()
+    assert "steer_teacher" in logs and "steer_teacher" in loss_names(other.config)
