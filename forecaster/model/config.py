@@ -294,6 +294,10 @@ class TrainConfig:
         teacher_mirror_average: the teacher's forecast is the mean of its forecast and the
             mirror image of its forecast of the mirrored window, as ``model.mirror_average``
             serves (a two-member ensemble distilled into one model at no serving cost).
+        teacher_mirror_unlabelled_only: with ``teacher_mirror_average``, only the windows
+            without any action label (the path ``evaluate`` and an uncontrolled stream
+            forecast with) get the mirror-averaged target; labelled windows the teacher's
+            plain forecast.
         teacher_steer_weight: weight of the ground-truth loss of the steering loss's
             controlled forecasts to the teacher's forecast under the same controls and
             draws (its own codes for the target windows): the control the teacher had is
@@ -349,6 +353,7 @@ class TrainConfig:
     teacher_weight: float = 0.0
     teacher_reads_clean: bool = False
     teacher_mirror_average: bool = False
+    teacher_mirror_unlabelled_only: bool = False
     teacher_steer_weight: float = 0.0
 
     def __post_init__(self) -> None:
@@ -411,6 +416,10 @@ class TrainConfig:
             raise ForecasterError(
                 "train.teacher_steer_weight needs train.teacher and train.steer_weight > 0 "
                 "(it scores the steered forecasts against the teacher's)"
+            )
+        if self.teacher_mirror_unlabelled_only and not self.teacher_mirror_average:
+            raise ForecasterError(
+                "train.teacher_mirror_unlabelled_only needs train.teacher_mirror_average"
             )
         if self.teacher_mirror_average and not self.teacher:
             raise ForecasterError("train.teacher_mirror_average needs train.teacher (a checkpoint)")

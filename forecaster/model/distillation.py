@@ -25,7 +25,10 @@ and the mirror image of its forecast of the window's mirror image (the left and 
 chains, and their action labels, swapped), as ``model.mirror_average`` serves
 (``forecaster.model.runtime``): a two-member ensemble whose mean is a better target than
 either member (Hinton et al. 2015; Furlanello et al. 2018, "Born-Again Neural Networks"),
-learned by one model that is then served alone.
+learned by one model that is then served alone. With
+``train.teacher_mirror_unlabelled_only`` only windows without any action label (the path
+``forecaster evaluate`` and an uncontrolled stream forecast with) get that target, the
+labelled ones the teacher's plain forecast.
 
 With ``train.teacher_steer_weight`` the steering loss's controlled forecasts
 (``forecaster.model.steering``) are also scored against the teacher's forecast under the
@@ -82,6 +85,7 @@ class Teacher:
         model.requires_grad_(False)
         self.generator = model.generator.eval()
         self.mirror_average = config.train.teacher_mirror_average
+        self.unlabelled_only = config.train.teacher_mirror_unlabelled_only
         self.normalizer = data.normalizer
         self.representation = config.model.representation
         self.layout = config.model.layout
@@ -97,7 +101,12 @@ class Teacher:
         batch = observed.shape[0]
         window = torch.cat([observed, self._mirror(observed)])
         future = self.generator.generate(window, torch.cat([actions, actions[:, self.swap]]))
-        return 0.5 * (future.future[:batch] + self._mirror(future.future[batch:]))
+        plain = future.future[:batch]
+        averaged = 0.5 * (plain + self._mirror(future.future[batch:]))
+        if not self.unlabelled_only:
+            return averaged
+        unlabelled = (actions < 0).all(dim=1)[:, None, None]
+        return torch.where(unlabelled, averaged, plain)
 
     @torch.no_grad()
     def controlled(

@@ -112,6 +112,8 @@ def test_teacher_settings_that_would_do_nothing_are_refused():
     )
     with pytest.raises(ForecasterError, match="teacher_mirror_average needs train.teacher "):
         TrainConfig(teacher_mirror_average=True)
+    with pytest.raises(ForecasterError, match="needs train.teacher_mirror_average"):
+        TrainConfig(teacher="x.pt", teacher_weight=1.0, teacher_mirror_unlabelled_only=True)
 
 
 @pytest.mark.parametrize("reads_clean", [False, True])
@@ -159,6 +161,17 @@ def test_the_mirror_averaged_teacher_forecasts_what_the_served_mirror_average_do
     # and it is not the plain forecast (the two members differ)
     plain = Teacher(student(path), data).forecast(observed, torch.from_numpy(codes))
     assert (plain - got).abs().max() > 1e-4
+    # unlabelled only: the row without any label is averaged, the labelled rows are plain
+    only = apply_overrides(config, ["teacher_mirror_unlabelled_only=true"])
+    mixed = Teacher(only, data).forecast(observed, torch.from_numpy(codes))
+    codes[2] = -1
+    unlabelled = Teacher(only, data).forecast(observed, torch.from_numpy(codes))
+    torch.testing.assert_close(mixed, plain)
+    torch.testing.assert_close(unlabelled[:2], plain[:2])
+    averaged = teacher.forecast(observed, torch.from_numpy(codes))
+    torch.testing.assert_close(unlabelled[2], averaged[2])
+    assert (unlabelled[2] - Teacher(student(path), data).forecast(
+        observed, torch.from_numpy(codes))[2]).abs().max() > 1e-4  # fmt: skip
 
 
 def test_the_steered_forecasts_are_scored_against_the_teachers_under_the_same_controls(
