@@ -293,7 +293,8 @@ class TrainConfig:
             (learning using privileged information); off: both read the same input.
         teacher_mirror_average: the teacher's forecast is the mean of its forecast and the
             mirror image of its forecast of the mirrored window, as ``model.mirror_average``
-            serves (a two-member ensemble distilled into one model at no serving cost).
+            serves (a two-member ensemble distilled into one model at no serving cost);
+            uncontrolled forecasts only (``teacher_steer_weight``'s target is plain).
         teacher_mirror_unlabelled_only: with ``teacher_mirror_average``, only the windows
             without any action label (the path ``evaluate`` and an uncontrolled stream
             forecast with) get the mirror-averaged target; labelled windows the teacher's
@@ -420,6 +421,14 @@ class TrainConfig:
         if self.teacher_mirror_unlabelled_only and not self.teacher_mirror_average:
             raise ForecasterError(
                 "train.teacher_mirror_unlabelled_only needs train.teacher_mirror_average"
+            )
+        if self.teacher_mirror_unlabelled_only and not (
+            self.augment_mirror > 0 and self.augment_mirror_unlabelled
+        ):
+            raise ForecasterError(
+                "train.teacher_mirror_unlabelled_only needs train.augment_mirror > 0 and "
+                "train.augment_mirror_unlabelled (without them there are hardly any "
+                "label-free windows to average)"
             )
         if self.teacher_mirror_average and not self.teacher:
             raise ForecasterError("train.teacher_mirror_average needs train.teacher (a checkpoint)")

@@ -89,7 +89,7 @@ class Teacher:
         self.normalizer = data.normalizer
         self.representation = config.model.representation
         self.layout = config.model.layout
-        self.swap = list(mirror_chain_order(model.chain_names))
+        self.swap = list(mirror_chain_order(model.chain_names)) if self.mirror_average else []
 
     @torch.no_grad()
     def forecast(self, observed: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

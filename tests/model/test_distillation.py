@@ -114,25 +114,43 @@ def test_teacher_settings_that_would_do_nothing_are_refused():
         TrainConfig(teacher_mirror_average=True)
     with pytest.raises(ForecasterError, match="needs train.teacher_mirror_average"):
         TrainConfig(teacher="x.pt", teacher_weight=1.0, teacher_mirror_unlabelled_only=True)
+    mirrored = dict(teacher="x.pt", teacher_weight=1.0, teacher_mirror_average=True)
+    with pytest.raises(ForecasterError, match="label-free windows to average"):
+        TrainConfig(**mirrored, teacher_mirror_unlabelled_only=True)
+    TrainConfig(
+        **mirrored,
+        teacher_mirror_unlabelled_only=True,
+        augment_mirror=0.5,
+        augment_mirror_unlabelled=True,
+    )
 
 
 @pytest.mark.parametrize("reads_clean", [False, True])
-def test_the_teacher_reads_the_clean_window_only_when_asked(teacher_run, reads_clean):
+def test_the_teacher_reads_the_clean_window_only_when_asked(teacher_run, reads_clean, tmp_path):
+    """Both of the teacher's forecasts (uncontrolled and, under steering, controlled)."""
+    from tests.model.test_steering import save_bank
+
     path, data = teacher_run
     options = [
         "augment_noise_mm=30",
         "augment_bone_scale=0.1",
         f"teacher_reads_clean={str(reads_clean).lower()}",
+        "steer_weight=1.0",
+        f"steer_classifier={save_bank(tmp_path / 'steer.pt')}",
+        "teacher_steer_weight=1.0",
     ]
     trainer = Trainer(apply_overrides(student(path), options), data)
     observed, _, _, _, clean = trainer._batches(torch.Generator().manual_seed(0))[-1]
     assert (observed - clean).abs().mean() > 0.01
-    seen = []
-    forecast = trainer.teacher.forecast
+    seen, seen_controlled = [], []
+    forecast, controlled = trainer.teacher.forecast, trainer.teacher.controlled
     trainer.teacher.forecast = lambda x, actions: seen.append(x) or forecast(x, actions)
+    trainer.teacher.controlled = lambda x, *rest: seen_controlled.append(x) or controlled(x, *rest)
     trainer.step = 0  # the batch drawn above is step 0's
     trainer.train_step()
-    torch.testing.assert_close(seen[0], clean if reads_clean else observed)
+    wanted = clean if reads_clean else observed
+    torch.testing.assert_close(seen[0], wanted)
+    torch.testing.assert_close(seen_controlled[0], wanted)
 
 
 def test_the_mirror_averaged_teacher_forecasts_what_the_served_mirror_average_does(teacher_run):
@@ -162,7 +180,14 @@ def test_the_mirror_averaged_teacher_forecasts_what_the_served_mirror_average_do
     plain = Teacher(student(path), data).forecast(observed, torch.from_numpy(codes))
     assert (plain - got).abs().max() > 1e-4
     # unlabelled only: the row without any label is averaged, the labelled rows are plain
-    only = apply_overrides(config, ["teacher_mirror_unlabelled_only=true"])
+    only = apply_overrides(
+        config,
+        [
+            "augment_mirror=0.5",
+            "augment_mirror_unlabelled=true",
+            "teacher_mirror_unlabelled_only=true",
+        ],
+    )
     mixed = Teacher(only, data).forecast(observed, torch.from_numpy(codes))
     codes[2] = -1
     unlabelled = Teacher(only, data).forecast(observed, torch.from_numpy(codes))
@@ -189,6 +214,8 @@ def test_the_steered_forecasts_are_scored_against_the_teachers_under_the_same_co
     ]
     with pytest.raises(ForecasterError, match="teacher_steer_weight needs"):
         apply_overrides(TINY, options[:3] + ["teacher_steer_weight=2.0"])
+    with pytest.raises(ForecasterError, match="teacher_steer_weight needs"):  # no steering
+        apply_overrides(student(path), ["teacher_steer_weight=2.0"])
     wider = apply_overrides(student(path), ["encoder_hidden=24", "decoder_hidden=24"])
     # a student that starts as its teacher: the same controlled forecast, a zero term
     same = Trainer(apply_overrides(wider, [*options, f"init_from={path}"]), data)
