@@ -39,14 +39,15 @@ forecast, and this keeps the control the teacher had. The teacher costs training
 
 from __future__ import annotations
 
-import numpy as np
+import dataclasses
+
 import torch
 
-from forecaster.data.augmentation import mirror_chain_order, mirror_features
 from forecaster.data.features import Normalizer
 from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import load_checkpoint
 from forecaster.model.config import RunConfig
+from forecaster.model.runtime import TorchPredictor
 from forecaster.model.training_data import TrainingData
 
 # what the student and the teacher must share for the teacher's forecast to be a target
@@ -84,27 +85,26 @@ class Teacher:
             )
         model.requires_grad_(False)
         self.generator = model.generator.eval()
-        self.mirror_average = config.train.teacher_mirror_average
         self.unlabelled_only = config.train.teacher_mirror_unlabelled_only
         self.normalizer = data.normalizer
-        self.representation = config.model.representation
-        self.layout = config.model.layout
-        self.swap = list(mirror_chain_order(model.chain_names)) if self.mirror_average else []
+        self.served = None  # the serving path's mirror average, for teacher_mirror_average
+        if config.train.teacher_mirror_average:
+            served = dataclasses.replace(config.model, mirror_average=True)
+            self.served = TorchPredictor(self.generator, data.normalizer, served, "teacher")
 
     @torch.no_grad()
     def forecast(self, observed: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """(B, T_obs, D) observed, (B, C) per-chain actions -> (B, T_fut, D) the teacher's
         forecast with z = its posterior mean (mirror-averaged with
         ``train.teacher_mirror_average``)."""
-        if not self.mirror_average:
+        if self.served is None:
             return self.generator.generate(observed, actions).future
-        batch = observed.shape[0]
-        window = torch.cat([observed, self._mirror(observed)])
-        future = self.generator.generate(window, torch.cat([actions, actions[:, self.swap]]))
-        plain = future.future[:batch]
-        averaged = 0.5 * (plain + self._mirror(future.future[batch:]))
+        raw = self.normalizer.denormalize(observed.numpy())
+        raw = self.served.predict(raw, self.served.config.predicted, actions=actions.numpy())
+        averaged = torch.from_numpy(self.normalizer.normalize(raw))
         if not self.unlabelled_only:
             return averaged
+        plain = self.generator.generate(observed, actions).future
         unlabelled = (actions < 0).all(dim=1)[:, None, None]
         return torch.where(unlabelled, averaged, plain)
 
@@ -135,9 +135,3 @@ class Teacher:
         return self.generator.generate(
             observed[:rows], actions, noise, targets, blend, codes[donor]
         ).future
-
-    def _mirror(self, frames: torch.Tensor) -> torch.Tensor:
-        """(B, T, D) normalised features -> their left/right mirror image, normalised."""
-        raw = self.normalizer.denormalize(frames.numpy())
-        flipped = mirror_features(raw, self.representation, self.layout)
-        return torch.from_numpy(np.ascontiguousarray(self.normalizer.normalize(flipped)))

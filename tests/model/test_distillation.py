@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from forecaster.data.augmentation import mirror_chain_order, mirror_features
 from forecaster.errors import ForecasterError
 from forecaster.model import losses
 from forecaster.model.checkpoint import load_checkpoint
@@ -172,10 +173,15 @@ def test_the_mirror_averaged_teacher_forecasts_what_the_served_mirror_average_do
     np.testing.assert_allclose(
         data.normalizer.denormalize(got.numpy()), expected, rtol=1e-4, atol=1e-3
     )
+
     # mirror-averaged: the forecast of a mirrored window is the mirror image of the forecast
-    swap = teacher.swap
-    mirrored = teacher.forecast(teacher._mirror(observed), torch.from_numpy(codes[:, swap]))
-    torch.testing.assert_close(teacher._mirror(mirrored), got, rtol=1e-4, atol=1e-4)
+    def mirror(frames):  # normalised features -> their mirror image, normalised
+        flipped = mirror_features(data.normalizer.denormalize(frames.numpy()), "xyz", "h36m17")
+        return torch.from_numpy(data.normalizer.normalize(flipped))
+
+    swap = list(mirror_chain_order(reference.chain_names))
+    mirrored = teacher.forecast(mirror(observed), torch.from_numpy(codes[:, swap]))
+    torch.testing.assert_close(mirror(mirrored), got, rtol=1e-4, atol=1e-4)
     # and it is not the plain forecast (the two members differ)
     plain = Teacher(student(path), data).forecast(observed, torch.from_numpy(codes))
     assert (plain - got).abs().max() > 1e-4
