@@ -99,14 +99,20 @@ class Teacher:
         ``train.teacher_mirror_average``)."""
         if self.served is None:
             return self.generator.generate(observed, actions).future
+        if not self.unlabelled_only:
+            return self._mirror_averaged(observed, actions)
+        # only the rows without any label are averaged, so only they run the mirrored pass
+        future = self.generator.generate(observed, actions).future
+        unlabelled = (actions < 0).all(dim=1)
+        if unlabelled.any():
+            future[unlabelled] = self._mirror_averaged(observed[unlabelled], actions[unlabelled])
+        return future
+
+    def _mirror_averaged(self, observed: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The serving path's mirror average, normalised features in and out."""
         raw = self.normalizer.denormalize(observed.numpy())
         raw = self.served.predict(raw, self.served.config.predicted, actions=actions.numpy())
-        averaged = torch.from_numpy(self.normalizer.normalize(raw))
-        if not self.unlabelled_only:
-            return averaged
-        plain = self.generator.generate(observed, actions).future
-        unlabelled = (actions < 0).all(dim=1)[:, None, None]
-        return torch.where(unlabelled, averaged, plain)
+        return torch.from_numpy(self.normalizer.normalize(raw)).to(observed.dtype)
 
     @torch.no_grad()
     def controlled(
