@@ -186,12 +186,15 @@ def _package_lines(name: str, packaged_from: dict | None) -> list[str]:
     return [command + (" --mirror-average" if packaged_from.get("mirror_average") else "")]
 
 
-def _validated_lines(validated: Path, protocols: list[str], mirror_average: bool) -> list[str]:
-    """S11 tables of the run that chose the schedule (its best.pt), for weights that saw S11,
-    scored with the shipped model's ``mirror_average``."""
+def _validated_lines(
+    validated: Path, checkpoint_name: str, protocols: list[str], mirror_average: bool
+) -> list[str]:
+    """S11 tables of the run that chose the schedule (its ``checkpoint_name``: best.pt, or
+    last.pt for a schedule kept to its end), for weights that saw S11, scored with the
+    shipped model's ``mirror_average``."""
     from forecaster.model.checkpoint import read_checkpoint
 
-    checkpoint = validated / "best.pt"
+    checkpoint = validated / checkpoint_name
     step = int(read_checkpoint(checkpoint)["step"])
     predictor = load_predictor("model", str(checkpoint), "torch")
     set_mirror_average(predictor, "on" if mirror_average else "off")
@@ -202,7 +205,12 @@ def _validated_lines(validated: Path, protocols: list[str], mirror_average: bool
     lines += ["```bash", *train_commands(lineage(validated)), "```"]
     for protocol in protocols:
         ev = evaluate_predictor(predictor, protocol, progress=True)
-        lines += ["", f"## Schedule run `{validated}` (step {step}, S11 unseen): {protocol}", ""]
+        lines += [
+            "",
+            f"## Schedule run `{validated}` ({checkpoint_name}, step {step}, S11 unseen): "
+            f"{protocol}",
+            "",
+        ]
         lines += _table(ev)
     return lines
 
@@ -213,11 +221,12 @@ def write_card(
     runtimes: tuple[str, ...],
     validated: Path | None = None,
     notes: tuple[str, ...] = (),
+    validated_checkpoint: str = "best.pt",
 ) -> Path:
     """Evaluate and time the shipped model ``name``; write its markdown card.
 
     ``validated``: the run, validated on S11, whose schedule a run that also trained on
-    S11 used; its best checkpoint's S11 tables go in the card."""
+    S11 used; the S11 tables of its ``validated_checkpoint`` go in the card."""
     timing = _time_forecast(name, runtimes)
     chain = lineage(run)
     _, config, rows = chain[0]
@@ -293,13 +302,20 @@ def write_card(
         lines += ["", f"## Validation on S11: {protocol} ({ev.metric})", ""]
         lines += _table(ev)
     if validated is not None:
-        lines += _validated_lines(validated, protocols, predictor.config.mirror_average)
+        lines += _validated_lines(
+            validated, validated_checkpoint, protocols, predictor.config.mirror_average
+        )
     if model["representation"] == "xyz":
         lines += _control_lines(name)
     lines += [
         "",
         f"Measured by `forecaster model-card --name {name} --run {run}"
         + (f" --validated-run {validated}" if validated is not None else "")
+        + (
+            f" --validated-checkpoint {validated_checkpoint}"
+            if validated is not None and validated_checkpoint != "best.pt"
+            else ""
+        )
         + "`"
         + (", with the training section's notes as `--note` lines" if notes else "")
         + ".",
@@ -338,7 +354,14 @@ def main(argv: list[str] | None = None) -> int:
         "--validated-run",
         type=Path,
         help="for weights that also trained on S11: the S11-validated run that chose their "
-        "schedule (its best.pt's S11 tables go in the card)",
+        "schedule (the S11 tables of its --validated-checkpoint go in the card)",
+    )
+    parser.add_argument(
+        "--validated-checkpoint",
+        default="best.pt",
+        metavar="FILE",
+        help="which checkpoint of --validated-run the tables score: best.pt (default), or "
+        "last.pt where the shipped weights ran their schedule to its end",
     )
     args = parser.parse_args(argv)
 
@@ -346,10 +369,11 @@ def main(argv: list[str] | None = None) -> int:
         if not (args.run / "metrics.csv").is_file():
             raise ForecasterError(f"{args.run} holds no metrics.csv (not a training run)")
         validated = args.validated_run
-        if validated is not None and not (validated / "best.pt").is_file():
-            raise ForecasterError(f"{validated} holds no best.pt (not a finished training run)")
+        chosen = args.validated_checkpoint
+        if validated is not None and not (validated / chosen).is_file():
+            raise ForecasterError(f"{validated} holds no {chosen} (not a finished training run)")
         notes = tuple(args.note)
-        print(write_card(args.name, args.run, tuple(args.runtimes), validated, notes))
+        print(write_card(args.name, args.run, tuple(args.runtimes), validated, notes, chosen))
         return 0
 
     return run_guarded("forecaster model_card", body)

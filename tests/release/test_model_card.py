@@ -129,3 +129,16 @@ def test_the_package_command_is_printed_as_it_was_recorded():
     ]
     plain = _package_lines("default", {**recorded, "mirror_average": False})
     assert plain[0].endswith("--checkpoint step5000.pt")
+
+
+def test_a_validated_checkpoint_the_run_lacks_is_one_error_line(tmp_path, capsys):
+    from forecaster.release.model_card import main
+
+    _run(tmp_path / "shipped", "", 100, 10.0)
+    _run(tmp_path / "schedule", "", 100, 10.0)
+    (tmp_path / "schedule" / "best.pt").write_bytes(b"")
+    argv = ["--name", "benchmark", "--run", str(tmp_path / "shipped")]
+    argv += ["--validated-run", str(tmp_path / "schedule"), "--validated-checkpoint", "last.pt"]
+    assert main(argv) == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.endswith(f"{tmp_path / 'schedule'} holds no last.pt (not a finished training run)")
