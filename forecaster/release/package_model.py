@@ -2,10 +2,12 @@
 
 From ``RUN_DIR/best.pt`` it writes, into ``forecaster/assets/models`` (or ``--out-dir``):
 
-* ``<name>.pt``: a slim checkpoint (no optimiser or RNG state) with the latent bank, what
-  it was packaged from (``packaged_from``: run, checkpoint file, mirror averaging)
-  (``forecaster.control.forecast.build_latent_bank``, training subjects S1, S6, S7, S8, S9 only)
-  and, for xyz models, the template of the canonical frame (``forecaster.data.canonical_frame``);
+* ``<name>.pt``: a slim checkpoint (no optimiser or RNG state) with the latent bank
+  (``forecaster.control.forecast.build_latent_bank``, training subjects S1, S6, S7, S8, S9 only),
+  what it was packaged from (``packaged_from``: run, checkpoint file, mirror averaging), the
+  from-scratch recipe (``recipe``: the config of the oldest run its weights descend from by
+  ``train.init_from``, what ``forecaster ablation`` retrains) and, for xyz models, the
+  template of the canonical frame (``forecaster.data.canonical_frame``);
 * ``<name>.onnx``: the same model as one ONNX graph carrying its metadata
   (``forecaster.model.export``);
 * ``MANIFEST.json``: SHA-256 and size of every model file there (``forecaster.model.shipped``).
@@ -49,6 +51,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def from_scratch_recipe(run: Path, config: dict[str, Any]) -> dict[str, Any] | None:
+    """The config of the oldest run that ``run``'s weights descend from (``train.init_from``
+    through run folders; ``config`` is ``run``'s own when it is not a run folder), or None
+    when that run itself started from weights outside any run folder."""
+    from forecaster.release.model_card import lineage
+
+    chain = lineage(run)
+    oldest = chain[-1][1] if chain else config
+    return None if oldest["train"].get("init_from") else oldest
+
+
 def package(
     run: Path,
     name: str,
@@ -88,6 +101,7 @@ def package(
             "checkpoint": checkpoint,
             "mirror_average": config.model.mirror_average,
         },
+        "recipe": from_scratch_recipe(run, config.to_dict()),
     }
     if config.model.representation == "xyz":
         layout = config.model.layout

@@ -58,14 +58,28 @@ PROG = "forecaster ablation"
 
 
 def base_config_path(out: Path) -> Path:
-    """The shipped benchmark model's config as a JSON file in ``out`` (the runs' base)."""
+    """The shipped benchmark model's from-scratch recipe as a JSON file in ``out`` (the runs'
+    base): the config of the oldest run its weights descend from, which
+    ``forecaster package-model`` records (``recipe``); the shipped config itself for a
+    package without one that did not start from other weights. Never trained on S11, and
+    scored without mirror averaging (the network alone, as the variants differ in it).
+
+    Raises:
+        ForecasterError: the shipped weights continue other weights and carry no recipe."""
     from forecaster.model.checkpoint import read_checkpoint
     from forecaster.model.shipped import resolve
 
     path = out / "base_config.json"
     if not path.exists():
-        config = read_checkpoint(resolve("benchmark", ".pt"))["config"]
+        shipped = read_checkpoint(resolve("benchmark", ".pt"))
+        config = shipped.get("recipe") or shipped["config"]
+        if config["train"].get("init_from"):
+            raise ForecasterError(
+                "the shipped benchmark continues other weights and records no from-scratch "
+                "recipe to retrain; package it again with forecaster package-model"
+            )
         config["train"]["train_on_validation"] = False  # scored on S11: never trained on it
+        config["model"]["mirror_average"] = False  # an inference setting: the network alone
         out.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(config, indent=2))
     return path

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from forecaster.model.config import apply_overrides, load_config
@@ -18,6 +20,27 @@ def test_base_is_the_shipped_benchmark_config_never_trained_on_s11(base):
     assert base.model.representation == "expmap"
     assert base.model.local_critics and base.model.global_critic and base.model.sub_gans
     assert base.train.train_on_validation is False  # the ablation is scored on S11
+    assert base.train.init_from == ""  # retrained from scratch, not from other weights
+    assert base.model.mirror_average is False  # the network alone is scored
+
+
+def test_the_base_is_the_recorded_recipe_and_a_continuation_without_one_is_refused(
+    tmp_path, monkeypatch
+):
+    from forecaster.errors import ForecasterError
+
+    tuned = {"model": {}, "train": {"init_from": "runs/a/last.pt", "lr": 3e-4}}
+    recipe = {"model": {"mirror_average": True}, "train": {"init_from": "", "lr": 2e-3}}
+    stored = {"config": tuned, "recipe": recipe}
+    monkeypatch.setattr("forecaster.model.checkpoint.read_checkpoint", lambda path: stored)
+    written = json.loads(ablation.base_config_path(tmp_path / "with").read_text())
+    assert written == {
+        "model": {"mirror_average": False},
+        "train": {"init_from": "", "lr": 2e-3, "train_on_validation": False},
+    }
+    del stored["recipe"]
+    with pytest.raises(ForecasterError, match="continues other weights"):
+        ablation.base_config_path(tmp_path / "without")
 
 
 @pytest.mark.parametrize("variant", list(ablation.VARIANTS))
