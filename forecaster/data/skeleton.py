@@ -34,6 +34,10 @@ if TYPE_CHECKING:
 
 CHAIN_NAMES: tuple[str, ...] = ("torso", "left_arm", "right_arm", "left_leg", "right_leg")
 
+# an expmap frame's leading values: the root's position (3) and orientation (3); the joint
+# angles follow, three per joint (the module docstring's v[3+3i:6+3i] from joint 1 on)
+EXPMAP_GLOBAL_VALUES = 6
+
 # chain -> name of the joint that starts it on the 32-joint tree
 CHAIN_ROOTS: dict[str, str] = {
     "left_arm": "LeftShoulder",

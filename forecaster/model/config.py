@@ -268,6 +268,10 @@ class TrainConfig:
         augment_noise_mm: Gaussian jitter on the observed frames of training windows, as
             ``forecaster evaluate --input-noise-mm``, its std (mm) uniform in [0, this]
             per window (xyz only; 0 = off).
+        augment_noise_rad: the same for expmap runs: Gaussian jitter on every joint-angle
+            value of the observed frames (not the root's position and orientation), its std
+            (rad) uniform in [0, this] per window, on the share ``augment_perturbed_share``
+            of them (expmap only; 0 = off).
         augment_noise_camera_share: the share of jittered windows whose jitter is drawn in
             the camera's frame and then made root-relative, as ``forecaster evaluate
             --noise-frame global`` (``forecaster.data.augmentation.add_noise``); the rest
@@ -345,6 +349,7 @@ class TrainConfig:
     augment_rotation_deg: float = 0.0
     augment_speed: float = 0.0
     augment_noise_mm: float = 0.0
+    augment_noise_rad: float = 0.0
     augment_noise_camera_share: float = 0.0
     augment_bone_scale: float = 0.0
     augment_perturbed_share: float = 1.0
@@ -446,9 +451,9 @@ class TrainConfig:
         ):
             if not getattr(self, name) >= 0:  # NaN too
                 raise ForecasterError(f"train.{name} must be >= 0, got {getattr(self, name)}")
-        if self.augment_noise_mm < 0 or self.augment_rotation_deg < 0:
+        if min(self.augment_noise_mm, self.augment_noise_rad, self.augment_rotation_deg) < 0:
             raise ForecasterError(
-                "train.augment_noise_mm and train.augment_rotation_deg must be >= 0"
+                "train.augment_noise_mm, augment_noise_rad and augment_rotation_deg must be >= 0"
             )
 
 

@@ -40,6 +40,7 @@ from forecaster.data.h36m import (
     default_data_dir,
     load_subjects,
 )
+from forecaster.data.skeleton import EXPMAP_GLOBAL_VALUES
 from forecaster.errors import ForecasterError
 from forecaster.model.config import RunConfig, TrainConfig
 from forecaster.model.denoising import WindowPrior, fit_window_prior
@@ -227,7 +228,7 @@ def training_span(config: RunConfig) -> int:
 
 def augments(train: TrainConfig) -> bool:
     """Whether a run augments its training batches at all."""
-    return bool(train.augment_speed) or _augments_positions(train)
+    return bool(train.augment_speed or train.augment_noise_rad) or _augments_positions(train)
 
 
 def _augments_positions(train: TrainConfig, mirroring: bool = True) -> bool:
@@ -274,7 +275,8 @@ def augment_batch(
     keeps seeing clean and lightly jittered input; a share ``augment_noise_camera_share`` of
     them is jittered in the camera's frame (the root's draw subtracted from every joint, as
     the service's root-relative frames carry an estimator's hip jitter). An expmap run mirrors
-    in joint angles (:func:`~forecaster.data.augmentation.mirror_expmap`) and refuses the
+    in joint angles (:func:`~forecaster.data.augmentation.mirror_expmap`), jitters the
+    observed angles with ``augment_noise_rad`` as xyz runs jitter positions, and refuses the
     position-only augmentations.
 
     Args:
@@ -297,12 +299,24 @@ def augment_batch(
     if model.representation == "expmap" and _augments_positions(train, mirroring=False):
         raise ForecasterError(
             "train.augment_rotation_deg, augment_noise_mm and augment_bone_scale need the "
-            "xyz representation (augment_mirror and augment_speed work on both)"
+            "xyz representation (augment_mirror and augment_speed work on both; expmap "
+            "jitter is augment_noise_rad)"
         )
-    if model.representation == "expmap" and train.augment_mirror:
-        flip = rng.random(batch) < train.augment_mirror
+    if model.representation != "expmap" and train.augment_noise_rad:
+        raise ForecasterError(
+            "train.augment_noise_rad jitters expmap angles (xyz: augment_noise_mm)"
+        )
+    if model.representation == "expmap" and (train.augment_mirror or train.augment_noise_rad):
         raw = normalizer.denormalize(window)
-        raw[flip] = mirror_expmap(raw[flip])
+        if train.augment_mirror:
+            flip = rng.random(batch) < train.augment_mirror
+            raw[flip] = mirror_expmap(raw[flip])
+        if train.augment_noise_rad:
+            clean = normalizer.normalize(raw[:, :n_obs])
+            sigma = rng.uniform(0.0, train.augment_noise_rad, (batch, 1, 1))
+            sigma[rng.random(batch) >= train.augment_perturbed_share] = 0.0
+            angles = raw[:, :n_obs, EXPMAP_GLOBAL_VALUES:]  # the root's pose is left alone
+            raw[:, :n_obs, EXPMAP_GLOBAL_VALUES:] = add_noise(angles, sigma, rng)
         window = normalizer.normalize(raw)
     elif _augments_positions(train):
         raw = normalizer.denormalize(window)

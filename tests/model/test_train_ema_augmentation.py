@@ -158,6 +158,40 @@ def test_expmap_runs_mirror_joint_angles_and_refuse_position_augmentations() -> 
         augment_batch(observed, future, refused, data.normalizer, np.random.default_rng(3))
 
 
+def test_expmap_jitter_touches_only_the_observed_angles_of_the_perturbed_share() -> None:
+    from forecaster.errors import ForecasterError
+    from forecaster.model.training_data import prepare_data
+
+    rng = np.random.default_rng(0)
+    sequences = [rng.normal(0, 0.3, (80, 99)) for _ in range(2)]
+    options = ["representation=expmap", "layout=h36m32", "augment_mirror=0.5"]
+    plain = apply_overrides(TINY, options)
+    config = apply_overrides(plain, ["augment_noise_rad=0.1", "augment_perturbed_share=0.5"])
+    data = prepare_data(config, sequences, [0, 1], sequences[:1], [0])
+    observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(64)],
+                                                          strict=True))  # fmt: skip
+    batch = augment_batch(observed, future, config, data.normalizer, np.random.default_rng(3))
+    mirrored_only = augment_batch(
+        observed, future, plain, data.normalizer, np.random.default_rng(3)
+    )
+    # the same mirroring draws; the future and the clean copy are the mirrored windows
+    torch.testing.assert_close(batch.mirrored, mirrored_only.mirrored)
+    torch.testing.assert_close(batch.future, mirrored_only.future, atol=1e-4, rtol=0)
+    torch.testing.assert_close(batch.clean_observed, mirrored_only.observed, atol=1e-4, rtol=0)
+    moved = data.normalizer.denormalize(batch.observed.numpy()) - data.normalizer.denormalize(
+        batch.clean_observed.numpy()
+    )
+    np.testing.assert_allclose(moved[..., :6], 0.0, atol=1e-4)  # the root's pose: untouched
+    jittered = np.abs(moved).max(axis=(1, 2)) > 1e-4
+    assert 16 < int(jittered.sum()) < 48  # about half of the 64 windows
+    assert np.abs(moved[jittered]).std() < 0.1  # each window's std is uniform in [0, 0.1] rad
+    with pytest.raises(ForecasterError, match="jitters expmap angles"):
+        augment_batch(observed, future, apply_overrides(TINY, ["augment_noise_rad=0.1"]),
+                      data.normalizer, np.random.default_rng(3))  # fmt: skip
+    with pytest.raises(ForecasterError, match="must be >= 0"):
+        apply_overrides(config, ["augment_noise_rad=-1"])
+
+
 def test_mirrored_windows_can_train_without_their_action_label() -> None:
     options = ["augment_mirror=0.5", "action_dropout=0", "batch_size=16"]
     for unlabelled in (False, True):
