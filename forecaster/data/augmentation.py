@@ -245,7 +245,8 @@ def add_noise(
     """``frames`` plus i.i.d. Gaussian noise of standard deviation ``sigma_mm`` (a new array).
 
     Args:
-        frames: (N, T, J, 3) root-relative joint positions in mm (the root joint first).
+        frames: (N, T, J, 3) root-relative joint positions in mm (the root joint first), or
+            joint angles in rad (expmap, three per joint; without ``camera_frame``).
         sigma_mm: one standard deviation, or an array broadcastable to ``frames`` (say one
             per window, shaped (N, 1, 1, 1)).
         camera_frame: where true (one flag, or one per window, (N,) bool), the noise is

@@ -437,10 +437,11 @@ class TrainConfig:
             )
         if self.teacher_mirror_average and not self.teacher:
             raise ForecasterError("train.teacher_mirror_average needs train.teacher (a checkpoint)")
-        if self.teacher_reads_clean and not (self.augment_noise_mm or self.augment_bone_scale):
+        perturbs = self.augment_noise_mm or self.augment_noise_rad or self.augment_bone_scale
+        if self.teacher_reads_clean and not perturbs:
             raise ForecasterError(
-                "train.teacher_reads_clean needs train.augment_noise_mm or "
-                "train.augment_bone_scale (without them the teacher reads what the model reads)"
+                "train.teacher_reads_clean needs train.augment_noise_mm, augment_noise_rad or "
+                "augment_bone_scale (without them the teacher reads what the model reads)"
             )
         for name in (
             "velocity_weight",
@@ -448,13 +449,12 @@ class TrainConfig:
             "weight_decay",
             "teacher_weight",
             "teacher_steer_weight",
+            "augment_noise_mm",
+            "augment_noise_rad",
+            "augment_rotation_deg",
         ):
             if not getattr(self, name) >= 0:  # NaN too
                 raise ForecasterError(f"train.{name} must be >= 0, got {getattr(self, name)}")
-        if min(self.augment_noise_mm, self.augment_noise_rad, self.augment_rotation_deg) < 0:
-            raise ForecasterError(
-                "train.augment_noise_mm, augment_noise_rad and augment_rotation_deg must be >= 0"
-            )
 
 
 @dataclass(frozen=True)

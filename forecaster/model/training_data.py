@@ -315,8 +315,10 @@ def augment_batch(
             clean = normalizer.normalize(raw[:, :n_obs])
             sigma = rng.uniform(0.0, train.augment_noise_rad, (batch, 1, 1))
             sigma[rng.random(batch) >= train.augment_perturbed_share] = 0.0
-            angles = raw[:, :n_obs, EXPMAP_GLOBAL_VALUES:]  # the root's pose is left alone
-            raw[:, :n_obs, EXPMAP_GLOBAL_VALUES:] = add_noise(angles, sigma, rng)
+            # (B, T_obs, joints, 3) angles after the root's pose, which is left alone
+            angles = raw[:, :n_obs, EXPMAP_GLOBAL_VALUES:].reshape(batch, n_obs, -1, 3)
+            jittered = add_noise(angles, sigma[..., None], rng)
+            raw[:, :n_obs, EXPMAP_GLOBAL_VALUES:] = jittered.reshape(batch, n_obs, -1)
         window = normalizer.normalize(raw)
     elif _augments_positions(train):
         raw = normalizer.denormalize(window)

@@ -370,8 +370,12 @@ def main(argv: list[str] | None = None) -> int:
             raise ForecasterError(f"{args.run} holds no metrics.csv (not a training run)")
         validated = args.validated_run
         chosen = args.validated_checkpoint
+        if Path(chosen).name != chosen:
+            raise ForecasterError(f"--validated-checkpoint names a file in the run, got {chosen!r}")
+        if validated is None and chosen != "best.pt":
+            raise ForecasterError("--validated-checkpoint needs --validated-run")
         if validated is not None and not (validated / chosen).is_file():
-            raise ForecasterError(f"{validated} holds no {chosen} (not a finished training run)")
+            raise ForecasterError(f"{validated} holds no {chosen} (not a training run's file)")
         notes = tuple(args.note)
         print(write_card(args.name, args.run, tuple(args.runtimes), validated, notes, chosen))
         return 0

@@ -55,11 +55,14 @@ def from_scratch_recipe(run: Path, config: dict[str, Any]) -> dict[str, Any] | N
     """The config of the oldest run that ``run``'s weights descend from (``train.init_from``
     through run folders; ``config`` is ``run``'s own when it is not a run folder), or None
     when that run itself started from weights outside any run folder."""
+    from forecaster.model.config import RunConfig
     from forecaster.release.model_card import lineage
 
     chain = lineage(run)
     oldest = chain[-1][1] if chain else config
-    return None if oldest["train"].get("init_from") else oldest
+    if oldest["train"].get("init_from"):
+        return None
+    return RunConfig.from_dict(oldest).to_dict()  # fields added since: their defaults
 
 
 def package(

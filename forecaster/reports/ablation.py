@@ -3,8 +3,10 @@
     forecaster ablation --out runs/ablation [--steps 4000] [--seeds 0 1 2]
                         [--variants NAME ...] [--no-train]
 
-Trains (or resumes, or reuses) four variants of the shipped benchmark model's config
-with the same schedule and data, once per seed (``OUT/<variant>/seed<N>``), then scores
+Trains (or resumes, or reuses) four variants of the shipped benchmark model's
+from-scratch recipe (the config of the oldest run its weights descend from, as
+``forecaster package-model`` records it; mirror averaging off) with the same schedule and
+data, once per seed (``OUT/<variant>/seed<N>``), then scores
 each run's ``last.pt`` (the end of the schedule, no checkpoint picked on validation) with
 srnn8 on the validation subject S11, beside the zero-velocity baseline, and reports the
 mean and the spread (sample standard deviation) over the seeds. The base config never
@@ -72,6 +74,12 @@ def base_config_path(out: Path) -> Path:
     path = out / "base_config.json"
     if not path.exists():
         shipped = read_checkpoint(resolve("benchmark", ".pt"))
+        if "recipe" in shipped and shipped["recipe"] is None:
+            raise ForecasterError(
+                "the shipped benchmark descends from weights outside any run folder "
+                f"({shipped['config']['train'].get('init_from')}): no from-scratch recipe to "
+                "retrain"
+            )
         config = shipped.get("recipe") or shipped["config"]
         if config["train"].get("init_from"):
             raise ForecasterError(

@@ -108,9 +108,10 @@ def test_teacher_settings_that_would_do_nothing_are_refused():
         TrainConfig(teacher_reads_clean=True, augment_noise_mm=5.0)
     with pytest.raises(ForecasterError, match="teacher reads what the model reads"):
         TrainConfig(teacher="x.pt", teacher_weight=1.0, teacher_reads_clean=True)
-    TrainConfig(
-        teacher="x.pt", teacher_weight=1.0, teacher_reads_clean=True, augment_bone_scale=0.1
-    )
+    for perturbation in ({"augment_bone_scale": 0.1}, {"augment_noise_rad": 0.05}):
+        TrainConfig(teacher="x.pt", teacher_weight=1.0, teacher_reads_clean=True, **perturbation)
+    with pytest.raises(ForecasterError, match="augment_noise_rad must be >= 0, got nan"):
+        TrainConfig(augment_noise_rad=float("nan"))
     with pytest.raises(ForecasterError, match="teacher_mirror_average needs train.teacher "):
         TrainConfig(teacher_mirror_average=True)
     with pytest.raises(ForecasterError, match="needs train.teacher_mirror_average"):

@@ -184,7 +184,8 @@ def test_expmap_jitter_touches_only_the_observed_angles_of_the_perturbed_share()
     np.testing.assert_allclose(moved[..., :6], 0.0, atol=1e-4)  # the root's pose: untouched
     jittered = np.abs(moved).max(axis=(1, 2)) > 1e-4
     assert 16 < int(jittered.sum()) < 48  # about half of the 64 windows
-    assert np.abs(moved[jittered]).std() < 0.1  # each window's std is uniform in [0, 0.1] rad
+    sigma = moved[jittered][..., 6:][..., data.normalizer.used[6:]].std(axis=(1, 2))
+    assert sigma.max() <= 0.11 and sigma.min() < 0.03 and sigma.max() > 0.07  # U[0, 0.1] rad
     with pytest.raises(ForecasterError, match="jitters expmap angles"):
         augment_batch(observed, future, apply_overrides(TINY, ["augment_noise_rad=0.1"]),
                       data.normalizer, np.random.default_rng(3))  # fmt: skip

@@ -141,4 +141,7 @@ def test_a_validated_checkpoint_the_run_lacks_is_one_error_line(tmp_path, capsys
     argv += ["--validated-run", str(tmp_path / "schedule"), "--validated-checkpoint", "last.pt"]
     assert main(argv) == 1
     (line,) = capsys.readouterr().err.strip().splitlines()
-    assert line.endswith(f"{tmp_path / 'schedule'} holds no last.pt (not a finished training run)")
+    assert line.endswith(f"{tmp_path / 'schedule'} holds no last.pt (not a training run's file)")
+    assert main([*argv[:4], "--validated-checkpoint", "last.pt"]) == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.endswith("--validated-checkpoint needs --validated-run")

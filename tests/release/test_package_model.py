@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from forecaster.model.config import RunConfig
 from forecaster.release.package_model import from_scratch_recipe
 
 
@@ -16,16 +17,16 @@ def _run(folder, init_from: str, lr: float) -> dict:
 
 
 def test_the_recipe_is_the_oldest_run_of_the_lineage(tmp_path):
-    base = _run(tmp_path / "base", "", 2e-3)
-    tune = _run(tmp_path / "tune", str(tmp_path / "base" / "step5000.pt"), 3e-4)
+    base = RunConfig.from_dict(_run(tmp_path / "base", "", 2e-3)).to_dict()  # every field
+    _run(tmp_path / "tune", str(tmp_path / "base" / "step5000.pt"), 3e-4)
     _run(tmp_path / "again", str(tmp_path / "tune" / "last.pt"), 1e-4)
-    assert from_scratch_recipe(tmp_path / "again", {}) == base
-    assert from_scratch_recipe(tmp_path / "base", {}) == base
-    assert tune["train"]["lr"] != base["train"]["lr"]
+    for run in ("again", "tune", "base"):
+        recipe = from_scratch_recipe(tmp_path / run, {})
+        assert recipe == base and recipe["train"]["lr"] == 2e-3
 
 
 def test_no_recipe_for_weights_that_started_outside_a_run_folder(tmp_path):
     _run(tmp_path / "from_shipped", "forecaster/assets/models/default.pt", 3e-4)
     assert from_scratch_recipe(tmp_path / "from_shipped", {}) is None
-    plain = {"model": {}, "train": {"init_from": ""}}
+    plain = RunConfig().to_dict()
     assert from_scratch_recipe(tmp_path / "not_a_run", plain) == plain

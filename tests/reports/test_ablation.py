@@ -38,7 +38,10 @@ def test_the_base_is_the_recorded_recipe_and_a_continuation_without_one_is_refus
         "model": {"mirror_average": False},
         "train": {"init_from": "", "lr": 2e-3, "train_on_validation": False},
     }
-    del stored["recipe"]
+    stored["recipe"] = None  # packaged from a lineage that starts outside run folders
+    with pytest.raises(ForecasterError, match="outside any run folder"):
+        ablation.base_config_path(tmp_path / "outside")
+    del stored["recipe"]  # packaged before recipes were recorded
     with pytest.raises(ForecasterError, match="continues other weights"):
         ablation.base_config_path(tmp_path / "without")
 

@@ -208,8 +208,9 @@ def test_a_run_checkpoint_is_scored_with_the_bank_package_model_would_ship(tmp_p
     package(run, "default", tmp_path / "pkg", None, None, checkpoint="last.pt")
     expected = build_latent_bank(model.generator, data)
     assert expected.abs().sum() > 0
-    shipped, _ = load_checkpoint(tmp_path / "pkg" / "default.pt")
+    shipped, meta = load_checkpoint(tmp_path / "pkg" / "default.pt")
     torch.testing.assert_close(shipped.generator.latent_bank, expected)
+    assert meta["recipe"] == config.to_dict()  # no run folder around it: its own config
 
     window = RNG.normal(0, 50, (1, CONFIG.observed, 51)) + 200.0
     window[..., :3] = 0.0
