@@ -76,9 +76,8 @@ def base_config_path(out: Path) -> Path:
         shipped = read_checkpoint(resolve("benchmark", ".pt"))
         if "recipe" in shipped and shipped["recipe"] is None:
             raise ForecasterError(
-                "the shipped benchmark descends from weights outside any run folder "
-                f"({shipped['config']['train'].get('init_from')}): no from-scratch recipe to "
-                "retrain"
+                "the shipped benchmark's lineage starts from weights outside any run folder: "
+                "no from-scratch recipe to retrain"
             )
         config = shipped.get("recipe") or shipped["config"]
         if config["train"].get("init_from"):
