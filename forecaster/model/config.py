@@ -464,6 +464,27 @@ class RunConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
+    def __post_init__(self) -> None:
+        """The training options that depend on the representation, checked before any
+        data is read."""
+        train = self.train
+        if self.model.representation == "expmap":
+            positional = [
+                name
+                for name in ("augment_rotation_deg", "augment_noise_mm", "augment_bone_scale")
+                if getattr(train, name)
+            ]
+            if positional:
+                raise ForecasterError(
+                    f"train.{', train.'.join(positional)} need the xyz representation "
+                    "(augment_mirror and augment_speed work on both; expmap jitter is "
+                    "train.augment_noise_rad)"
+                )
+        elif train.augment_noise_rad:
+            raise ForecasterError(
+                "train.augment_noise_rad jitters expmap angles (xyz: train.augment_noise_mm)"
+            )
+
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Plain nested dict (JSON- and ``weights_only``-checkpoint-safe)."""
         train = dataclasses.asdict(self.train)

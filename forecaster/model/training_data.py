@@ -231,9 +231,9 @@ def augments(train: TrainConfig) -> bool:
     return bool(train.augment_speed or train.augment_noise_rad) or _augments_positions(train)
 
 
-def _augments_positions(train: TrainConfig, mirroring: bool = True) -> bool:
+def _augments_positions(train: TrainConfig) -> bool:
     return bool(
-        (mirroring and train.augment_mirror)
+        train.augment_mirror
         or train.augment_rotation_deg
         or train.augment_noise_mm
         or train.augment_bone_scale
@@ -276,8 +276,8 @@ def augment_batch(
     them is jittered in the camera's frame (the root's draw subtracted from every joint, as
     the service's root-relative frames carry an estimator's hip jitter). An expmap run mirrors
     in joint angles (:func:`~forecaster.data.augmentation.mirror_expmap`), jitters the
-    observed angles with ``augment_noise_rad`` as xyz runs jitter positions, and refuses the
-    position-only augmentations.
+    observed angles with ``augment_noise_rad`` as xyz runs jitter positions (the
+    position-only augmentations are refused with the config, :class:`RunConfig`).
 
     Args:
         observed: (B, T_obs, D) normalised.
@@ -296,16 +296,6 @@ def augment_batch(
     if train.augment_speed > 0:
         speed = rng.uniform(1 - train.augment_speed, 1 + train.augment_speed, batch)
         window = resample_speed(window, speed, n_obs + n_fut)
-    if model.representation == "expmap" and _augments_positions(train, mirroring=False):
-        raise ForecasterError(
-            "train.augment_rotation_deg, augment_noise_mm and augment_bone_scale need the "
-            "xyz representation (augment_mirror and augment_speed work on both; expmap "
-            "jitter is augment_noise_rad)"
-        )
-    if model.representation != "expmap" and train.augment_noise_rad:
-        raise ForecasterError(
-            "train.augment_noise_rad jitters expmap angles (xyz: augment_noise_mm)"
-        )
     if model.representation == "expmap" and (train.augment_mirror or train.augment_noise_rad):
         raw = normalizer.denormalize(window)
         if train.augment_mirror:

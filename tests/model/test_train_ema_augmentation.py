@@ -153,9 +153,13 @@ def test_expmap_runs_mirror_joint_angles_and_refuse_position_augmentations() -> 
     flipped = np.isclose(after, mirror_expmap(before), atol=1e-4).all(axis=(1, 2))
     assert (same ^ flipped).all() and same.any() and flipped.any()
     np.testing.assert_array_equal(mirrored.numpy(), flipped)
-    refused = apply_overrides(config, ["augment_noise_mm=5"])
-    with pytest.raises(ForecasterError, match="need the xyz representation"):
-        augment_batch(observed, future, refused, data.normalizer, np.random.default_rng(3))
+    # refused with the config, before any data is read; every offending option named
+    with pytest.raises(ForecasterError, match="augment_noise_mm, train.augment_bone_scale need"):
+        apply_overrides(config, ["augment_noise_mm=5", "augment_bone_scale=0.1"])
+    with pytest.raises(ForecasterError, match="augment_rotation_deg need the xyz"):
+        apply_overrides(config, ["augment_rotation_deg=10"])
+    # one --set that changes both the representation and an option checks the result only
+    assert apply_overrides(config, ["representation=xyz", "layout=h36m17", "augment_noise_mm=5"])
 
 
 def test_expmap_jitter_touches_only_the_observed_angles_of_the_perturbed_share() -> None:
@@ -187,8 +191,7 @@ def test_expmap_jitter_touches_only_the_observed_angles_of_the_perturbed_share()
     sigma = moved[jittered][..., 6:][..., data.normalizer.used[6:]].std(axis=(1, 2))
     assert sigma.max() <= 0.11 and sigma.min() < 0.03 and sigma.max() > 0.07  # U[0, 0.1] rad
     with pytest.raises(ForecasterError, match="jitters expmap angles"):
-        augment_batch(observed, future, apply_overrides(TINY, ["augment_noise_rad=0.1"]),
-                      data.normalizer, np.random.default_rng(3))  # fmt: skip
+        apply_overrides(TINY, ["augment_noise_rad=0.1"])
     with pytest.raises(ForecasterError, match="must be >= 0"):
         apply_overrides(config, ["augment_noise_rad=-1"])
 
