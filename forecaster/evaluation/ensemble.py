@@ -10,6 +10,7 @@ members' forecasts are close to each other (not measured against it).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -44,7 +45,10 @@ class MeanForecast:
         self.representation, self.layout = features[0]
         self.name = "mean of " + ", ".join(m.name for m in members)
 
-    def predict(self, observed: np.ndarray, horizon: int) -> np.ndarray:
-        """The members' forecasts of ``observed`` (B, T, D), averaged: (B, horizon, D)."""
-        forecasts = [np.asarray(m.predict(observed, horizon), np.float64) for m in self.members]
+    def predict(self, observed: np.ndarray, horizon: int, **controls: Any) -> np.ndarray:
+        """The members' forecasts of ``observed`` (B, T, D), averaged: (B, horizon, D);
+        ``controls`` (e.g. ``actions``) go to every member."""
+        forecasts = [
+            np.asarray(m.predict(observed, horizon, **controls), np.float64) for m in self.members
+        ]
         return np.mean(forecasts, axis=0)

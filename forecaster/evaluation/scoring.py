@@ -42,6 +42,7 @@ class Evaluation:
     predictions: dict[str, np.ndarray] = field(default_factory=dict)
     scored_joints: int | None = None
     wraps: dict[str, dict[str, int]] = field(default_factory=dict)
+    action_labels: bool = False
 
     def to_json(self) -> dict:
         out = {
@@ -58,6 +59,8 @@ class Evaluation:
             out["scored_joints"] = self.scored_joints
         if self.wraps:
             out["euler_wraps"] = self.wraps
+        if self.action_labels:
+            out["action_labels"] = True
         return out
 
 
@@ -102,6 +105,7 @@ def evaluate_predictor(
     sequences: dict[tuple[str, str, int], np.ndarray] | None = None,
     progress: bool = False,
     observed_transform: Callable[[str, np.ndarray], np.ndarray] | None = None,
+    action_labels: bool = False,
 ) -> Evaluation:
     """Run one protocol on one subject.
 
@@ -116,6 +120,9 @@ def evaluate_predictor(
         observed_transform: ``(action, observed (N, T, D)) -> observed`` applied to the
             observed features only (the future is scored clean), e.g. the input
             perturbation of :mod:`forecaster.evaluation.perturbation`.
+        action_labels: call ``predictor.predict(observed, horizon, actions=ACTION)`` with
+            each window's own action (a model's conditional forecast, as the paper's
+            per-action networks forecast); False: no label, as a live stream arrives.
     """
     if protocol not in protocols.PROTOCOLS:
         raise ForecasterError(
@@ -137,7 +144,7 @@ def evaluate_predictor(
         root = Path(data_dir) if data_dir else default_data_dir()
         sequences = _load(root, [subject], actions)
     scored = [j for j in layout_joints("h36m22") if rep == "expmap" or j in layout_joints(layout)]
-    ev = Evaluation(protocol, subject, predictor.name, metric, {})
+    ev = Evaluation(protocol, subject, predictor.name, metric, {}, action_labels=action_labels)
     if protocol == "dense256" and metric == "mpjpe":
         ev.scored_joints = len(scored)
     for n, action in enumerate(actions):
@@ -154,7 +161,8 @@ def evaluate_predictor(
         seen = feats[:, :observed]
         if observed_transform is not None:
             seen = observed_transform(action, seen)
-        pred = np.asarray(predictor.predict(seen, FUTURE), dtype=np.float64)
+        labels = {"actions": action} if action_labels else {}
+        pred = np.asarray(predictor.predict(seen, FUTURE, **labels), dtype=np.float64)
         if pred.shape != feats[:, observed:].shape:
             raise ForecasterError(
                 f"predictor {predictor.name} returned shape {pred.shape}, "
@@ -187,6 +195,8 @@ def format_table(ev: Evaluation) -> str:
     unit, digits = ("rad", 3) if angles else ("mm", 1)
     horizons = [str(h) for h in protocols.HORIZONS_MS]
     head = f"{ev.protocol} on {ev.subject}, {ev.predictor}, {ev.metric} ({unit})"
+    if ev.action_labels:
+        head += ", given each window's action label"
     if ev.scored_joints is not None:
         head += f", {ev.scored_joints} joints"
     lines = [head, f"{'ms':<16}" + "".join(f"{h:>8}" for h in horizons)]

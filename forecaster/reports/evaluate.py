@@ -14,6 +14,7 @@ import argparse
 import json
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -87,10 +88,14 @@ class InProportions:
         self.inner, self.layout, self.mode = predictor, layout, mode
         self.name = predictor.name
 
-    def predict(self, observed: np.ndarray, horizon: int) -> np.ndarray:
-        """Forecast ``horizon`` frames of (B, T, J * 3) windows."""
+    def predict(self, observed: np.ndarray, horizon: int, **controls: Any) -> np.ndarray:
+        """Forecast ``horizon`` frames of (B, T, J * 3) windows (``controls``, e.g.
+        ``actions``, go to the inner predictor)."""
         return forecast_in_proportions(
-            lambda windows: self.inner.predict(windows, horizon), observed, self.layout, self.mode
+            lambda windows: self.inner.predict(windows, horizon, **controls),
+            observed,
+            self.layout,
+            self.mode,
         )
 
 
@@ -148,6 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="for --predictor model: run the checkpoint in torch or its ONNX graph",
     )
     add_mirror_average_argument(parser, "for --predictor model: ")
+    parser.add_argument(
+        "--action-labels", action="store_true",
+        help="for --predictor model: give the model each window's own action label (its "
+        "conditional forecast; the paper trains one network per action); default: no label, "
+        "as a live stream arrives and as the README's tables are scored",
+    )  # fmt: skip
     parser.add_argument(
         "--actions",
         nargs="+",
@@ -246,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
         predictor = load_predictor(args.predictor, args.checkpoint, args.runtime)
         if args.mirror_average != "model" and args.predictor != "model":
             raise ForecasterError("--mirror-average is for --predictor model")
+        if args.action_labels and args.predictor != "model":
+            raise ForecasterError("--action-labels is for --predictor model")
         set_mirror_average(predictor, args.mirror_average)
         if args.layout:
             if args.predictor == "model" or args.protocol not in (None, "dense256"):
@@ -280,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
             predictor, protocol, args.data_dir, args.subject, args.actions,
             observed=args.observed, metric=args.metric,
             keep_predictions=bool(args.save_predictions), progress=not args.json,
-            observed_transform=transform,
+            observed_transform=transform, action_labels=args.action_labels,
         )  # fmt: skip
         if args.save_predictions:
             save_predictions(ev, args.save_predictions)

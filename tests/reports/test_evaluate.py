@@ -67,3 +67,38 @@ def test_several_checkpoints_are_scored_as_the_mean_of_their_forecasts(capsys, d
     code = evaluate.main([*argv, "--checkpoint", "default", "benchmark"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and "different features" in err[0]
+
+
+def test_action_labels_give_the_model_each_windows_own_action(capsys, data_dir):
+    from forecaster.evaluation.scoring import evaluate_predictor, format_table
+
+    class Recorder:  # a zero-velocity forecast that keeps the labels it is given
+        name, representation, layout = "recorder", "expmap", "h36m32"
+
+        def __init__(self):
+            self.seen: list = []
+
+        def predict(self, observed, horizon, actions=None):
+            self.seen.append((len(observed), actions))
+            return make_baseline("zero-velocity").predict(observed, horizon)
+
+    for labelled in (False, True):
+        recorder = Recorder()
+        ev = evaluate_predictor(recorder, "srnn8", data_dir, "S11", ["walking", "eating"],
+                                action_labels=labelled)  # fmt: skip
+        expected = ["walking", "eating"] if labelled else [None, None]
+        assert recorder.seen == [(8, label) for label in expected]
+        assert ev.to_json().get("action_labels", False) is labelled
+        assert ("action label" in format_table(ev).splitlines()[0]) is labelled
+    # the shipped benchmark reads them: its labelled forecast differs from its label-free one
+    argv = ["--data-dir", str(data_dir), "--predictor", "model", "--checkpoint", "benchmark",
+            "--actions", "walking", "--json"]  # fmt: skip
+    averages = []
+    for extra in ([], ["--action-labels"]):
+        assert evaluate.main([*argv, *extra]) == 0
+        averages.append(json.loads(capsys.readouterr().out)["average"]["1000"])
+    assert averages[0] != pytest.approx(averages[1], abs=1e-4)
+    assert evaluate.main(["--predictor", "zero-velocity", "--action-labels"]) != 0
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "forecaster evaluate: error: --action-labels is for --predictor model"
+    ]
