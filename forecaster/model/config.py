@@ -33,7 +33,7 @@ from forecaster.errors import ForecasterError
 
 REPRESENTATIONS = ("expmap", "xyz")
 LAYOUTS = ("h36m32", "h36m17", "h36m22")
-GROUND_TRUTH_LOSSES = ("l1", "l2", "mpjpe")
+GROUND_TRUTH_LOSSES = ("l1", "l2", "mpjpe", "radians")
 PRESETS = ("realtime", "paper")
 
 
@@ -212,9 +212,11 @@ class TrainConfig:
         eta: pose ground-truth loss weight (eq. 9).
         gradient_penalty: WGAN-GP weight (Gulrajani et al. 2017: 10).
         kl_weight: weight of the VAE KL term (summed over latent dims and chains).
-        ground_truth_loss: ``l1`` or ``l2`` on normalised features, or ``mpjpe`` (xyz
+        ground_truth_loss: ``l1`` or ``l2`` on normalised features, ``mpjpe`` (xyz
             only): the mean per-joint distance in mm over the mean feature std, the
-            metric the evaluation reports (``losses.ground_truth``).
+            metric the evaluation reports, or ``radians`` (expmap only): the mean absolute
+            angle difference in radians over the mean feature std, so every radian counts
+            alike as in the Euler-angle metric (``losses.ground_truth``).
         velocity_weight: weight of the ground truth of frame-to-frame motion
             (``losses.velocity_ground_truth``; 0 = off).
         horizon_weight_power: the ground-truth terms weigh future frame t by
@@ -468,6 +470,12 @@ class RunConfig:
         """The training options that depend on the representation, checked before any
         data is read."""
         train = self.train
+        wanted = {"mpjpe": "xyz", "radians": "expmap"}.get(train.ground_truth_loss)
+        if wanted and self.model.representation != wanted:
+            raise ForecasterError(
+                f"train.ground_truth_loss={train.ground_truth_loss} needs the {wanted} "
+                "representation"
+            )
         if self.model.representation == "expmap":
             positional = [
                 name

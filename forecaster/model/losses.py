@@ -68,12 +68,14 @@ def ground_truth(
     Args:
         predicted: (B, T, D) predicted future.
         target: (B, T, D) real future.
-        kind: ``l1`` (mean absolute), ``l2`` (mean squared) or ``mpjpe`` (mean Euclidean
+        kind: ``l1`` (mean absolute), ``l2`` (mean squared), ``mpjpe`` (mean Euclidean
             distance per joint, the features read as consecutive (x, y, z) triples, each
             scaled back by ``feature_scale``: the evaluation's metric, in units of the
-            mean feature std).
-        feature_scale: (D,) multiplier of each feature's difference (``mpjpe`` only):
-            the normaliser's std over its mean, see :func:`joint_feature_scale`.
+            mean feature std) or ``radians`` (mean absolute difference, each feature
+            scaled back by ``feature_scale``: expmap angles in radians over the mean std).
+        feature_scale: (D,) multiplier of each feature's difference (``mpjpe`` and
+            ``radians`` only): the normaliser's std over its mean, see
+            :func:`joint_feature_scale`.
         frame_weights: (T,) weight of each future frame (:func:`horizon_weights`);
             None = every frame alike.
 
@@ -85,10 +87,11 @@ def ground_truth(
         error = difference.abs()
     elif kind == "l2":
         error = difference.pow(2)
-    elif kind == "mpjpe":
+    elif kind in ("mpjpe", "radians"):
         if feature_scale is None:
-            raise ValueError("the mpjpe ground-truth loss needs a feature scale")
-        error = (difference * feature_scale).unflatten(-1, (-1, 3)).norm(dim=-1)
+            raise ValueError(f"the {kind} ground-truth loss needs a feature scale")
+        scaled = difference * feature_scale
+        error = scaled.unflatten(-1, (-1, 3)).norm(dim=-1) if kind == "mpjpe" else scaled.abs()
     else:
         raise ValueError(f"unknown ground-truth loss {kind!r}")
     if frame_weights is not None:
@@ -119,10 +122,10 @@ def horizon_weights(length: int, power: float) -> torch.Tensor:
 
 
 def joint_feature_scale(std: torch.Tensor) -> torch.Tensor:
-    """The ``mpjpe`` loss's feature scale from the normaliser's (D,) std of xyz features:
-    ``std / mean(std)``, so a joint's scaled difference is its error in mm over one
-    constant, the same for every joint (the normalised features weigh a joint by the
-    inverse of its spread, which the evaluation's mm do not)."""
+    """The ``mpjpe`` and ``radians`` losses' feature scale from the normaliser's (D,) std:
+    ``std / mean(std)``, so a scaled difference is its error in mm (xyz) or radians
+    (expmap) over one constant, the same for every joint (the normalised features weigh a
+    feature by the inverse of its spread, which the evaluation's mm and radians do not)."""
     return std / std.mean()
 
 

@@ -201,18 +201,20 @@ def load_data(config: RunConfig, data_dir: str | Path | None = None) -> Training
 
 
 def feature_scale(config: RunConfig, data: TrainingData) -> torch.Tensor | None:
-    """The ``mpjpe`` ground-truth loss's (D,) feature scale (``losses.joint_feature_scale``)
-    for a run that uses it, else None.
+    """The ``mpjpe`` or ``radians`` ground-truth loss's (D,) feature scale
+    (``losses.joint_feature_scale``) for a run that uses one, else None (the
+    representation each needs is checked by :class:`RunConfig`).
 
     Raises:
-        ForecasterError: ``mpjpe`` asked of a representation that is not joint positions.
+        ForecasterError: ``mpjpe`` on features that are not whole joints.
     """
-    if config.train.ground_truth_loss != "mpjpe":
+    if config.train.ground_truth_loss not in ("mpjpe", "radians"):
         return None
-    if config.model.representation != "xyz":
-        raise ForecasterError("train.ground_truth_loss=mpjpe needs the xyz representation")
     used = data.normalizer.used
-    if used.size % 3 or not (used.reshape(-1, 3).all(1) == used.reshape(-1, 3).any(1)).all():
+    triples = (
+        used.size % 3 == 0 and (used.reshape(-1, 3).all(1) == used.reshape(-1, 3).any(1)).all()
+    )
+    if config.train.ground_truth_loss == "mpjpe" and not triples:
         raise ForecasterError("train.ground_truth_loss=mpjpe needs whole joints in the features")
     std = torch.from_numpy(data.normalizer.std[used].astype(np.float32))
     return joint_feature_scale(std)

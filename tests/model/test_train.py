@@ -187,9 +187,37 @@ def test_mpjpe_loss_weighs_each_joint_by_its_mm_and_needs_positions():
     joints = data.normalizer.n_used // 3
     assert float(loss) == pytest.approx(std[0] / std.mean() / joints, rel=1e-5)
     assert feature_scale(TINY, data) is None
-    expmap = RunConfig(dataclasses.replace(config.model, representation="expmap"), config.train)
-    with pytest.raises(ForecasterError, match="needs the xyz representation"):
-        feature_scale(expmap, data)
+    with pytest.raises(ForecasterError, match="mpjpe needs the xyz representation"):
+        RunConfig(dataclasses.replace(config.model, representation="expmap"), config.train)
+
+
+def test_radians_loss_weighs_each_angle_by_its_radians_and_needs_expmap():
+    config = apply_overrides(TINY, ["representation=expmap", "layout=h36m32",
+                                    "ground_truth_loss=radians"])  # fmt: skip
+    rng = np.random.default_rng(0)
+    spread = rng.uniform(0.01, 0.5, 99)  # still and moving angles
+    sequences = [rng.normal(0, 1, (80, 99)) * spread for _ in range(2)]
+    data = prepare_data(config, sequences, [0, 1], sequences[:1], [0])
+    scale = feature_scale(config, data)
+    std = data.normalizer.std[data.normalizer.used]
+    np.testing.assert_allclose(scale.numpy() * std.mean(), std, rtol=1e-5)
+    observed, future, _ = data.validation
+    shifted = future.clone()
+    shifted[..., 0] += 1.0  # one angle off by one normalised unit = std[0] rad
+    loss = losses.ground_truth(shifted, future, "radians", scale)
+    assert float(loss) == pytest.approx(std[0] / std.mean() / data.normalizer.n_used, rel=1e-5)
+    # the same error on a still angle and on a moving one counts by its radians
+    still, moving = int(np.argmin(std)), int(np.argmax(std))
+    errors = []
+    for index in (still, moving):
+        off = future.clone()
+        off[..., index] += 1.0
+        errors.append(float(losses.ground_truth(off, future, "radians", scale)))
+    assert errors[1] / errors[0] == pytest.approx(std[moving] / std[still], rel=1e-4)
+    with pytest.raises(ForecasterError, match="radians needs the expmap representation"):
+        apply_overrides(TINY, ["ground_truth_loss=radians"])
+    trainer = Trainer(config, data)
+    assert np.isfinite(trainer.train_step()["loss"])
 
 
 def test_default_config_trains_one_step_and_validates():
