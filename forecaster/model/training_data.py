@@ -205,18 +205,25 @@ def feature_scale(config: RunConfig, data: TrainingData) -> torch.Tensor | None:
     (``losses.joint_feature_scale``) for a run that uses one, else None (the
     representation each needs is checked by :class:`RunConfig`).
 
+    ``radians`` scales the joint angles by their std over the mean std of the joint angles;
+    the root's six values (its position in mm and its orientation, which the Euler metric
+    zeroes) keep their plain normalised weight, 1, so the root's millimetres do not swamp
+    the angles.
+
     Raises:
         ForecasterError: ``mpjpe`` on features that are not whole joints.
     """
     if config.train.ground_truth_loss not in ("mpjpe", "radians"):
         return None
     used = data.normalizer.used
-    triples = (
-        used.size % 3 == 0 and (used.reshape(-1, 3).all(1) == used.reshape(-1, 3).any(1)).all()
-    )
-    if config.train.ground_truth_loss == "mpjpe" and not triples:
-        raise ForecasterError("train.ground_truth_loss=mpjpe needs whole joints in the features")
     std = torch.from_numpy(data.normalizer.std[used].astype(np.float32))
+    if config.train.ground_truth_loss == "radians":
+        root = torch.from_numpy(np.flatnonzero(used) < EXPMAP_GLOBAL_VALUES)
+        scale = torch.ones_like(std)
+        scale[~root] = joint_feature_scale(std[~root])
+        return scale
+    if used.size % 3 or not (used.reshape(-1, 3).all(1) == used.reshape(-1, 3).any(1)).all():
+        raise ForecasterError("train.ground_truth_loss=mpjpe needs whole joints in the features")
     return joint_feature_scale(std)
 
 

@@ -196,18 +196,26 @@ def test_radians_loss_weighs_each_angle_by_its_radians_and_needs_expmap():
                                     "ground_truth_loss=radians"])  # fmt: skip
     rng = np.random.default_rng(0)
     spread = rng.uniform(0.01, 0.5, 99)  # still and moving angles
+    spread[:3] = 500.0  # the root's position, in mm: it must not swamp the angles
     sequences = [rng.normal(0, 1, (80, 99)) * spread for _ in range(2)]
     data = prepare_data(config, sequences, [0, 1], sequences[:1], [0])
-    scale = feature_scale(config, data)
-    std = data.normalizer.std[data.normalizer.used]
-    np.testing.assert_allclose(scale.numpy() * std.mean(), std, rtol=1e-5)
+    scale = feature_scale(config, data).numpy()
+    used = np.flatnonzero(data.normalizer.used)
+    std = data.normalizer.std[used]
+    root, angles = used < 6, used >= 6
+    np.testing.assert_array_equal(scale[root], 1.0)  # the root keeps its normalised weight
+    np.testing.assert_allclose(scale[angles] * std[angles].mean(), std[angles], rtol=1e-5)
     observed, future, _ = data.validation
+    first = int(np.flatnonzero(angles)[0])
     shifted = future.clone()
-    shifted[..., 0] += 1.0  # one angle off by one normalised unit = std[0] rad
-    loss = losses.ground_truth(shifted, future, "radians", scale)
-    assert float(loss) == pytest.approx(std[0] / std.mean() / data.normalizer.n_used, rel=1e-5)
+    shifted[..., first] += 1.0  # one angle off by one normalised unit = its std in rad
+    loss = losses.ground_truth(shifted, future, "radians", torch.from_numpy(scale))
+    expected = std[first] / std[angles].mean() / data.normalizer.n_used
+    assert float(loss) == pytest.approx(expected, rel=1e-5)
+    scale = torch.from_numpy(scale)
     # the same error on a still angle and on a moving one counts by its radians
-    still, moving = int(np.argmin(std)), int(np.argmax(std))
+    still = int(np.flatnonzero(angles)[np.argmin(std[angles])])
+    moving = int(np.flatnonzero(angles)[np.argmax(std[angles])])
     errors = []
     for index in (still, moving):
         off = future.clone()
