@@ -12,6 +12,7 @@ import torch
 
 from forecaster.data.features import Normalizer
 from forecaster.data.h36m import VALIDATION_SUBJECTS
+from forecaster.data.skeleton import EXPMAP_GLOBAL_VALUES
 from forecaster.evaluation.protocols import HORIZONS_MS, average, horizon_frames
 from forecaster.evaluation.scoring import evaluate_predictor
 from forecaster.model.config import RunConfig
@@ -21,7 +22,6 @@ from forecaster.model.runtime import TorchPredictor
 from forecaster.model.training_data import TrainingData, feature_scale
 
 VALIDATION_BATCH = 256
-EXPMAP_GLOBAL = 6  # root translation and rotation: not scored (as srnn8 zeroes them)
 
 
 def benchmark_protocol(config: RunConfig) -> str:
@@ -83,7 +83,9 @@ def _frame_error(
         shape = pred.shape[:2] + (-1, 3)
         error = np.linalg.norm(pred.reshape(shape) - true.reshape(shape), axis=-1)
         return error[:, :, joints].mean(axis=(0, 2))
-    error = np.linalg.norm(pred[..., EXPMAP_GLOBAL:] - true[..., EXPMAP_GLOBAL:], axis=-1)
+    # the root's position and orientation are not scored (as srnn8 zeroes them)
+    angles = slice(EXPMAP_GLOBAL_VALUES, None)
+    error = np.linalg.norm(pred[..., angles] - true[..., angles], axis=-1)
     return error.mean(axis=0)
 
 
