@@ -99,6 +99,11 @@ class ModelConfig:
             (expmap). Can be added to a trained model with ``train.init_from``
             (docs/results.md).
         linear_forecast_mix: the network's initial weight in that blend, in (0, 1).
+        aggregation_observed_frames: the aggregation layer (eq. 3) also reads the last
+            this many observed frames (as the encoders read them), each as its offset from
+            the last one: a direct path from the observed motion to every future frame
+            beside the chain decoders' recursion (``network.Aggregation``; not in the
+            paper); 0 = off (the paper's eq. 3), otherwise in [2, observed].
         mirror_average: the model's point forecast (latent z at its posterior mean) is the
             mean of two: the forecast of the window and the mirror image of the forecast of
             its left/right mirror image (chains and their controls swapped with it),
@@ -134,6 +139,7 @@ class ModelConfig:
     input_denoiser_camera_noise: bool = False
     linear_forecast_frames: int = 0
     linear_forecast_mix: float = 0.6
+    aggregation_observed_frames: int = 0
     mirror_average: bool = False
 
     def __post_init__(self) -> None:
@@ -179,6 +185,12 @@ class ModelConfig:
             raise ForecasterError(
                 "model.linear_forecast_frames must be in [0, "
                 f"{self.observed}] (model.observed), got {self.linear_forecast_frames}"
+            )
+        frames = self.aggregation_observed_frames
+        if frames == 1 or not 0 <= frames <= self.observed:
+            raise ForecasterError(
+                "model.aggregation_observed_frames must be 0 or in "
+                f"[2, {self.observed}] (model.observed), got {frames}"
             )
         if not 0 < self.linear_forecast_mix < 1:
             raise ForecasterError(

@@ -15,7 +15,9 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
   the motion's momentum several times more slowly.
 * ``Aggregation`` (eq. 3): a fully connected layer mapping the five chains' outputs and
   latent contexts to the whole future pose sequence, as a residual correction (zero at
-  initialisation) on top of the chain outputs scattered back into the pose vector.
+  initialisation) on top of the chain outputs scattered back into the pose vector;
+  optionally (``model.aggregation_observed_frames``; not in the paper) it also reads the
+  last observed frames.
 * ``smoothing.InputSmoother`` (optional, ``model.input_smoothing_taps``; not in the paper):
   a learned causal smoothing of the observed frames and of the decoder's start frame and velocity,
   gated by the window's roughness, for jittered pose-estimator input (docs/robustness.md).
@@ -120,7 +122,11 @@ class Aggregation(nn.Module):
     """The aggregation layer (eq. 3): chains and latent contexts to the whole pose.
 
     Computes ``P' = scatter(C'_1..C'_5) + FC([C'_1..C'_5, z_1..z_5])``; the last layer
-    starts at zero, so at initialisation P' is exactly the chains' own prediction.
+    starts at zero, so at initialisation P' is exactly the chains' own prediction. With
+    ``model.aggregation_observed_frames`` = K > 0 (not in the paper) the FC also reads the
+    last K observed frames, each as its offset from the last observed frame: a direct
+    path from the observed motion to the whole future, as the MLP forecasters over
+    time have (siMLPe, Guo et al. 2023), beside the chains' recursive one.
 
     Args:
         config: model sizes.
@@ -131,23 +137,35 @@ class Aggregation(nn.Module):
     def __init__(self, config: ModelConfig, n_features: int, n_chains: int) -> None:
         super().__init__()
         size = config.predicted * n_features
-        self.hidden = nn.Linear(size + n_chains * config.latent, config.agg_hidden)
+        self.observed_frames = config.aggregation_observed_frames
+        reads = size + n_chains * config.latent + self.observed_frames * n_features
+        self.hidden = nn.Linear(reads, config.agg_hidden)
         self.activation = nn.LeakyReLU(LEAKY_SLOPE)
         self.correction = nn.Linear(config.agg_hidden, size)
         nn.init.zeros_(self.correction.weight)
         nn.init.zeros_(self.correction.bias)
 
-    def forward(self, chains: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, chains: torch.Tensor, z: torch.Tensor, observed: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Aggregate.
 
         Args:
             chains: (B, T_fut, D) chain outputs scattered into the pose vector.
             z: (B, C, L) latent codes.
+            observed: (B, T_obs, D) the observed frames as the encoders read them; read
+                only with ``model.aggregation_observed_frames`` (then required).
 
         Returns:
             (B, T_fut, D) aggregated future poses.
         """
-        flat = torch.cat([chains.flatten(1), z.flatten(1)], dim=-1)  # (B, T*D + C*L)
+        parts = [chains.flatten(1), z.flatten(1)]
+        if self.observed_frames:
+            if observed is None:
+                raise ForecasterError("this aggregation reads the observed frames: pass them")
+            recent = observed[:, -self.observed_frames :]
+            parts.append((recent - observed[:, -1:]).flatten(1))  # offsets from the last frame
+        flat = torch.cat(parts, dim=-1)  # (B, T*D + C*L [+ K*D])
         correction = self.correction(self.activation(self.hidden(flat)))  # (B, T*D)
         return chains + correction.view_as(chains)
 
@@ -334,7 +352,7 @@ class Generator(nn.Module):
             target_contexts = self._contexts(z2, targets)
             z = z + blend.transpose(0, 1)[:, :, -1:] * (z2 - z)
         decoded = self._decode(self._start(frames, start), contexts, target_contexts, blend)
-        future = self.aggregation(decoded, z.transpose(0, 1))
+        future = self.aggregation(decoded, z.transpose(0, 1), frames)
         if self.linear_forecast is not None:
             steer = None  # each feature's control weight: its chain's
             if blend is not None:

@@ -135,14 +135,21 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
             frames.append(frame)
         futures.append(torch.stack(frames, 1))
         codes.append(z)
-    return g.aggregation(g.merge(futures), torch.stack(codes, 1))
+    return g.aggregation(g.merge(futures), torch.stack(codes, 1), observed)
 
 
-@pytest.mark.parametrize(("taps", "start_taps"), [(0, 0), (4, 0), (6, 3)])
-def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps, start_taps):
+@pytest.mark.parametrize(
+    ("taps", "start_taps", "aggregation_frames"), [(0, 0, 0), (4, 0, 0), (6, 3, 0), (4, 0, 5)]
+)
+def test_batched_chains_equal_each_chain_run_through_its_own_grucells(
+    taps, start_taps, aggregation_frames
+):
     n, chains = fake_chains()
     config = dataclasses.replace(
-        TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps
+        TINY,
+        input_smoothing_taps=taps,
+        input_smoothing_start_taps=start_taps,
+        aggregation_observed_frames=aggregation_frames,
     )
     model = AMGAN(config, n, chains)
     perturb(model)
@@ -156,6 +163,38 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(taps, star
     mu, logvar = model.generator.posterior(observed)  # what the latent bank reads
     torch.testing.assert_close(mu, out.mu)
     torch.testing.assert_close(logvar, out.logvar)
+
+
+def test_the_aggregation_reads_the_last_observed_frames_as_offsets_from_the_last_one():
+    n, chains = fake_chains()
+    frames = 4
+    config = dataclasses.replace(TINY, aggregation_observed_frames=frames)
+    model = AMGAN(config, n, chains).eval()
+    observed, actions, noise = inputs(config, n)
+    with torch.no_grad():
+        untrained = model.generator(observed, actions, noise)
+    torch.testing.assert_close(untrained, observed[:, -1:].expand_as(untrained))  # still ZV
+    plain = AMGAN(TINY, n, chains).generator.aggregation.hidden.in_features
+    assert model.generator.aggregation.hidden.in_features == plain + frames * n
+    perturb(model)
+    aggregation = model.generator.aggregation
+    decoded = torch.randn(3, config.predicted, n)
+    z = torch.randn(3, 5, config.latent)
+    with torch.no_grad():
+        base = aggregation(decoded, z, observed)
+        unread = observed.clone()
+        unread[:, :-frames] += torch.randn_like(unread[:, :-frames])
+        torch.testing.assert_close(aggregation(decoded, z, unread), base)
+        torch.testing.assert_close(aggregation(decoded, z, observed + 3.0), base)  # offsets
+        read = observed.clone()
+        read[:, -frames] += 1.0
+        assert not torch.allclose(aggregation(decoded, z, read), base)
+        with pytest.raises(ForecasterError, match="observed frames"):
+            aggregation(decoded, z)
+    with pytest.raises(ForecasterError, match="aggregation_observed_frames"):
+        dataclasses.replace(TINY, aggregation_observed_frames=1)
+    with pytest.raises(ForecasterError, match="aggregation_observed_frames"):
+        dataclasses.replace(TINY, aggregation_observed_frames=TINY.observed + 1)
 
 
 @pytest.mark.parametrize("start_taps", [0, 3])
@@ -288,13 +327,20 @@ def onnx_session(ort, generator: Generator, example: tuple, folder):
     return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
 
-@pytest.mark.parametrize(("taps", "start_taps"), [(0, 0), (5, 3)])
-def test_generator_traces_to_onnx_and_onnxruntime_agrees(tmp_path, taps, start_taps):
+@pytest.mark.parametrize(
+    ("taps", "start_taps", "aggregation_frames"), [(0, 0, 0), (5, 3, 0), (0, 0, 25)]
+)
+def test_generator_traces_to_onnx_and_onnxruntime_agrees(
+    tmp_path, taps, start_taps, aggregation_frames
+):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
     n, chains = fake_chains()
     config = dataclasses.replace(
-        TINY, input_smoothing_taps=taps, input_smoothing_start_taps=start_taps
+        TINY,
+        input_smoothing_taps=taps,
+        input_smoothing_start_taps=start_taps,
+        aggregation_observed_frames=aggregation_frames,
     )
     model = AMGAN(config, n, chains).eval()
     perturb(model)
