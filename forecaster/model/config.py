@@ -545,17 +545,32 @@ def preset(name: str) -> RunConfig:
     raise ForecasterError(f"unknown preset {name!r}; choose one of: {', '.join(PRESETS)}")
 
 
-def load_config(path: str | Path, base: RunConfig | None = None) -> RunConfig:
-    """Read a JSON config file and apply it on top of ``base``.
+def load_config(
+    path: str | Path, base: RunConfig | None = None, assignments: list[str] | None = None
+) -> RunConfig:
+    """Read a JSON config file and apply it on top of ``base``, with ``--set``
+    ``assignments`` (:func:`apply_overrides`) over the file's values.
+
+    The file and the assignments are merged before the config is made, so the checks
+    across fields judge the result: a file that is only valid with its ``--set`` values
+    (say ``augment_noise_rad`` with ``--set model.representation=expmap``) is accepted.
 
     Raises:
-        ForecasterError: a missing or malformed file, or an unknown key (named).
+        ForecasterError: a missing or malformed file, an unknown key (named), or a
+            config that its checks refuse.
     """
     data = read_json_file(path, "config file")
+    base = base or RunConfig()
+    overrides = override_values(base, assignments or [])
+    if isinstance(data, dict):
+        for section, values in overrides.items():
+            here = data.get(section, {})
+            data[section] = {**here, **values} if isinstance(here, dict) else here
+    where = f"{path} with --set" if assignments else str(path)
     try:
         return RunConfig.from_dict(data, base)
     except ForecasterError as error:
-        raise ForecasterError(f"{path}: {error}") from None
+        raise ForecasterError(f"{where}: {error}") from None
 
 
 def apply_overrides(config: RunConfig, assignments: list[str]) -> RunConfig:
@@ -563,6 +578,16 @@ def apply_overrides(config: RunConfig, assignments: list[str]) -> RunConfig:
 
     A bare key is looked up in both sections and must name exactly one field. Values
     are parsed as JSON where possible (numbers, booleans, lists), else taken as strings.
+
+    Raises:
+        ForecasterError: a malformed assignment, an unknown or ambiguous key.
+    """
+    return RunConfig.from_dict(override_values(config, assignments), config)
+
+
+def override_values(config: RunConfig, assignments: list[str]) -> dict[str, dict[str, Any]]:
+    """``--set`` assignments as ``{"model": {...}, "train": {...}}`` (see
+    :func:`apply_overrides`; bare keys are looked up in ``config``'s sections).
 
     Raises:
         ForecasterError: a malformed assignment, an unknown or ambiguous key.
@@ -593,7 +618,7 @@ def apply_overrides(config: RunConfig, assignments: list[str]) -> RunConfig:
         except json.JSONDecodeError:
             value = raw
         data[section][name] = value
-    return RunConfig.from_dict(data, config)
+    return data
 
 
 def _field_names(obj: Any) -> set[str]:

@@ -490,11 +490,13 @@ def resolve_config(args: argparse.Namespace) -> RunConfig:
     than a larger ``--steps``) are an error naming the differing keys.
     """
     config = preset(args.preset or "realtime")
-    if args.config is not None:
-        config = load_config(args.config, config)
-    config = apply_overrides(config, args.set)
+    assignments = list(args.set or [])
     if args.steps is not None:
-        config = apply_overrides(config, [f"train.steps={args.steps}"])
+        assignments.append(f"train.steps={args.steps}")
+    if args.config is not None:
+        config = load_config(args.config, config, assignments)
+    else:
+        config = apply_overrides(config, assignments)
     if not args.resume:
         return config
     stored = RunConfig.from_dict(read_checkpoint(args.out / "last.pt")["config"])

@@ -401,6 +401,23 @@ def test_cli_reports_user_errors_in_one_line(tmp_path, capsys):
     assert "already holds a run" in capsys.readouterr().err
 
 
+def test_a_config_file_is_judged_with_its_set_values(tmp_path):
+    file = tmp_path / "jitter.json"  # valid only on expmap, which --set chooses
+    file.write_text(json.dumps({"train": {"augment_noise_rad": 0.02, "lr": 0.01}}))
+    parser = train_module.build_parser()
+    args = parser.parse_args(
+        ["--out", str(tmp_path / "run"), "--config", str(file), "--steps", "7"]
+        + ["--set", "model.representation=expmap", "--set", "layout=h36m32", "--set", "lr=0.005"]
+    )
+    config = train_module.resolve_config(args)
+    assert config.model.representation == "expmap" and config.model.layout == "h36m32"
+    assert config.train.augment_noise_rad == 0.02
+    assert config.train.lr == 0.005 and config.train.steps == 7  # --set, then --steps win
+    alone = parser.parse_args(["--out", str(tmp_path / "run"), "--config", str(file)])
+    with pytest.raises(ForecasterError, match=r"jitter.json: train.augment_noise_rad"):
+        train_module.resolve_config(alone)
+
+
 def test_cli_resume_refuses_a_changed_config(tmp_path, capsys):
     fit(TINY, synthetic_data(TINY), tmp_path, progress=False)
     args = train_module.build_parser().parse_args(
