@@ -33,7 +33,7 @@ from forecaster.errors import ForecasterError
 
 REPRESENTATIONS = ("expmap", "xyz")
 LAYOUTS = ("h36m32", "h36m17", "h36m22")
-GROUND_TRUTH_LOSSES = ("l1", "l2", "mpjpe", "radians")
+GROUND_TRUTH_LOSSES = ("l1", "l2", "mpjpe", "radians", "l1_radians")
 PRESETS = ("realtime", "paper")
 
 
@@ -228,7 +228,8 @@ class TrainConfig:
             only): the mean per-joint distance in mm over the mean feature std, the
             metric the evaluation reports, or ``radians`` (expmap only): the mean absolute
             angle difference in radians over the mean feature std, so every radian counts
-            alike as in the Euler-angle metric (``losses.ground_truth``).
+            alike as in the Euler-angle metric (``losses.ground_truth``), or ``l1_radians``
+            (expmap only): the mean of ``l1`` and ``radians``.
         velocity_weight: weight of the ground truth of frame-to-frame motion
             (``losses.velocity_ground_truth``; 0 = off).
         horizon_weight_power: the ground-truth terms weigh future frame t by
@@ -482,7 +483,9 @@ class RunConfig:
         """The training options that depend on the representation, checked before any
         data is read."""
         train = self.train
-        wanted = {"mpjpe": "xyz", "radians": "expmap"}.get(train.ground_truth_loss)
+        wanted = {"mpjpe": "xyz", "radians": "expmap", "l1_radians": "expmap"}.get(
+            train.ground_truth_loss
+        )
         if wanted and self.model.representation != wanted:
             raise ForecasterError(
                 f"train.ground_truth_loss={train.ground_truth_loss} needs the {wanted} "

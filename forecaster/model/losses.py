@@ -72,10 +72,12 @@ def ground_truth(
             distance per joint, the features read as consecutive (x, y, z) triples, each
             scaled back by ``feature_scale``: the evaluation's metric, in units of the
             mean feature std) or ``radians`` (mean absolute difference, each feature
-            scaled back by ``feature_scale``: expmap angles in radians over the mean std).
-        feature_scale: (D,) multiplier of each feature's difference (``mpjpe`` and
-            ``radians`` only): the normaliser's std over its mean, see
-            :func:`joint_feature_scale`.
+            scaled back by ``feature_scale``: expmap angles in radians over the mean std);
+            ``l1_radians``, the mean of ``l1`` and ``radians``, is ``radians`` with the
+            mean of 1 and that scale as ``feature_scale``.
+        feature_scale: (D,) multiplier of each feature's difference (``mpjpe``,
+            ``radians`` and ``l1_radians`` only): the normaliser's std over its mean, see
+            :func:`joint_feature_scale` (``training_data.feature_scale`` gives each).
         frame_weights: (T,) weight of each future frame (:func:`horizon_weights`);
             None = every frame alike.
 
@@ -87,7 +89,7 @@ def ground_truth(
         error = difference.abs()
     elif kind == "l2":
         error = difference.pow(2)
-    elif kind in ("mpjpe", "radians"):
+    elif kind in ("mpjpe", "radians", "l1_radians"):
         if feature_scale is None:
             raise ValueError(f"the {kind} ground-truth loss needs a feature scale")
         scaled = difference * feature_scale

@@ -201,27 +201,29 @@ def load_data(config: RunConfig, data_dir: str | Path | None = None) -> Training
 
 
 def feature_scale(config: RunConfig, data: TrainingData) -> torch.Tensor | None:
-    """The ``mpjpe`` or ``radians`` ground-truth loss's (D,) feature scale
+    """The ``mpjpe``, ``radians`` or ``l1_radians`` ground-truth loss's (D,) feature scale
     (``losses.joint_feature_scale``) for a run that uses one, else None (the
     representation each needs is checked by :class:`RunConfig`).
 
     ``radians`` scales the joint angles by their std over the mean std of the joint angles;
     the root's six values (its position in mm and its orientation, which the Euler metric
     zeroes) keep their plain normalised weight, 1, so the root's millimetres do not swamp
-    the angles.
+    the angles. ``l1_radians`` takes the mean of that scale and 1 (every scale is positive,
+    so ``|d| (1 + s) / 2`` is the mean of the two losses).
 
     Raises:
         ForecasterError: ``mpjpe`` on features that are not whole joints.
     """
-    if config.train.ground_truth_loss not in ("mpjpe", "radians"):
+    kind = config.train.ground_truth_loss
+    if kind not in ("mpjpe", "radians", "l1_radians"):
         return None
     used = data.normalizer.used
     std = torch.from_numpy(data.normalizer.std[used].astype(np.float32))
-    if config.train.ground_truth_loss == "radians":
+    if kind in ("radians", "l1_radians"):
         root = torch.from_numpy(np.flatnonzero(used) < EXPMAP_GLOBAL_VALUES)
         scale = torch.ones_like(std)
         scale[~root] = joint_feature_scale(std[~root])
-        return scale
+        return scale if kind == "radians" else (1 + scale) / 2
     if used.size % 3 or not (used.reshape(-1, 3).all(1) == used.reshape(-1, 3).any(1)).all():
         raise ForecasterError("train.ground_truth_loss=mpjpe needs whole joints in the features")
     return joint_feature_scale(std)

@@ -226,6 +226,13 @@ def test_radians_loss_weighs_each_angle_by_its_radians_and_needs_expmap():
         apply_overrides(TINY, ["ground_truth_loss=radians"])
     trainer = Trainer(config, data)
     assert np.isfinite(trainer.train_step()["loss"])
+    mixed = apply_overrides(config, ["ground_truth_loss=l1_radians"])
+    both = losses.ground_truth(shifted, future, "l1_radians", feature_scale(mixed, data))
+    l1 = losses.ground_truth(shifted, future, "l1")
+    radians = losses.ground_truth(shifted, future, "radians", scale)
+    assert float(both) == pytest.approx((float(l1) + float(radians)) / 2, rel=1e-5)
+    with pytest.raises(ForecasterError, match="l1_radians needs the expmap representation"):
+        apply_overrides(TINY, ["ground_truth_loss=l1_radians"])
 
 
 def test_default_config_trains_one_step_and_validates():
