@@ -528,18 +528,38 @@ ADDABLE_LAYERS = (
 )
 
 
+AGGREGATION_INPUT = "generator.aggregation.hidden.weight"
+
+
+def _widen_aggregation(state: dict[str, torch.Tensor], model: AMGAN) -> None:
+    """A checkpoint whose aggregation reads no observed frames, for a model whose
+    aggregation reads some (``model.aggregation_observed_frames``): its first layer gets
+    zero weights on those frames' columns (they come last, ``network.Aggregation``), so
+    the starting model forecasts as the checkpoint did. Any other shape difference is left
+    for the caller to refuse."""
+    aggregation = model.generator.aggregation
+    theirs, wanted = state.get(AGGREGATION_INPUT), aggregation.hidden.weight
+    added = aggregation.observed_frames * model.generator.inverse_order.numel()
+    if theirs is None or not added or theirs.shape != (wanted.shape[0], wanted.shape[1] - added):
+        return
+    state[AGGREGATION_INPUT] = torch.cat([theirs, theirs.new_zeros(theirs.shape[0], added)], 1)
+
+
 def _load_initial_weights(model: AMGAN, path: str) -> None:
     """Start from ``train.init_from``'s weights; a layer that can be added to a trained
     model (``model.input_smoothing_taps``, ``model.input_denoiser``,
     ``model.linear_forecast_frames``) and that
     the checkpoint lacks, wholly or in part, keeps its initialisation (the denoiser: its
-    prior from this run's training data).
+    prior from this run's training data); an aggregation that reads observed frames
+    (``model.aggregation_observed_frames``) where the checkpoint's read none starts with
+    zero weights on them.
 
     Raises:
         ForecasterError: naming the file, when its weights do not fit this model otherwise.
     """
-    state = read_checkpoint(path)["model"]
+    state = dict(read_checkpoint(path)["model"])
     own = model.state_dict()
+    _widen_aggregation(state, model)
     missing = [key for key in own if key not in state and not key.startswith(ADDABLE_LAYERS)]
     foreign = missing + [
         key for key, value in state.items() if key not in own or value.shape != own[key].shape

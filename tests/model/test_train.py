@@ -342,6 +342,27 @@ def test_init_from_may_lack_the_input_smoother_and_refuses_other_mismatches(tmp_
         Trainer(apply_overrides(TINY, [start, "latent=5"]), data)
 
 
+def test_init_from_a_plain_aggregation_widens_it_with_zeros_so_the_forecast_is_unchanged(tmp_path):
+    data = synthetic_data(TINY)
+    fit(TINY, data, tmp_path / "plain", progress=False)
+    start = f"init_from={tmp_path / 'plain' / 'last.pt'}"
+    plain = Trainer(apply_overrides(TINY, [start]), data).model.generator.eval()
+    wide = Trainer(apply_overrides(TINY, [start, "aggregation_observed_frames=6"]), data)
+    generator = wide.model.generator.eval()
+    weight = generator.aggregation.hidden.weight
+    n_features = data.validation[0].shape[-1]
+    assert weight.shape[1] == plain.aggregation.hidden.weight.shape[1] + 6 * n_features
+    assert (weight[:, -6 * n_features :] == 0).all()
+    observed = data.validation[0][:4]
+    with torch.no_grad():
+        torch.testing.assert_close(generator(observed), plain(observed))
+    fit(apply_overrides(TINY, ["aggregation_observed_frames=6"]), data, tmp_path / "six",
+        progress=False)  # fmt: skip
+    narrower = f"init_from={tmp_path / 'six' / 'last.pt'}"
+    with pytest.raises(ForecasterError, match="init_from does not fit"):
+        Trainer(apply_overrides(TINY, [narrower, "aggregation_observed_frames=8"]), data)
+
+
 def test_checkpoint_errors_name_the_file(tmp_path):
     fit(TINY, synthetic_data(TINY), tmp_path, progress=False)
     truncated = tmp_path / "truncated.pt"
