@@ -99,11 +99,13 @@ class ModelConfig:
             (expmap). Can be added to a trained model with ``train.init_from``
             (docs/results.md).
         linear_forecast_mix: the network's initial weight in that blend, in (0, 1).
-        aggregation_observed_frames: the aggregation layer (eq. 3) also reads the last
-            this many observed frames (as the encoders read them), each as its offset from
-            the last one: a direct path from the observed motion to every future frame
-            beside the chain decoders' recursion (``network.Aggregation``; not in the
-            paper); 0 = off (the paper's eq. 3), otherwise in [2, observed].
+        aggregation_observed_frames: the aggregation layer (eq. 3) also reads this many
+            observed frames before the last (as the encoders read them), each as its
+            offset from the last one: a direct path from the observed motion to every
+            future frame beside the chain decoders' recursion (``network.Aggregation``; not
+            in the paper); 0 = off (the paper's eq. 3), otherwise in [1, observed - 1].
+            Can be added to a trained model with ``train.init_from`` (its weights on the
+            frames start at zero).
         mirror_average: the model's point forecast (latent z at its posterior mean) is the
             mean of two: the forecast of the window and the mirror image of the forecast of
             its left/right mirror image (chains and their controls swapped with it),
@@ -187,10 +189,10 @@ class ModelConfig:
                 f"{self.observed}] (model.observed), got {self.linear_forecast_frames}"
             )
         frames = self.aggregation_observed_frames
-        if frames == 1 or not 0 <= frames <= self.observed:
+        if not 0 <= frames < self.observed:
             raise ForecasterError(
-                "model.aggregation_observed_frames must be 0 or in "
-                f"[2, {self.observed}] (model.observed), got {frames}"
+                "model.aggregation_observed_frames must be in "
+                f"[0, {self.observed - 1}] (model.observed - 1), got {frames}"
             )
         if not 0 < self.linear_forecast_mix < 1:
             raise ForecasterError(
@@ -569,7 +571,7 @@ def load_config(
         for section, values in overrides.items():
             here = data.get(section, {})
             data[section] = {**here, **values} if isinstance(here, dict) else here
-    where = f"{path} with --set" if assignments else str(path)
+    where = f"{path} with the command line's values" if assignments else str(path)
     try:
         return RunConfig.from_dict(data, base)
     except ForecasterError as error:

@@ -17,7 +17,7 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
   latent contexts to the whole future pose sequence, as a residual correction (zero at
   initialisation) on top of the chain outputs scattered back into the pose vector;
   optionally (``model.aggregation_observed_frames``; not in the paper) it also reads the
-  last observed frames.
+  observed frames before the last, as offsets from it.
 * ``smoothing.InputSmoother`` (optional, ``model.input_smoothing_taps``; not in the paper):
   a learned causal smoothing of the observed frames and of the decoder's start frame and velocity,
   gated by the window's roughness, for jittered pose-estimator input (docs/robustness.md).
@@ -124,7 +124,7 @@ class Aggregation(nn.Module):
     Computes ``P' = scatter(C'_1..C'_5) + FC([C'_1..C'_5, z_1..z_5])``; the last layer
     starts at zero, so at initialisation P' is exactly the chains' own prediction. With
     ``model.aggregation_observed_frames`` = K > 0 (not in the paper) the FC also reads the
-    last K observed frames, each as its offset from the last observed frame: a direct
+    K observed frames before the last, each as its offset from the last one: a direct
     path from the observed motion to the whole future, as the MLP forecasters over
     time have (siMLPe, Guo et al. 2023), beside the chains' recursive one.
 
@@ -163,8 +163,8 @@ class Aggregation(nn.Module):
         if self.observed_frames:
             if observed is None:
                 raise ForecasterError("this aggregation reads the observed frames: pass them")
-            recent = observed[:, -self.observed_frames :]
-            parts.append((recent - observed[:, -1:]).flatten(1))  # offsets from the last frame
+            earlier = observed[:, -self.observed_frames - 1 : -1]  # the K before the last
+            parts.append((earlier - observed[:, -1:]).flatten(1))  # offsets from the last frame
         flat = torch.cat(parts, dim=-1)  # (B, T*D + C*L [+ K*D])
         correction = self.correction(self.activation(self.hidden(flat)))  # (B, T*D)
         return chains + correction.view_as(chains)

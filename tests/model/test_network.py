@@ -165,7 +165,7 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(
     torch.testing.assert_close(logvar, out.logvar)
 
 
-def test_the_aggregation_reads_the_last_observed_frames_as_offsets_from_the_last_one():
+def test_the_aggregation_reads_the_frames_before_the_last_as_offsets_from_it():
     n, chains = fake_chains()
     frames = 4
     config = dataclasses.replace(TINY, aggregation_observed_frames=frames)
@@ -182,19 +182,20 @@ def test_the_aggregation_reads_the_last_observed_frames_as_offsets_from_the_last
     z = torch.randn(3, 5, config.latent)
     with torch.no_grad():
         base = aggregation(decoded, z, observed)
-        unread = observed.clone()
-        unread[:, :-frames] += torch.randn_like(unread[:, :-frames])
+        unread = observed.clone()  # the frames before the K it reads
+        unread[:, : -frames - 1] += torch.randn_like(unread[:, : -frames - 1])
         torch.testing.assert_close(aggregation(decoded, z, unread), base)
         torch.testing.assert_close(aggregation(decoded, z, observed + 3.0), base)  # offsets
-        read = observed.clone()
-        read[:, -frames] += 1.0
-        assert not torch.allclose(aggregation(decoded, z, read), base)
+        for index in (-frames - 1, -2, -1):  # the first and last it reads, and the origin
+            read = observed.clone()
+            read[:, index] += 1.0
+            assert not torch.allclose(aggregation(decoded, z, read), base), index
         with pytest.raises(ForecasterError, match="observed frames"):
             aggregation(decoded, z)
-    with pytest.raises(ForecasterError, match="aggregation_observed_frames"):
-        dataclasses.replace(TINY, aggregation_observed_frames=1)
-    with pytest.raises(ForecasterError, match="aggregation_observed_frames"):
-        dataclasses.replace(TINY, aggregation_observed_frames=TINY.observed + 1)
+    dataclasses.replace(TINY, aggregation_observed_frames=TINY.observed - 1)  # every other
+    for bad in (-1, TINY.observed):
+        with pytest.raises(ForecasterError, match="aggregation_observed_frames"):
+            dataclasses.replace(TINY, aggregation_observed_frames=bad)
 
 
 @pytest.mark.parametrize("start_taps", [0, 3])
@@ -328,7 +329,7 @@ def onnx_session(ort, generator: Generator, example: tuple, folder):
 
 
 @pytest.mark.parametrize(
-    ("taps", "start_taps", "aggregation_frames"), [(0, 0, 0), (5, 3, 0), (0, 0, 25)]
+    ("taps", "start_taps", "aggregation_frames"), [(0, 0, 0), (5, 3, 0), (0, 0, 24)]
 )
 def test_generator_traces_to_onnx_and_onnxruntime_agrees(
     tmp_path, taps, start_taps, aggregation_frames
