@@ -34,6 +34,8 @@ from forecaster.errors import ForecasterError
 REPRESENTATIONS = ("expmap", "xyz")
 LAYOUTS = ("h36m32", "h36m17", "h36m22")
 GROUND_TRUTH_LOSSES = ("l1", "l2", "mpjpe", "radians", "l1_radians")
+# the ground-truth losses that read a feature scale, and the representation each needs
+SCALED_LOSSES = {"mpjpe": "xyz", "radians": "expmap", "l1_radians": "expmap"}
 PRESETS = ("realtime", "paper")
 
 
@@ -485,9 +487,7 @@ class RunConfig:
         """The training options that depend on the representation, checked before any
         data is read."""
         train = self.train
-        wanted = {"mpjpe": "xyz", "radians": "expmap", "l1_radians": "expmap"}.get(
-            train.ground_truth_loss
-        )
+        wanted = SCALED_LOSSES.get(train.ground_truth_loss)
         if wanted and self.model.representation != wanted:
             raise ForecasterError(
                 f"train.ground_truth_loss={train.ground_truth_loss} needs the {wanted} "

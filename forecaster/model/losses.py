@@ -24,7 +24,7 @@ from collections.abc import Callable
 
 import torch
 
-from forecaster.model.config import TrainConfig
+from forecaster.model.config import SCALED_LOSSES, TrainConfig
 from forecaster.model.network import AMGAN, GeneratorOutput
 
 
@@ -89,7 +89,7 @@ def ground_truth(
         error = difference.abs()
     elif kind == "l2":
         error = difference.pow(2)
-    elif kind in ("mpjpe", "radians", "l1_radians"):
+    elif kind in SCALED_LOSSES:
         if feature_scale is None:
             raise ValueError(f"the {kind} ground-truth loss needs a feature scale")
         scaled = difference * feature_scale

@@ -42,7 +42,7 @@ from forecaster.data.h36m import (
 )
 from forecaster.data.skeleton import EXPMAP_GLOBAL_VALUES
 from forecaster.errors import ForecasterError
-from forecaster.model.config import RunConfig, TrainConfig
+from forecaster.model.config import SCALED_LOSSES, RunConfig, TrainConfig
 from forecaster.model.denoising import WindowPrior, fit_window_prior
 from forecaster.model.linear_forecast import RIDGE, LinearFit, fit_linear_forecast
 from forecaster.model.losses import joint_feature_scale
@@ -215,7 +215,7 @@ def feature_scale(config: RunConfig, data: TrainingData) -> torch.Tensor | None:
         ForecasterError: ``mpjpe`` on features that are not whole joints.
     """
     kind = config.train.ground_truth_loss
-    if kind not in ("mpjpe", "radians", "l1_radians"):
+    if kind not in SCALED_LOSSES:
         return None
     used = data.normalizer.used
     std = torch.from_numpy(data.normalizer.std[used].astype(np.float32))
