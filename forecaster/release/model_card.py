@@ -215,6 +215,16 @@ def _validated_lines(
     return lines
 
 
+def _wall_time_line(step: int, wall_s: float) -> str:
+    """The card's line on how long the run took to ``step``: the run's own clock, which
+    counts whatever else slowed the machine (the notes say what ran beside it)."""
+    rate = f", {step / wall_s:.2f} steps/s on average" if wall_s > 0 else ""
+    return (
+        f"- wall time to that step: {wall_s / 60:.1f} min on one CPU core{rate} (the run's "
+        "own clock: whatever else ran on the machine slowed it)"
+    )
+
+
 def write_card(
     name: str,
     run: Path,
@@ -260,8 +270,7 @@ def write_card(
         )
         + f" at batch {config['train']['batch_size']}, lr {config['train']['lr']} (cosine to "
         f"x{config['train']['lr_min_ratio']})",
-        f"- wall time to that step: {float(last['wall_s']) / 60:.1f} min on one CPU core "
-        "(2-core machine, two runs side by side)",
+        _wall_time_line(shipped_step, float(last["wall_s"])),
         f"- run: `forecaster train --preset realtime --out {run} ...` (config: "
         f"`{run}/config.json` as copied below)",
     ]

@@ -145,3 +145,12 @@ def test_a_validated_checkpoint_the_run_lacks_is_one_error_line(tmp_path, capsys
     assert main([*argv[:4], "--validated-checkpoint", "last.pt"]) == 1
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert line.endswith("--validated-checkpoint needs --validated-run")
+
+
+def test_the_wall_time_line_gives_the_runs_own_rate_and_claims_no_neighbours():
+    from forecaster.release.model_card import _wall_time_line
+
+    line = _wall_time_line(5000, 1500.0)
+    assert "25.0 min on one CPU core, 3.33 steps/s" in line
+    assert "side by side" not in line
+    assert "steps/s" not in _wall_time_line(0, 0.0)
