@@ -116,6 +116,14 @@ class ModelConfig:
             training and the model-space validation error see the network alone; sampled
             forecasts (explicit latent draws) stay single forecasts. Meant for models
             trained with ``train.augment_mirror``; measured in docs/results.md.
+        recurrent_dropout: training only: the share of each GRU's hidden units (every
+            chain's encoder and decoder) whose value the next step's gates do not read,
+            one mask per window held over all its steps (variational dropout, Gal and
+            Ghahramani 2016, "A theoretically grounded application of dropout in recurrent
+            neural networks"); the units kept are scaled by 1 / (1 - share), so evaluation
+            and the exported model use every unit as they are. 0 = off, else in [0, 1).
+        aggregation_dropout: training only: dropout (Srivastava et al. 2014) on the
+            aggregation layer's hidden units (eq. 3); 0 = off, else in [0, 1).
     """
 
     representation: str = "xyz"
@@ -145,6 +153,8 @@ class ModelConfig:
     linear_forecast_mix: float = 0.6
     aggregation_observed_frames: int = 0
     mirror_average: bool = False
+    recurrent_dropout: float = 0.0
+    aggregation_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         _check_choice("model.representation", self.representation, REPRESENTATIONS)
@@ -205,6 +215,10 @@ class ModelConfig:
                 "model.input_denoiser needs model.representation=xyz "
                 "(jitter in mm is what it removes)"
             )
+        for name in ("recurrent_dropout", "aggregation_dropout"):
+            share = getattr(self, name)
+            if not 0 <= share < 1:
+                raise ForecasterError(f"model.{name} must be in [0, 1), got {share}")
 
 
 @dataclass(frozen=True)

@@ -142,6 +142,7 @@ class Aggregation(nn.Module):
         self.hidden = nn.Linear(reads, config.agg_hidden)
         self.activation = nn.LeakyReLU(LEAKY_SLOPE)
         self.correction = nn.Linear(config.agg_hidden, size)
+        self.dropout = config.aggregation_dropout  # training only (``model.aggregation_dropout``)
         nn.init.zeros_(self.correction.weight)
         nn.init.zeros_(self.correction.bias)
 
@@ -166,7 +167,10 @@ class Aggregation(nn.Module):
             earlier = observed[:, -self.observed_frames - 1 : -1]  # the K before the last
             parts.append((earlier - observed[:, -1:]).flatten(1))  # offsets from the last frame
         flat = torch.cat(parts, dim=-1)  # (B, T*D + C*L [+ K*D])
-        correction = self.correction(self.activation(self.hidden(flat)))  # (B, T*D)
+        hidden = self.activation(self.hidden(flat))
+        if self.dropout:
+            hidden = F.dropout(hidden, self.dropout, self.training)
+        correction = self.correction(hidden)  # (B, T*D)
         return chains + correction.view_as(chains)
 
 
@@ -193,6 +197,7 @@ class Generator(nn.Module):
         self.horizon = config.predicted
         self.latent = config.latent
         self.no_label = config.n_actions
+        self.recurrent_dropout = config.recurrent_dropout  # training only
         self.chains = nn.ModuleList(ChainGenerator(config, size) for size in self.chain_sizes)
         order = torch.tensor([i for indices in chain_dims.values() for i in indices])
         self.register_buffer("order", order, persistent=False)  # chain-major feature order
@@ -461,9 +466,20 @@ class Generator(nn.Module):
         b_hh = torch.stack([cell.bias_hh for cell in cells])[:, None, None]  # (C, 1, 1, 3H)
         steps = _step_bias(gates_in, b_hh, hidden)  # (C, B, T, 4H)
         h = torch.zeros_like(steps[:, :, 0, :hidden])  # (C, B, H)
+        keep = self._recurrent_mask(h)
         for step_gates in steps.unbind(2):  # unbind: one gradient buffer, not T
-            h = _gru_update(torch.baddbmm(step_gates, h, w_hh), h, hidden)
+            read = h if keep is None else h * keep
+            h = _gru_update(torch.baddbmm(step_gates, read, w_hh), h, hidden)
         return h
+
+    def _recurrent_mask(self, like: torch.Tensor) -> torch.Tensor | None:
+        """The variational dropout mask of ``model.recurrent_dropout`` (one per window and
+        unit, held over the steps, kept units scaled by 1 / keep), shaped like the hidden
+        state ``like``; None outside training or with it off."""
+        if not self.training or not self.recurrent_dropout:
+            return None
+        keep = 1.0 - self.recurrent_dropout
+        return torch.bernoulli(torch.full_like(like, keep)) / keep
 
     def _encode_gru_nodes(self, frames: torch.Tensor) -> torch.Tensor:
         """:meth:`_encode` as one ``aten::gru`` per chain: one ONNX ``GRU`` node each.
@@ -532,7 +548,8 @@ class Generator(nn.Module):
         w_hh = torch.stack([cell.weight_hh.t() for cell in cells])  # (C, H, 3H)
         w_out = torch.stack([_pad_last(c.velocity.weight.t(), width) for c in self.chains])
         b_out = torch.stack([_pad_last(c.velocity.bias, width) for c in self.chains])[:, None]
-        w_step = _gate_weights(w_frame, w_hh, hidden, w_out @ w_velocity)[:, None]
+        w_fed_back = w_out @ w_velocity  # (C, H, 3H): what h adds through the fed-back velocity
+        w_step = _gate_weights(w_frame, w_hh, hidden, w_fed_back)[:, None]
         w_context = torch.stack(
             [c.weight_ih[:, 2 * size :].t() for c, size in zip(cells, sizes, strict=True)]
         )  # (C, K, 3H)
@@ -557,12 +574,21 @@ class Generator(nn.Module):
         b_out, w_out = b_out[:, None], w_out[:, None]  # (C, 1, 1, width), (C, 1, H, width)
         # the first step reads the start velocity, not h W_out + b_out
         first = bias + F.pad((velocity - h @ w_out - b_out) @ w_velocity[:, None], (0, hidden))
+        keep = self._recurrent_mask(h)
+        if keep is not None:  # the mask reaches the recurrence only, not the fed-back velocity
+            w_step = _gate_weights(w_frame, w_hh, hidden)[:, None]
+            w_velocity_gates = _gate_weights(None, torch.zeros_like(w_hh), hidden, w_fed_back)
+            w_velocity_gates = w_velocity_gates[:, None]  # (C, 1, H, 4H)
         outputs = []
         for step in range(self.horizon):
             step_bias = first if step == 0 else bias
             if step_weights:
                 step_bias = step_bias + step_weights[step] * delta
-            gates = torch.matmul(torch.cat([frame, h], dim=-1), w_step) + step_bias
+            if keep is None:
+                gates = torch.matmul(torch.cat([frame, h], dim=-1), w_step) + step_bias
+            else:
+                gates = torch.matmul(torch.cat([frame, h * keep], dim=-1), w_step)
+                gates = gates + torch.matmul(h, w_velocity_gates) + step_bias
             h = _gru_update(gates, h, hidden)
             frame = frame + (torch.matmul(h, w_out) + b_out)
             outputs.append(frame)

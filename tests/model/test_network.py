@@ -425,3 +425,89 @@ def test_zero_blend_is_bit_identical_to_no_control_and_the_bank_is_not_saved():
         assert torch.equal(g(observed, actions, None, actions, zeros), g(observed, actions))
     assert not any("latent_bank" in key for key in model.state_dict())
     assert g.latent_bank.shape == (5, TINY.n_actions + 1, TINY.latent)
+
+
+def masked_grucell(
+    cell: torch.nn.GRUCell, x: torch.Tensor, h: torch.Tensor, keep: torch.Tensor
+) -> torch.Tensor:
+    """nn.GRUCell's equations with the gates reading ``keep * h`` (variational dropout)."""
+    read = h * keep
+    i_r, i_z, i_n = (x @ cell.weight_ih.t() + cell.bias_ih).chunk(3, -1)
+    h_r, h_z, h_n = (read @ cell.weight_hh.t() + cell.bias_hh).chunk(3, -1)
+    r, z = torch.sigmoid(i_r + h_r), torch.sigmoid(i_z + h_z)
+    n = torch.tanh(i_n + r * h_n)
+    return (1 - z) * n + z * h
+
+
+def test_recurrent_dropout_masks_only_what_the_next_step_reads(monkeypatch):
+    n, chains = fake_chains()
+    config = dataclasses.replace(TINY, recurrent_dropout=0.5)
+    model = AMGAN(config, n, chains).train()
+    perturb(model)
+    g = model.generator
+    g.set_velocity_scale(torch.linspace(0.5, 2.0, n))
+    observed, actions, noise = inputs(config, n)
+    draws = torch.Generator().manual_seed(3)
+    masks: list[torch.Tensor] = []
+
+    def recorded_mask(like: torch.Tensor) -> torch.Tensor:
+        masks.append(torch.bernoulli(torch.full(like.shape, 0.5), generator=draws) / 0.5)
+        return masks[-1]
+
+    monkeypatch.setattr(g, "_recurrent_mask", recorded_mask)
+    batched = g(observed, actions, noise)
+    assert len(masks) == 2  # one for the encoders, one for the decoders: held over the steps
+    encoder_keep, decoder_keep = masks[0], masks[1][:, 0]
+    parts, futures, codes = g.split(observed), [], []
+    for j, chain in enumerate(g.chains):
+        x, scale = parts[j], g.velocity_scale[j, 0, : parts[j].shape[-1]]
+        velocity = torch.cat([torch.zeros_like(x[:, :1]), x.diff(dim=1)], 1) * scale
+        h = x.new_zeros(x.shape[0], chain.encoder.hidden_size)
+        for t in range(x.shape[1]):
+            h = masked_grucell(
+                chain.encoder, torch.cat([x[:, t], velocity[:, t]], -1), h, encoder_keep[j]
+            )
+        mu, logvar = chain.posterior(h).chunk(2, -1)
+        z = mu + torch.exp(0.5 * logvar) * noise[:, j]
+        context = chain.context(z, torch.where(actions[:, j] < 0, g.no_label, actions[:, j]))
+        frame, step, frames = x[:, -1], x[:, -1] - x[:, -2], []
+        h = torch.tanh(chain.initial_hidden(context))
+        for _ in range(g.horizon):
+            h = masked_grucell(
+                chain.decoder, torch.cat([frame, step * scale, context], -1), h, decoder_keep[j]
+            )
+            step = chain.velocity(h)  # the fed-back velocity reads every unit
+            frame = frame + step
+            frames.append(frame)
+        futures.append(torch.stack(frames, 1))
+        codes.append(z)
+    reference = g.aggregation(g.merge(futures), torch.stack(codes, 1), observed)
+    torch.testing.assert_close(batched, reference, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(batched, reference_generate(g, observed, actions, noise), atol=1e-3)
+
+
+def test_dropout_is_training_only_and_adds_no_weights():
+    n, chains = fake_chains()
+    plain = AMGAN(TINY, n, chains)
+    perturb(plain)
+    dropped = AMGAN(
+        dataclasses.replace(TINY, recurrent_dropout=0.3, aggregation_dropout=0.3), n, chains
+    )
+    dropped.load_state_dict(plain.state_dict())  # strict: the same weights, nothing more
+    observed, actions, noise = inputs(TINY, n)
+    plain.eval(), dropped.eval()
+    assert torch.equal(dropped.generator(observed, actions), plain.generator(observed, actions))
+    dropped.train()
+    torch.manual_seed(0)
+    first = dropped.generator(observed, actions, noise)
+    torch.manual_seed(0)
+    assert torch.equal(dropped.generator(observed, actions, noise), first)  # seeded
+    assert not torch.allclose(first, plain.train().generator(observed, actions, noise))
+    assert not torch.allclose(first, dropped.generator(observed, actions, noise))
+
+
+@pytest.mark.parametrize("name", ["recurrent_dropout", "aggregation_dropout"])
+@pytest.mark.parametrize("share", [-0.1, 1.0])
+def test_dropout_shares_outside_zero_to_one_are_refused(name, share):
+    with pytest.raises(ForecasterError, match=f"model.{name} must be in"):
+        dataclasses.replace(TINY, **{name: share})
