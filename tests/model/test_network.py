@@ -329,10 +329,11 @@ def onnx_session(ort, generator: Generator, example: tuple, folder):
 
 
 @pytest.mark.parametrize(
-    ("taps", "start_taps", "aggregation_frames"), [(0, 0, 0), (5, 3, 0), (0, 0, 24)]
+    ("taps", "start_taps", "aggregation_frames", "dropout"),
+    [(0, 0, 0, 0.0), (5, 3, 0, 0.0), (0, 0, 24, 0.3)],
 )
 def test_generator_traces_to_onnx_and_onnxruntime_agrees(
-    tmp_path, taps, start_taps, aggregation_frames
+    tmp_path, taps, start_taps, aggregation_frames, dropout
 ):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
@@ -342,6 +343,8 @@ def test_generator_traces_to_onnx_and_onnxruntime_agrees(
         input_smoothing_taps=taps,
         input_smoothing_start_taps=start_taps,
         aggregation_observed_frames=aggregation_frames,
+        recurrent_dropout=dropout,
+        aggregation_dropout=dropout,
     )
     model = AMGAN(config, n, chains).eval()
     perturb(model)
