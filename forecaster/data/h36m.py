@@ -120,9 +120,12 @@ def read_sequence(path: str | Path) -> np.ndarray:
     return np.asarray(rows, dtype=np.float64)
 
 
-def downsample(sequence: np.ndarray) -> np.ndarray:
-    """50 Hz -> 25 Hz: keep every second frame, starting with the first."""
-    return sequence[::2]
+def downsample(sequence: np.ndarray, phase: int = 0) -> np.ndarray:
+    """50 Hz -> 25 Hz: keep every second frame, starting with frame ``phase`` (0: the first,
+    the standard pipeline's; 1: the odd frames, the recording's other 25 Hz sequence)."""
+    if phase not in (0, 1):
+        raise ForecasterError(f"the 25 Hz phase must be 0 or 1, got {phase}")
+    return sequence[phase::2]
 
 
 def load_subjects(
@@ -130,14 +133,16 @@ def load_subjects(
     subjects: tuple[str, ...] | list[str],
     actions: tuple[str, ...] | list[str] = ACTIONS,
     subactions: tuple[int, ...] = SUBACTIONS,
+    recorded_rate: bool = False,
 ) -> dict[tuple[str, str, int], np.ndarray]:
-    """Load sequences at 25 Hz, keyed ``(subject, action, subaction)``.
+    """Load sequences at 25 Hz (``recorded_rate``: at 50 Hz, as recorded), keyed
+    ``(subject, action, subaction)``.
 
     Missing files are skipped and summed up in one :func:`~forecaster.errors.note`
     (a ``note:`` line under the command line).
 
     Returns:
-        key -> (T, 99) float64 at 25 Hz.
+        key -> (T, 99) float64 at 25 Hz (or 50 Hz).
     """
     root = Path(data_dir)
     if not root.is_dir():
@@ -155,7 +160,8 @@ def load_subjects(
                 if path is None:
                     missing.append(f"{subject}/{action}_{sub}")
                     continue
-                out[(subject, action, sub)] = downsample(read_sequence(path))
+                sequence = read_sequence(path)
+                out[(subject, action, sub)] = sequence if recorded_rate else downsample(sequence)
     if not out:
         raise ForecasterError(f"no sequences found under {root} for subjects {list(subjects)}")
     if missing:

@@ -321,6 +321,10 @@ class TrainConfig:
         train_on_validation: also train on the validation subject (S11), the literature's
             protocol for final benchmark weights (choose the schedule on a run without
             it); validation then scores windows the model has seen.
+        odd_frame_sequences: each training recording (50 Hz) also gives its odd frames
+            (1, 3, 5, ...) as a second 25 Hz sequence beside the standard even ones, so
+            every training window has a twin shifted by 20 ms: twice the windows, all of
+            them recorded frames (validation and the protocols keep the even frames).
         teacher: a trained checkpoint of the same data (the shipped default's run uses the
             model it fine-tunes) whose forecasts are a second ground truth
             (``forecaster.model.distillation``; "" = none).
@@ -388,6 +392,7 @@ class TrainConfig:
     augment_perturbed_share: float = 1.0
     ema_decay: float = 0.0
     train_on_validation: bool = False
+    odd_frame_sequences: bool = False
     teacher: str = ""
     teacher_weight: float = 0.0
     teacher_reads_clean: bool = False

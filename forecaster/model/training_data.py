@@ -38,6 +38,7 @@ from forecaster.data.h36m import (
     VALIDATION_SUBJECTS,
     action_index,
     default_data_dir,
+    downsample,
     load_subjects,
 )
 from forecaster.data.skeleton import EXPMAP_GLOBAL_VALUES
@@ -184,10 +185,15 @@ def load_data(config: RunConfig, data_dir: str | Path | None = None) -> Training
     model = config.model
 
     # one load for both splits, so missing files make one note, not one per split
-    raw = load_subjects(root, TRAIN_SUBJECTS + VALIDATION_SUBJECTS)
+    odd_frames = config.train.odd_frame_sequences
+    recorded = load_subjects(root, TRAIN_SUBJECTS + VALIDATION_SUBJECTS, recorded_rate=odd_frames)
+    raw = {key: downsample(seq) for key, seq in recorded.items()} if odd_frames else recorded
 
-    def features(subjects: tuple[str, ...]) -> tuple[list[np.ndarray], list[int], dict]:
-        chosen = {key: seq for key, seq in raw.items() if key[0] in subjects}
+    def features(
+        subjects: tuple[str, ...], phase: int = 0
+    ) -> tuple[list[np.ndarray], list[int], dict]:
+        source = raw if phase == 0 else {k: downsample(s, phase) for k, s in recorded.items()}
+        chosen = {key: seq for key, seq in source.items() if key[0] in subjects}
         if not chosen:
             raise ForecasterError(f"no sequences found under {root} for subjects {list(subjects)}")
         feats = [to_features(seq, model.representation, model.layout) for seq in chosen.values()]
@@ -195,6 +201,9 @@ def load_data(config: RunConfig, data_dir: str | Path | None = None) -> Training
 
     subjects = TRAIN_SUBJECTS + (VALIDATION_SUBJECTS if config.train.train_on_validation else ())
     train_features, train_labels, _ = features(subjects)
+    if odd_frames:  # the recordings' other 25 Hz sequences, after the standard ones
+        odd_features, odd_labels, _ = features(subjects, phase=1)
+        train_features, train_labels = train_features + odd_features, train_labels + odd_labels
     val_features, val_labels, val_raw = features(VALIDATION_SUBJECTS)
     protocol = val_raw if config.train.protocol_validation else None
     return prepare_data(config, train_features, train_labels, val_features, val_labels, protocol)

@@ -33,6 +33,18 @@ def test_reads_txt_and_gz_and_downsamples(tmp_path):
     assert "S1/eating_1, S1/eating_2" in str(caught[0].message)
 
 
+def test_recorded_rate_keeps_50_hz_and_downsample_takes_either_phase(tmp_path):
+    rows = np.arange(11 * 99, dtype=float).reshape(11, 99)
+    _write(tmp_path / "S1" / "walking_1.txt", rows)
+    out = h36m.load_subjects(tmp_path, ["S1"], ["walking"], (1,), recorded_rate=True)
+    assert np.array_equal(out[("S1", "walking", 1)], rows)
+    even, odd = h36m.downsample(rows), h36m.downsample(rows, phase=1)
+    assert np.array_equal(even, rows[0::2]) and np.array_equal(odd, rows[1::2])
+    assert len(even) + len(odd) == len(rows)  # every recorded frame, once
+    with pytest.raises(ForecasterError, match="phase must be 0 or 1"):
+        h36m.downsample(rows, phase=2)
+
+
 def test_missing_files_are_one_note_line_under_a_command(tmp_path, capsys):
     rows = np.zeros((4, 99))
     for action in h36m.ACTIONS[:2]:

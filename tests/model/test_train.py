@@ -556,7 +556,7 @@ def test_train_on_validation_adds_s11_to_the_training_windows(monkeypatch):
     raw = {(s, "walking", 1): rng.normal(0, 0.1, (60 + 10 * i, 99)) for i, s in enumerate(subjects)}
     asked: list[tuple[str, ...]] = []
 
-    def fake_load(root, wanted):
+    def fake_load(root, wanted, recorded_rate=False):
         asked.append(tuple(wanted))
         return {key: seq for key, seq in raw.items() if key[0] in wanted}
 
@@ -569,3 +569,36 @@ def test_train_on_validation_adds_s11_to_the_training_windows(monkeypatch):
         frames[on] = data.train._data.shape[0]
     assert "S5" not in {s for wanted in asked for s in wanted}
     assert frames[True] - frames[False] == raw[("S11", "walking", 1)].shape[0]
+
+
+def test_odd_frame_sequences_add_each_recordings_odd_frames_to_training_only(monkeypatch):
+    from forecaster.data.features import to_features
+    from forecaster.model import training_data
+
+    rng = np.random.RandomState(1)
+    subjects = ("S1", "S6", "S7", "S8", "S9", "S11")
+    recorded = {(s, "walking", 1): rng.normal(0, 0.1, (121 + 10 * i, 99)) for i, s in
+                enumerate(subjects)}  # fmt: skip
+
+    def fake_load(root, wanted, recorded_rate=False):
+        out = {key: seq for key, seq in recorded.items() if key[0] in wanted}
+        return out if recorded_rate else {key: seq[::2] for key, seq in out.items()}
+
+    monkeypatch.setattr(training_data, "load_subjects", fake_load)
+    config = apply_overrides(TINY, ["model.representation=expmap", "model.layout=h36m32"])
+    plain = training_data.load_data(config, "unused")
+    both = training_data.load_data(apply_overrides(config, ["odd_frame_sequences=true"]), "unused")
+    train = [recorded[(s, "walking", 1)] for s in subjects[:-1]]
+    even = np.concatenate([to_features(seq[::2], "expmap", "h36m32") for seq in train])
+    odd = np.concatenate([to_features(seq[1::2], "expmap", "h36m32") for seq in train])
+    used = plain.normalizer.used
+    np.testing.assert_allclose(plain.train._data, plain.normalizer.normalize(even)[:, used],
+                               rtol=1e-5, atol=1e-5)  # fmt: skip
+    expected = np.concatenate([even, odd])
+    np.testing.assert_allclose(both.train._data, both.normalizer.normalize(expected)[:, used],
+                               rtol=1e-5, atol=1e-5)  # fmt: skip
+    for a, b in zip(plain.validation, both.validation, strict=True):  # S11: the even frames
+        torch.testing.assert_close(
+            plain.normalizer.denormalize(a.numpy()) if a.dim() == 3 else a,
+            both.normalizer.denormalize(b.numpy()) if b.dim() == 3 else b,
+        )
