@@ -190,21 +190,21 @@ def load_data(config: RunConfig, data_dir: str | Path | None = None) -> Training
     raw = {key: downsample(seq) for key, seq in recorded.items()} if odd_frames else recorded
 
     def features(
-        subjects: tuple[str, ...], phase: int = 0
+        sequences: dict, subjects: tuple[str, ...]
     ) -> tuple[list[np.ndarray], list[int], dict]:
-        source = raw if phase == 0 else {k: downsample(s, phase) for k, s in recorded.items()}
-        chosen = {key: seq for key, seq in source.items() if key[0] in subjects}
+        chosen = {key: seq for key, seq in sequences.items() if key[0] in subjects}
         if not chosen:
             raise ForecasterError(f"no sequences found under {root} for subjects {list(subjects)}")
         feats = [to_features(seq, model.representation, model.layout) for seq in chosen.values()]
         return feats, [action_index(action) for _, action, _ in chosen], chosen
 
     subjects = TRAIN_SUBJECTS + (VALIDATION_SUBJECTS if config.train.train_on_validation else ())
-    train_features, train_labels, _ = features(subjects)
+    train_features, train_labels, _ = features(raw, subjects)
     if odd_frames:  # the recordings' other 25 Hz sequences, after the standard ones
-        odd_features, odd_labels, _ = features(subjects, phase=1)
+        odd = {key: downsample(seq, phase=1) for key, seq in recorded.items() if key[0] in subjects}
+        odd_features, odd_labels, _ = features(odd, subjects)
         train_features, train_labels = train_features + odd_features, train_labels + odd_labels
-    val_features, val_labels, val_raw = features(VALIDATION_SUBJECTS)
+    val_features, val_labels, val_raw = features(raw, VALIDATION_SUBJECTS)
     protocol = val_raw if config.train.protocol_validation else None
     return prepare_data(config, train_features, train_labels, val_features, val_labels, protocol)
 
