@@ -277,7 +277,8 @@ class TrainConfig:
             dense256 for xyz) at each validation, when ``forecaster.reports.evaluate`` exists.
         num_threads: torch intra-op threads (0 = torch's default).
         init_from: a checkpoint whose model weights start the run ("" = fresh weights);
-            the optimisers and the step counter start anew.
+            the optimisers and the step counter start anew, and the run normalises its
+            features with that checkpoint's statistics (its weights' inputs).
         steer_weight: weight of the steering classifier's cross-entropy on controlled
             forecasts (``forecaster.model.steering``; 0 = off).
         steer_classifier: the frozen steering classifier bank (``python -m

@@ -2,8 +2,9 @@
 
 :func:`load_data` loads the training subjects (S1, S6, S7, S8, S9; with
 ``train.train_on_validation`` S11 too) and the validation subject (S11), converts them to
-the run's representation, fits the normaliser on the training subjects only and draws the
-windows. Scoring a generator on them is :mod:`forecaster.model.validation`.
+the run's representation, fits the normaliser on the training subjects only (a run that
+starts from ``train.init_from`` keeps that checkpoint's) and draws the windows. Scoring a
+generator on them is :mod:`forecaster.model.validation`.
 :func:`augment_batch` applies the run's training augmentations (``TrainConfig.augment_*``,
 :mod:`forecaster.data.augmentation`) to a batch.
 """
@@ -43,6 +44,7 @@ from forecaster.data.h36m import (
 )
 from forecaster.data.skeleton import EXPMAP_GLOBAL_VALUES
 from forecaster.errors import ForecasterError
+from forecaster.model.checkpoint import read_checkpoint
 from forecaster.model.config import SCALED_LOSSES, RunConfig, TrainConfig
 from forecaster.model.denoising import WindowPrior, fit_window_prior
 from forecaster.model.linear_forecast import RIDGE, LinearFit, fit_linear_forecast
@@ -121,6 +123,7 @@ def prepare_data(
     val_features: list[np.ndarray],
     val_labels: list[int],
     protocol_sequences: dict[tuple[str, str, int], np.ndarray] | None = None,
+    normalizer: Normalizer | None = None,
 ) -> TrainingData:
     """Normalise feature sequences and draw the windows.
 
@@ -131,9 +134,11 @@ def prepare_data(
         val_features: (T, D_raw) raw feature sequences to validate on.
         val_labels: their action indices.
         protocol_sequences: raw S11 sequences for the benchmark protocol, if wanted.
+        normalizer: the statistics to normalise with (default: fitted on
+            ``train_features``).
     """
     model, train = config.model, config.train
-    normalizer = Normalizer.fit(train_features)
+    normalizer = normalizer or Normalizer.fit(train_features)
     chains = used_chains(feature_chains(model.representation, model.layout), normalizer.used)
     normalized = [normalizer.normalize(f) for f in train_features]
     velocity_std = np.concatenate([np.diff(seq, axis=0) for seq in normalized]).std(axis=0)
@@ -206,7 +211,30 @@ def load_data(config: RunConfig, data_dir: str | Path | None = None) -> Training
         train_features, train_labels = train_features + odd_features, train_labels + odd_labels
     val_features, val_labels, val_raw = features(raw, VALIDATION_SUBJECTS)
     protocol = val_raw if config.train.protocol_validation else None
-    return prepare_data(config, train_features, train_labels, val_features, val_labels, protocol)
+    start = starting_normalizer(config.train.init_from, train_features[0].shape[1])
+    return prepare_data(
+        config, train_features, train_labels, val_features, val_labels, protocol, start
+    )
+
+
+def starting_normalizer(init_from: str, n_features: int) -> Normalizer | None:
+    """The statistics ``train.init_from``'s weights were fitted to (None without one): a
+    run that starts from trained weights reads its features as they did, even where its
+    own training set differs (``train.odd_frame_sequences``, ``train.train_on_validation``).
+
+    Raises:
+        ForecasterError: naming the file, when it is no checkpoint or holds another
+            feature set than this run's ``n_features`` raw features.
+    """
+    if not init_from:
+        return None
+    normalizer = Normalizer.from_dict(read_checkpoint(init_from)["normalizer"])
+    if normalizer.mean.shape[-1] != n_features:
+        raise ForecasterError(
+            f"{init_from}: train.init_from normalises {normalizer.mean.shape[-1]} features, "
+            f"this run's representation has {n_features} (same model.* settings needed)"
+        )
+    return normalizer
 
 
 def feature_scale(config: RunConfig, data: TrainingData) -> torch.Tensor | None:

@@ -602,3 +602,36 @@ def test_odd_frame_sequences_add_each_recordings_odd_frames_to_training_only(mon
             plain.normalizer.denormalize(a.numpy()) if a.dim() == 3 else a,
             both.normalizer.denormalize(b.numpy()) if b.dim() == 3 else b,
         )
+
+
+def test_a_run_from_init_from_reads_its_features_with_that_checkpoints_normaliser(
+    monkeypatch, tmp_path
+):
+    from forecaster.model import training_data
+    from forecaster.model.distillation import Teacher
+
+    rng = np.random.RandomState(2)
+    subjects = ("S1", "S6", "S7", "S8", "S9", "S11")
+    recorded = {(s, "walking", 1): rng.normal(0, 0.1, (121 + 10 * i, 99)) for i, s in
+                enumerate(subjects)}  # fmt: skip
+
+    def fake_load(root, wanted, recorded_rate=False):
+        out = {key: seq for key, seq in recorded.items() if key[0] in wanted}
+        return out if recorded_rate else {key: seq[::2] for key, seq in out.items()}
+
+    monkeypatch.setattr(training_data, "load_subjects", fake_load)
+    config = apply_overrides(TINY, ["model.representation=expmap", "model.layout=h36m32"])
+    plain = training_data.load_data(config, "unused")
+    start = tmp_path / "start.pt"
+    fit(apply_overrides(config, ["steps=0"]), plain, tmp_path / "run", progress=False)
+    (tmp_path / "run" / "last.pt").rename(start)
+    odd = apply_overrides(config, ["odd_frame_sequences=true"])
+    own = training_data.load_data(odd, "unused").normalizer
+    assert not own.matches(plain.normalizer)  # twice the frames: other statistics
+    inherited = training_data.load_data(apply_overrides(odd, [f"init_from={start}"]), "unused")
+    assert inherited.normalizer.matches(plain.normalizer)
+    # and the teacher that is the starting model reads the same features
+    Teacher(apply_overrides(odd, [f"teacher={start}", "teacher_weight=1"]), inherited)
+    xyz = apply_overrides(TINY, ["model.representation=xyz", "model.layout=h36m17"])
+    with pytest.raises(ForecasterError, match="normalises 99 features"):
+        training_data.load_data(apply_overrides(xyz, [f"init_from={start}"]), "unused")
