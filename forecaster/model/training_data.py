@@ -138,7 +138,8 @@ def prepare_data(
             ``train_features``).
     """
     model, train = config.model, config.train
-    normalizer = normalizer or Normalizer.fit(train_features)
+    if normalizer is None:
+        normalizer = Normalizer.fit(train_features)
     chains = used_chains(feature_chains(model.representation, model.layout), normalizer.used)
     normalized = [normalizer.normalize(f) for f in train_features]
     velocity_std = np.concatenate([np.diff(seq, axis=0) for seq in normalized]).std(axis=0)

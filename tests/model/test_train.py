@@ -571,20 +571,32 @@ def test_train_on_validation_adds_s11_to_the_training_windows(monkeypatch):
     assert frames[True] - frames[False] == raw[("S11", "walking", 1)].shape[0]
 
 
-def test_odd_frame_sequences_add_each_recordings_odd_frames_to_training_only(monkeypatch):
-    from forecaster.data.features import to_features
+RECORDED_SUBJECTS = ("S1", "S6", "S7", "S8", "S9", "S11")
+
+
+def fake_recordings(monkeypatch, seed: int) -> dict:
+    """50 Hz random walking recordings of every subject but S5, served by
+    ``training_data.load_subjects`` (its 25 Hz even frames unless ``recorded_rate``)."""
     from forecaster.model import training_data
 
-    rng = np.random.RandomState(1)
-    subjects = ("S1", "S6", "S7", "S8", "S9", "S11")
+    rng = np.random.RandomState(seed)
     recorded = {(s, "walking", 1): rng.normal(0, 0.1, (121 + 10 * i, 99)) for i, s in
-                enumerate(subjects)}  # fmt: skip
+                enumerate(RECORDED_SUBJECTS)}  # fmt: skip
 
     def fake_load(root, wanted, recorded_rate=False):
         out = {key: seq for key, seq in recorded.items() if key[0] in wanted}
         return out if recorded_rate else {key: seq[::2] for key, seq in out.items()}
 
     monkeypatch.setattr(training_data, "load_subjects", fake_load)
+    return recorded
+
+
+def test_odd_frame_sequences_add_each_recordings_odd_frames_to_training_only(monkeypatch):
+    from forecaster.data.features import to_features
+    from forecaster.model import training_data
+
+    recorded = fake_recordings(monkeypatch, 1)
+    subjects = RECORDED_SUBJECTS
     config = apply_overrides(TINY, ["model.representation=expmap", "model.layout=h36m32"])
     plain = training_data.load_data(config, "unused")
     both = training_data.load_data(apply_overrides(config, ["odd_frame_sequences=true"]), "unused")
@@ -610,16 +622,7 @@ def test_a_run_from_init_from_reads_its_features_with_that_checkpoints_normalise
     from forecaster.model import training_data
     from forecaster.model.distillation import Teacher
 
-    rng = np.random.RandomState(2)
-    subjects = ("S1", "S6", "S7", "S8", "S9", "S11")
-    recorded = {(s, "walking", 1): rng.normal(0, 0.1, (121 + 10 * i, 99)) for i, s in
-                enumerate(subjects)}  # fmt: skip
-
-    def fake_load(root, wanted, recorded_rate=False):
-        out = {key: seq for key, seq in recorded.items() if key[0] in wanted}
-        return out if recorded_rate else {key: seq[::2] for key, seq in out.items()}
-
-    monkeypatch.setattr(training_data, "load_subjects", fake_load)
+    fake_recordings(monkeypatch, 2)
     config = apply_overrides(TINY, ["model.representation=expmap", "model.layout=h36m32"])
     plain = training_data.load_data(config, "unused")
     start = tmp_path / "start.pt"
