@@ -549,7 +549,6 @@ class Generator(nn.Module):
         w_out = torch.stack([_pad_last(c.velocity.weight.t(), width) for c in self.chains])
         b_out = torch.stack([_pad_last(c.velocity.bias, width) for c in self.chains])[:, None]
         w_fed_back = w_out @ w_velocity  # (C, H, 3H): what h adds through the fed-back velocity
-        w_step = _gate_weights(w_frame, w_hh, hidden, w_fed_back)[:, None]
         w_context = torch.stack(
             [c.weight_ih[:, 2 * size :].t() for c, size in zip(cells, sizes, strict=True)]
         )  # (C, K, 3H)
@@ -575,7 +574,9 @@ class Generator(nn.Module):
         # the first step reads the start velocity, not h W_out + b_out
         first = bias + F.pad((velocity - h @ w_out - b_out) @ w_velocity[:, None], (0, hidden))
         keep = self._recurrent_mask(h)
-        if keep is not None:  # the mask reaches the recurrence only, not the fed-back velocity
+        if keep is None:
+            w_step = _gate_weights(w_frame, w_hh, hidden, w_fed_back)[:, None]
+        else:  # the mask reaches the recurrence only, not the fed-back velocity
             w_step = _gate_weights(w_frame, w_hh, hidden)[:, None]
             w_velocity_gates = _gate_weights(None, torch.zeros_like(w_hh), hidden, w_fed_back)
             w_velocity_gates = w_velocity_gates[:, None]  # (C, 1, H, 4H)
