@@ -197,16 +197,6 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     return payload
 
 
-def has_latent_bank(path: str | Path) -> bool:
-    """Whether a checkpoint carries a latent bank (shipped and packaged files do; a
-    training run's checkpoints do not: ``forecaster package-model`` builds it).
-
-    Raises:
-        ForecasterError: naming the file, when it is missing or not a checkpoint.
-    """
-    return "latent_bank" in read_checkpoint(path)
-
-
 def load_checkpoint(path: str | Path) -> tuple[AMGAN, dict[str, Any]]:
     """Rebuild the model stored in a checkpoint.
 

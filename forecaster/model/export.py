@@ -13,7 +13,8 @@ features, T_obs observed and T_fut predicted frames):
 The latent bank (action-transfer targets) is baked in as a constant. Everything needed to
 serve from the file alone sits in its ``metadata_props`` under the key :data:`META_KEY`,
 as JSON: format, name, step, model config, chain names, normaliser (mean/std/used),
-representation, layout, horizon, and the torso template where the model has one.
+representation, layout, horizon, the torso template where the model has one, and
+whether the checkpoint held a latent bank (a training run's does not: its bank is zeros).
 
 The chain encoders are written as one ONNX ``GRU`` node each (onnxruntime runs a whole
 sequence in one kernel; ``Generator._encode_gru_nodes``); the decoders feed their output
@@ -87,6 +88,7 @@ def model_metadata(model: AMGAN, meta: dict[str, Any], name: str) -> dict[str, A
         "horizon": config.predicted,
         "inputs": list(INPUTS),
         "torso_template": meta.get("torso_template"),
+        "latent_bank": "latent_bank" in meta,
     }
 
 

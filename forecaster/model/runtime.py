@@ -49,6 +49,10 @@ class _RawPredictor:
     """
 
     runtime = ""
+    # whether the model file carried a latent bank (packaged and shipped files do, a
+    # training run's checkpoints do not); None where the file does not say (a graph
+    # exported before the metadata held it)
+    has_latent_bank: bool | None = None
 
     def __init__(
         self,
@@ -222,13 +226,15 @@ class TorchPredictor(_RawPredictor):
     @classmethod
     def from_loaded(cls, model: AMGAN, meta: dict[str, Any], name: str) -> TorchPredictor:
         """From what :func:`forecaster.model.checkpoint.load_checkpoint` returned."""
-        return cls(
+        predictor = cls(
             model.generator,
             Normalizer.from_dict(meta["normalizer"]),
             meta["config"].model,
             name,
             meta.get("torso_template"),
         )
+        predictor.has_latent_bank = "latent_bank" in meta
+        return predictor
 
     def _generate(
         self,
@@ -309,6 +315,7 @@ class OnnxPredictor(_RawPredictor):
             meta.get("torso_template"),
         )
         self.metadata = meta
+        self.has_latent_bank = meta.get("latent_bank")
 
     @classmethod
     def from_checkpoint(

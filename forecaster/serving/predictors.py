@@ -102,15 +102,10 @@ def _make_model_predictor(checkpoint: str | None, runtime: str, layout: str) -> 
 
         torch.set_num_threads(1)
     predictor = load_predictor(checkpoint or "default", runtime)
-    if checkpoint and checkpoint.endswith(".pt"):
-        # a .pt file loads through torch anyway; a name or an .onnx graph does not get here,
-        # so a service on onnxruntime never imports torch
-        from forecaster.model.checkpoint import has_latent_bank
-
-        if not has_latent_bank(checkpoint):
-            note(
-                f"{checkpoint} has no latent bank (a training run's checkpoint): set_action "
-                "and chain overrides will aim at no action in particular; package it first "
-                "(forecaster package-model)"
-            )
+    if predictor.has_latent_bank is False:  # the file was read once, by load_predictor
+        note(
+            f"{checkpoint} has no latent bank (a training run's checkpoint): set_action "
+            "and chain overrides will aim at no action in particular; package it first "
+            "(forecaster package-model)"
+        )
     return ModelStreamPredictor(predictor, layout)

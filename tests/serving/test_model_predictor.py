@@ -182,23 +182,35 @@ def test_a_stored_template_is_used_only_for_the_current_joints():
         )
 
 
-def test_a_checkpoint_without_a_latent_bank_is_served_with_a_note(tmp_path):
+@pytest.mark.parametrize("runtime", ["torch", "onnx"])
+def test_a_checkpoint_without_a_latent_bank_is_served_with_a_note(tmp_path, runtime):
     from forecaster.errors import ForecasterNote
-    from forecaster.model.checkpoint import has_latent_bank, read_checkpoint, save_checkpoint
+    from forecaster.model.checkpoint import read_checkpoint, save_checkpoint
     from forecaster.model.config import RunConfig
+    from forecaster.model.export import export_checkpoint
+    from forecaster.model.runtime import load_predictor
     from tests.tiny_model import CONFIG, tiny_model
 
     packaged = save_tiny_checkpoint(tmp_path / "packaged.pt")
     model, normalizer = tiny_model()
     run = tmp_path / "last.pt"  # as forecaster train writes it: no bank
     save_checkpoint(run, model, RunConfig(model=CONFIG), 3, normalizer.to_dict())
-    assert has_latent_bank(packaged) and not has_latent_bank(run)
     assert "latent_bank" not in read_checkpoint(run)
-    with pytest.warns(ForecasterNote, match="no latent bank.*package-model"):
-        make_stream_predictor("model", str(run), "torch", "h36m17")
+    assert load_predictor(str(packaged), runtime).has_latent_bank is True
+    assert load_predictor(str(run), runtime).has_latent_bank is False
+    sources = [run]
+    if runtime == "onnx":  # a graph exported from the run says so in its metadata too
+        graph = tmp_path / "last.onnx"
+        graph.write_bytes(export_checkpoint(run))
+        sources.append(graph)
+    for source in sources:
+        with pytest.warns(ForecasterNote, match="no latent bank.*package-model"):
+            make_stream_predictor("model", str(source), runtime, "h36m17")
     with warnings.catch_warnings():
         warnings.simplefilter("error", ForecasterNote)
-        make_stream_predictor("model", str(packaged), "torch", "h36m17")
+        make_stream_predictor("model", str(packaged), runtime, "h36m17")
+        if runtime == "onnx":  # the shipped graph (its metadata may predate the field)
+            make_stream_predictor("model", None, runtime, "h36m17")
 
 
 def test_the_service_on_onnxruntime_does_not_load_torch():
