@@ -96,3 +96,18 @@ def command_parser(
         formatter_class=RawEpilogFormatter if epilog else DefaultsFormatter,
         **kwargs,
     )
+
+
+MIRROR_AVERAGE_CHOICES = ("model", "on", "off")
+
+
+def add_mirror_average_argument(parser: argparse.ArgumentParser, scope: str = "") -> None:
+    """``--mirror-average {model,on,off}``: override a model's ``mirror_average``
+    (applied with :func:`forecaster.model.runtime.set_mirror_average`)."""
+    parser.add_argument(
+        "--mirror-average",
+        choices=MIRROR_AVERAGE_CHOICES,
+        default="model",
+        help=f"{scope}average the forecast with the mirrored forecast of the mirrored window "
+        "(model.mirror_average; default: as the model was shipped or trained)",
+    )

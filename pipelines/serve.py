@@ -34,7 +34,7 @@ from types import FrameType
 
 import zmq
 
-from forecaster.arguments import command_parser
+from forecaster.arguments import add_mirror_average_argument, command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.endpoints import (
     Endpoints,
@@ -71,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="model: a shipped name, a .pt checkpoint or an .onnx graph (default: default)",
     )
     parser.add_argument("--runtime", choices=RUNTIMES, default="onnx", help="model runtime")
+    add_mirror_average_argument(parser, "model, at twice the rows in every call: ")
     parser.add_argument("--layout", help=f"skeleton layout (default {StreamConfig().layout})")
     parser.add_argument("--config", metavar="FILE", help="JSON object of StreamConfig fields")
     parser.add_argument(
@@ -134,7 +135,9 @@ def _serve(args: argparse.Namespace) -> int:
     if warning:
         print(f"{PROG}: {warning}", file=sys.stderr, flush=True)
     check_layout(config.layout)
-    predictor = make_stream_predictor(args.predictor, args.checkpoint, args.runtime, config.layout)
+    predictor = make_stream_predictor(
+        args.predictor, args.checkpoint, args.runtime, config.layout, args.mirror_average
+    )
     sizes = {name: layout_size(name) for name in LAYOUTS}
     service = ForecastService(config, predictor, sizes, args.shard)
     stopping: list[int] = []
@@ -155,7 +158,10 @@ def _serve(args: argparse.Namespace) -> int:
             closing(ControlServer(context, config.control_endpoint, limits, keys))
         )
         ends = Endpoints(frames.endpoint, output.endpoint, control.endpoint)
-        _announce(config, predictor.name, predictor.runtime, ends, keys)
+        runtime = predictor.runtime
+        if getattr(predictor, "mirror_average", False):  # baselines have no such setting
+            runtime += ", mirror-averaged"
+        _announce(config, predictor.name, runtime, ends, keys)
         with _profiled(args.profile):
             planner = _loop(service, frames, output, control, stopping)
         final = {**_final_stats(service), "spun_s": round(planner.spun_s, 3)}

@@ -34,7 +34,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from forecaster.arguments import at_least, command_parser, more_than
+from forecaster.arguments import add_mirror_average_argument, at_least, command_parser, more_than
 from forecaster.bench.end_to_end import E2EConfig, E2EResult, run_e2e
 from forecaster.bench.model_latency import ModelBenchConfig, run_model_bench
 from forecaster.bench.transport import TransportConfig, run_transport
@@ -57,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="model to bench; later ones are fallbacks when one is missing (default: default)",
     )
     parser.add_argument("--skip", action="append", choices=PARTS, default=[], help="skip a part")
+    add_mirror_average_argument(parser, "model only and e2e (the service's --mirror-average): ")
     model = parser.add_argument_group("model only")
     model.add_argument(
         "--runtimes",
@@ -208,6 +209,7 @@ def _bench(args: argparse.Namespace) -> int:
             args.iterations,
             args.warmup,
             paced_calls=args.paced_calls,
+            mirror_average=args.mirror_average,
         )
         model = run_model_bench(config, _say)
         timings = model.pop("timings")
@@ -235,6 +237,7 @@ def _e2e_config(args: argparse.Namespace, streams: int, checkpoint: str | None) 
         motion=tuple(args.motion),
         serve_config=args.serve_config,
         subscriber_spin=args.subscriber_spin,
+        mirror_average=args.mirror_average,
     )
 
 

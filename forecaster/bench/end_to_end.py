@@ -60,6 +60,7 @@ class E2EConfig:
         serve_config: a JSON file of StreamConfig fields for the service; None for none.
         subscriber_spin: the subscriber busy-polls for each next prediction
             (``PredictionSubscriber(spin=SpinConfig())``) instead of blocking.
+        mirror_average: ``--mirror-average`` (``predictor="model"``).
     """
 
     streams: int
@@ -73,6 +74,7 @@ class E2EConfig:
     sample_every_s: float = 0.25
     serve_config: str | None = None
     subscriber_spin: bool = False
+    mirror_average: str = "model"
 
     def __post_init__(self) -> None:
         if self.streams < 1 or not self.duration_s > 0 or self.warmup_s < 0:
@@ -132,6 +134,8 @@ def _serve_args(config: E2EConfig, ends: dict[str, str]) -> list[str]:
     command = ["--predictor", config.predictor, "--runtime", config.runtime]
     if config.checkpoint:
         command += ["--checkpoint", config.checkpoint]
+    if config.mirror_average != "model":
+        command += ["--mirror-average", config.mirror_average]
     if config.profile:
         command += ["--profile", config.profile]
     if config.serve_config:

@@ -50,6 +50,8 @@ class ModelBenchConfig:
         pace_s: seconds from one paced call's start to the next (a 25 Hz frame period).
         rounds: the timed calls of each configuration are split over this many
             interleaved rounds (see :func:`run_model_bench`).
+        mirror_average: ``model`` (as shipped), ``on`` or ``off``: time the call with the
+            model's mirror averaging set so (``forecaster serve --mirror-average``).
     """
 
     checkpoint: str
@@ -62,6 +64,7 @@ class ModelBenchConfig:
     paced_calls: int = 50
     pace_s: float = 0.04
     rounds: int = 5
+    mirror_average: str = "model"
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.warmup < 0 or self.horizon < 1:
@@ -180,13 +183,17 @@ def run_model_bench(config: ModelBenchConfig, progress: Progress | None = None) 
         "onnx_speedup_p50": {"t1_b1": torch p50 / onnx p50, ...}, "paced": [row, ...]}``
         plus ``timings``, the raw :class:`Timing` list (not JSON; for the histogram).
     """
+    from forecaster.model.runtime import set_mirror_average
+
     say = progress or (lambda line: print(f"bench: {line}", file=sys.stderr, flush=True))
     unavailable: dict[str, str] = {}
     predictors: dict[tuple[str, int], Any] = {}
     for runtime in config.runtimes:
         for threads in config.threads:
             try:
-                predictors[(runtime, threads)] = load_runtime(config.checkpoint, runtime, threads)
+                predictor = load_runtime(config.checkpoint, runtime, threads)
+                set_mirror_average(predictor, config.mirror_average)
+                predictors[(runtime, threads)] = predictor
             except ForecasterError as error:
                 unavailable[runtime] = str(error)
                 say(f"model {runtime}: skipped: {error}")
@@ -233,6 +240,7 @@ def run_model_bench(config: ModelBenchConfig, progress: Progress | None = None) 
         )
     return {
         "checkpoint": config.checkpoint,
+        "mirror_average": config.mirror_average,
         "horizon": config.horizon,
         "runs": [timing.summary() for timing in timings],
         "skipped": unavailable,

@@ -19,6 +19,7 @@ with the mirror image of the forecast of the mirrored window.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -355,6 +356,25 @@ class OnnxPredictor(_RawPredictor):
         }
         (future,) = self.session.run(None, feed)
         return future
+
+
+def set_mirror_average(predictor: Any, choice: str) -> None:
+    """Override a model predictor's ``mirror_average`` (``--mirror-average``): ``model`` keeps
+    the model's setting, ``on``/``off`` set it (for a mean forecast, on every member).
+
+    Raises:
+        ForecasterError: an unknown choice, or ``on``/``off`` for a predictor that is not a
+            trained model (a baseline has nothing to mirror-average).
+    """
+    if choice == "model":
+        return
+    if choice not in ("on", "off"):
+        raise ForecasterError(f"mirror averaging is model, on or off, got {choice!r}")
+    members = getattr(predictor, "members", [predictor])
+    if not all(isinstance(member, _RawPredictor) for member in members):
+        raise ForecasterError("mirror averaging is for a trained model, not a baseline")
+    for member in members:
+        member.config = replace(member.config, mirror_average=choice == "on")
 
 
 def load_predictor(

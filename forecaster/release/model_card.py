@@ -17,8 +17,9 @@ from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation.protocols import HORIZONS_MS
 from forecaster.evaluation.scoring import Evaluation, evaluate_predictor, wrap_note
+from forecaster.model.runtime import set_mirror_average
 from forecaster.model.shipped import MODELS_DIR, resolve
-from forecaster.reports.evaluate import load_predictor, set_mirror_average
+from forecaster.reports.evaluate import load_predictor
 
 
 def _time_forecast(name: str, runtimes: tuple[str, ...]) -> dict[str, dict[str, float]]:

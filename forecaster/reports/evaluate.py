@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from forecaster.arguments import command_parser
+from forecaster.arguments import add_mirror_average_argument, command_parser
 from forecaster.data.h36m import ACTIONS, note_test_subject
 from forecaster.data.proportions import PROPORTION_MODES, forecast_in_proportions
 from forecaster.data.skeleton import CHAIN_NAMES
@@ -33,6 +33,7 @@ from forecaster.evaluation.scoring import (
     protocol_for,
     save_predictions,
 )
+from forecaster.model.runtime import set_mirror_average
 from forecaster.serving.settings import StreamConfig
 from forecaster.serving.stream_buffer import replay
 
@@ -55,27 +56,6 @@ def load_predictor(
     for model, path in zip(models, paths, strict=True):
         model.name = path  # the members by what was typed: run folders share file names
     return MeanForecast(models)
-
-
-def add_mirror_average_argument(parser: argparse.ArgumentParser, scope: str = "") -> None:
-    """``--mirror-average {model,on,off}``: override a model's ``mirror_average``."""
-    parser.add_argument(
-        "--mirror-average",
-        choices=("model", "on", "off"),
-        default="model",
-        help=f"{scope}average the forecast with the mirrored forecast of the mirrored window "
-        "(model.mirror_average; default: as the model was shipped or trained)",
-    )
-
-
-def set_mirror_average(predictor: Predictor, choice: str) -> None:
-    """Apply ``--mirror-average``: ``model`` keeps the model's setting, ``on``/``off`` set it
-    (for a mean forecast, on every member)."""
-    if choice == "model":
-        return
-    on = choice == "on"
-    for model in getattr(predictor, "members", [predictor]):
-        model.config = replace(model.config, mirror_average=on)  # type: ignore[attr-defined]
 
 
 class InProportions:

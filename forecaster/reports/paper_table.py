@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--data-dir", help="Human3.6M folder (default: as forecaster evaluate)")
     parser.add_argument("--label", default="ours", help="the model's row label")
     parser.add_argument("--out", type=Path, help="also write the table to this file")
-    from forecaster.reports.evaluate import add_mirror_average_argument
+    from forecaster.arguments import add_mirror_average_argument
 
     add_mirror_average_argument(parser)
     return parser
@@ -140,8 +140,7 @@ def _run(args: argparse.Namespace) -> int:
     from forecaster.data.h36m import note_test_subject
     from forecaster.evaluation.baselines import make_baseline
     from forecaster.evaluation.scoring import evaluate_predictor
-    from forecaster.model.runtime import load_predictor
-    from forecaster.reports.evaluate import set_mirror_average
+    from forecaster.model.runtime import load_predictor, set_mirror_average
 
     note_test_subject(args.subject)
     predictor = load_predictor(args.checkpoint)

@@ -50,6 +50,7 @@ class ModelStreamPredictor:
         self.layout = layout
         self.name = predictor.name
         self.runtime = predictor.runtime
+        self.mirror_average = bool(predictor.config.mirror_average)  # for serve's banner
         self.template: Template | None = None
         if canonical:
             hip_position(layout)  # fails early for layouts without a hip

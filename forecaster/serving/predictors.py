@@ -65,7 +65,11 @@ class IgnoresControls:
 
 
 def make_stream_predictor(
-    name: str, checkpoint: str | None, runtime: str, layout: str
+    name: str,
+    checkpoint: str | None,
+    runtime: str,
+    layout: str,
+    mirror_average: str = "model",
 ) -> StreamPredictor:
     """Build the service's predictor.
 
@@ -74,27 +78,38 @@ def make_stream_predictor(
         checkpoint: checkpoint name or path (``model`` only).
         runtime: ``onnx`` or ``torch`` (``model`` only).
         layout: skeleton layout of the frames the service receives.
+        mirror_average: ``model`` (as the model was shipped), ``on`` or ``off`` (``model``
+            only): average each forecast with the mirrored forecast of the mirrored window,
+            twice the rows in every model call.
 
     Raises:
-        ForecasterError: for an unknown name or runtime, or a model that cannot be loaded.
+        ForecasterError: for an unknown name or runtime, a model that cannot be loaded, or
+            ``mirror_average`` other than ``model`` for a baseline.
     """
     if runtime not in RUNTIMES:
         raise ForecasterError(f"unknown runtime {runtime!r}; choose one of: {', '.join(RUNTIMES)}")
     if name == "model":
-        return _make_model_predictor(checkpoint, runtime, layout)
+        return _make_model_predictor(checkpoint, runtime, layout, mirror_average)
     if name not in BASELINES:
         raise ForecasterError(f"unknown predictor {name!r}; choose one of: {', '.join(PREDICTORS)}")
+    if mirror_average != "model":
+        raise ForecasterError("mirror averaging is for --predictor model, not a baseline")
     return IgnoresControls(make_baseline(name))
 
 
-def _make_model_predictor(checkpoint: str | None, runtime: str, layout: str) -> StreamPredictor:
+def _make_model_predictor(
+    checkpoint: str | None, runtime: str, layout: str, mirror_average: str
+) -> StreamPredictor:
     """The trained AM-GAN behind the :class:`StreamPredictor` interface.
 
     ``checkpoint`` None is the shipped ``default`` model; each row's controls become the
     model's transfer/chain-control inputs and windows move into the model's canonical
     frame (``forecaster.serving.model_predictor``).
     """
-    from forecaster.model.runtime import load_predictor  # torch and onnxruntime: lazily
+    from forecaster.model.runtime import (  # torch and onnxruntime: lazily
+        load_predictor,
+        set_mirror_average,
+    )
     from forecaster.serving.model_predictor import ModelStreamPredictor
 
     if runtime == "torch":  # one inference thread, as the onnxruntime session has: the
@@ -102,6 +117,7 @@ def _make_model_predictor(checkpoint: str | None, runtime: str, layout: str) -> 
 
         torch.set_num_threads(1)
     predictor = load_predictor(checkpoint or "default", runtime)
+    set_mirror_average(predictor, mirror_average)
     if predictor.has_latent_bank is False:  # the file was read once, by load_predictor
         note(
             f"{checkpoint} has no latent bank (a training run's checkpoint): set_action "

@@ -63,6 +63,39 @@ def test_model_bench_writes_json_and_png(tmp_path, checkpoint, capsys):
     assert (out / "bench.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_the_model_bench_times_the_mirror_averaged_call_when_asked(checkpoint, monkeypatch, capsys):
+    from forecaster.bench import model_latency
+    from forecaster.bench.end_to_end import E2EConfig, _serve_args
+
+    rows: list[int] = []
+    load = model_latency.load_runtime
+
+    def counting_rows(*args):
+        predictor = load(*args)
+        generate = predictor._generate
+
+        def counted(window, *rest):
+            rows.append(window.shape[0])
+            return generate(window, *rest)
+
+        predictor._generate = counted
+        return predictor
+
+    monkeypatch.setattr(model_latency, "load_runtime", counting_rows)
+    args = ["--checkpoint", checkpoint, "--skip", "e2e", "--skip", "transport", "--json"]
+    args += ["--runtimes", "onnx", "--iterations", "2", "--warmup", "0", "--batches", "3"]
+    args += ["--threads", "1", "--paced-calls", "0"]
+    for choice, rows_per_window in (("off", 1), ("on", 2)):
+        rows.clear()
+        assert bench.main([*args, "--mirror-average", choice]) == 0
+        assert json.loads(capsys.readouterr().out)["model"]["mirror_average"] == choice
+        assert rows and set(rows) == {3 * rows_per_window}  # every call: the mirrored rows too
+    # the end-to-end part starts the service with the same setting
+    served = _serve_args(E2EConfig(streams=1, mirror_average="on"), {})
+    assert served[served.index("--mirror-average") + 1] == "on"
+    assert "--mirror-average" not in _serve_args(E2EConfig(streams=1), {})
+
+
 def test_transport_settings_are_checked():
     from forecaster.bench.transport import TransportConfig
 

@@ -95,6 +95,30 @@ def test_one_model_call_per_tick_for_every_row():
     assert calls == [3]
 
 
+def test_the_service_mirror_averages_a_model_when_asked(tmp_path):
+    from forecaster.model.runtime import load_predictor, set_mirror_average
+
+    checkpoint = str(save_tiny_checkpoint(tmp_path / "served.pt"))
+    observed = (synthetic_frames(3, 25, seed=5) + 500.0).astype(np.float32)
+    served = {
+        choice: make_stream_predictor("model", checkpoint, "onnx", "h36m17", choice)
+        for choice in ("model", "on", "off")
+    }
+    assert [served[c].mirror_average for c in ("model", "on", "off")] == [False, True, False]
+    reference = load_predictor(checkpoint, "onnx")
+    set_mirror_average(reference, "on")  # forecaster evaluate --mirror-average on
+    on = served["on"].predict(observed, 25, ROWS)
+    expected = ModelStreamPredictor(reference, "h36m17").predict(observed, 25, ROWS)
+    np.testing.assert_allclose(on, expected, atol=1e-4)
+    off = served["off"].predict(observed, 25, ROWS)
+    np.testing.assert_array_equal(off, served["model"].predict(observed, 25, ROWS))
+    assert np.abs(on - off).max() > 0.01  # mm: the tiny model is not mirror-symmetric
+    with pytest.raises(ForecasterError, match="not a baseline"):
+        make_stream_predictor("zero-velocity", None, "onnx", "h36m17", "on")
+    with pytest.raises(ForecasterError, match="model, on or off"):
+        make_stream_predictor("model", checkpoint, "onnx", "h36m17", "yes")
+
+
 def test_the_model_must_fit_the_service_layout():
     with pytest.raises(ForecasterError, match="h36m32"):
         ModelStreamPredictor(tiny_predictor(), "h36m32")
@@ -140,15 +164,16 @@ def test_frame_maps_are_inverse_rigid_transforms():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("runtime", ["onnx", "torch"])
-def test_serve_with_the_model_predictor_end_to_end(tmp_path: Path, runtime: str):
+@pytest.mark.parametrize("runtime, mirror", [("onnx", "on"), ("torch", "model")])
+def test_serve_with_the_model_predictor_end_to_end(tmp_path: Path, runtime: str, mirror: str):
     checkpoint = save_tiny_checkpoint(tmp_path / "served.pt")
     endpoints = tcp_endpoints()
     config = {"silence_timeout_s": 5.0, "poll_interval_s": 0.02}
-    args = ["--checkpoint", str(checkpoint), "--runtime", runtime]
+    args = ["--checkpoint", str(checkpoint), "--runtime", runtime, "--mirror-average", mirror]
     frames = synthetic_frames(1, 30)[0].reshape(30, 17, 3).astype(np.float32) + 500.0
     with running_service(tmp_path, endpoints, config, "model", args) as service:
-        assert f"predictor served ({runtime})" in service.output()
+        shown = runtime + (", mirror-averaged" if mirror == "on" else "")
+        assert f"predictor served ({shown})" in service.output()
         with clients(endpoints, ["live"]) as bundle:
             reply = bundle.control.request("set_action", action="walking")
             assert reply["ok"], reply
