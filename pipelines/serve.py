@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="model: a shipped name, a .pt checkpoint or an .onnx graph (default: default)",
     )
     parser.add_argument("--runtime", choices=RUNTIMES, default="onnx", help="model runtime")
-    add_mirror_average_argument(parser, "model, at twice the rows in every call: ")
+    add_mirror_average_argument(parser, "for --predictor model, at twice the rows a call: ")
     parser.add_argument("--layout", help=f"skeleton layout (default {StreamConfig().layout})")
     parser.add_argument("--config", metavar="FILE", help="JSON object of StreamConfig fields")
     parser.add_argument(
