@@ -3,6 +3,7 @@ and serving tests (built in memory or saved to ``tmp_path``; never a committed b
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -59,13 +60,16 @@ def tiny_predictor(frames: np.ndarray | None = None, seed: int = 0) -> TorchPred
     return TorchPredictor(model.generator, normalizer, CONFIG, "tiny")
 
 
-def save_tiny_checkpoint(path: Path, frames: np.ndarray | None = None, seed: int = 0) -> Path:
-    """Write :func:`tiny_model` as a checkpoint with its latent bank; returns ``path``."""
+def save_tiny_checkpoint(
+    path: Path, frames: np.ndarray | None = None, seed: int = 0, mirror_average: bool = False
+) -> Path:
+    """Write :func:`tiny_model` as a checkpoint with its latent bank (shipped with
+    ``model.mirror_average`` when asked); returns ``path``."""
     model, normalizer = tiny_model(frames, seed)
     save_checkpoint(
         path,
         model,
-        RunConfig(model=CONFIG),
+        RunConfig(model=dataclasses.replace(CONFIG, mirror_average=mirror_average)),
         3,
         normalizer.to_dict(),
         extra={"latent_bank": model.generator.latent_bank.clone()},

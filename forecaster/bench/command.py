@@ -191,6 +191,10 @@ def check_inputs(args: argparse.Namespace) -> None:
         from forecaster.serving.settings import load_stream_config
 
         load_stream_config(args.serve_config)
+    if args.mirror_average != "model" and args.predictor != "model" and "e2e" not in args.skip:
+        raise ForecasterError(
+            f"--mirror-average is for the model; the e2e part serves --predictor {args.predictor}"
+        )
 
 
 def _bench(args: argparse.Namespace) -> int:

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from forecaster.arguments import MIRROR_AVERAGE_CHOICES
 from forecaster.errors import ForecasterError
 from forecaster.percentiles import summarize
 
@@ -75,6 +76,11 @@ class ModelBenchConfig:
             raise ForecasterError("bench: paced calls must be >= 0 and the pace > 0 s")
         if min(self.batches, default=0) < 1 or min(self.threads, default=0) < 1:
             raise ForecasterError("bench: batch sizes and thread counts must be >= 1")
+        if self.mirror_average not in MIRROR_AVERAGE_CHOICES:
+            raise ForecasterError(
+                f"bench: mirror averaging is {', '.join(MIRROR_AVERAGE_CHOICES)}, "
+                f"got {self.mirror_average!r}"
+            )
 
 
 @dataclass
@@ -179,8 +185,9 @@ def run_model_bench(config: ModelBenchConfig, progress: Progress | None = None) 
     torch / onnxruntime ratios compare like with like.
 
     Returns:
-        ``{"checkpoint", "horizon", "runs": [row, ...], "skipped": {runtime: reason},
-        "onnx_speedup_p50": {"t1_b1": torch p50 / onnx p50, ...}, "paced": [row, ...]}``
+        ``{"checkpoint", "mirror_average" (the choice), "horizon", "runs": [row, ...],
+        "skipped": {runtime: reason}, "onnx_speedup_p50": {"t1_b1": torch p50 / onnx p50,
+        ...}, "paced": [row, ...]}``
         plus ``timings``, the raw :class:`Timing` list (not JSON; for the histogram).
     """
     from forecaster.model.runtime import set_mirror_average

@@ -91,9 +91,21 @@ def test_the_model_bench_times_the_mirror_averaged_call_when_asked(checkpoint, m
         assert json.loads(capsys.readouterr().out)["model"]["mirror_average"] == choice
         assert rows and set(rows) == {3 * rows_per_window}  # every call: the mirrored rows too
     # the end-to-end part starts the service with the same setting
+    parsed = bench.build_parser().parse_args(["--mirror-average", "on"])
+    assert bench._e2e_config(parsed, 1, checkpoint).mirror_average == "on"
     served = _serve_args(E2EConfig(streams=1, mirror_average="on"), {})
     assert served[served.index("--mirror-average") + 1] == "on"
     assert "--mirror-average" not in _serve_args(E2EConfig(streams=1), {})
+
+
+def test_a_mirror_average_without_a_model_is_refused_before_any_work(capsys):
+    from forecaster.bench.model_latency import ModelBenchConfig
+
+    argv = ["--predictor", "zero-velocity", "--mirror-average", "on", "--skip", "model"]
+    assert bench.main([*argv, "--skip", "transport"]) == 1
+    assert "--mirror-average is for the model" in capsys.readouterr().err
+    with pytest.raises(ForecasterError, match="mirror averaging is model, on, off"):
+        ModelBenchConfig("default", mirror_average="yes")
 
 
 def test_transport_settings_are_checked():

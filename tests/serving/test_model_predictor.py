@@ -113,6 +113,25 @@ def test_the_service_mirror_averages_a_model_when_asked(tmp_path):
     off = served["off"].predict(observed, 25, ROWS)
     np.testing.assert_array_equal(off, served["model"].predict(observed, 25, ROWS))
     assert np.abs(on - off).max() > 0.01  # mm: the tiny model is not mirror-symmetric
+    # a model shipped mirror-averaged (as the benchmark is): "model" keeps it, "off" drops it
+    shipped_on = str(save_tiny_checkpoint(tmp_path / "mirrored.pt", mirror_average=True))
+    kept = make_stream_predictor("model", shipped_on, "onnx", "h36m17")
+    dropped = make_stream_predictor("model", shipped_on, "onnx", "h36m17", "off")
+    assert kept.mirror_average and not dropped.mirror_average
+    as_shipped, plain = load_predictor(shipped_on, "onnx"), load_predictor(shipped_on, "onnx")
+    assert as_shipped.config.mirror_average
+    set_mirror_average(plain, "off")
+    kept_forecast = kept.predict(observed, 25, ROWS)
+    np.testing.assert_allclose(
+        kept_forecast, ModelStreamPredictor(as_shipped, "h36m17").predict(observed, 25, ROWS),
+        atol=1e-4,
+    )  # fmt: skip
+    dropped_forecast = dropped.predict(observed, 25, ROWS)
+    np.testing.assert_allclose(
+        dropped_forecast, ModelStreamPredictor(plain, "h36m17").predict(observed, 25, ROWS),
+        atol=1e-4,
+    )  # fmt: skip
+    assert np.abs(kept_forecast - dropped_forecast).max() > 0.01
     with pytest.raises(ForecasterError, match="not a baseline"):
         make_stream_predictor("zero-velocity", None, "onnx", "h36m17", "on")
     with pytest.raises(ForecasterError, match="model, on or off"):
