@@ -14,6 +14,8 @@ import argparse
 import re
 from collections.abc import Callable
 
+from forecaster.errors import ForecasterError
+
 _ROLE = re.compile(r":[a-z]+(?::[a-z]+)?:`(~?)([^`]+)`")  # :class:`~a.B` -> B, :mod:`a.b` -> a.b
 _LITERAL = re.compile(r"``(.+?)``")
 _INTERPRETED = re.compile(r"`([^`]+)`_{0,2}")
@@ -111,3 +113,16 @@ def add_mirror_average_argument(parser: argparse.ArgumentParser, scope: str = ""
         help=f"{scope}average the forecast with the mirrored forecast of the mirrored window "
         "(model.mirror_average; default: as the model was shipped or trained)",
     )
+
+
+def check_mirror_average(choice: str, where: str) -> None:
+    """Refuse a mirror-average choice outside :data:`MIRROR_AVERAGE_CHOICES` (a config built
+    in code; the command lines check theirs while parsing).
+
+    Raises:
+        ForecasterError: naming ``where`` and the choices.
+    """
+    if choice not in MIRROR_AVERAGE_CHOICES:
+        raise ForecasterError(
+            f"{where}: mirror averaging is {', '.join(MIRROR_AVERAGE_CHOICES)}, got {choice!r}"
+        )

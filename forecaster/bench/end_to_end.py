@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from forecaster.arguments import MIRROR_AVERAGE_CHOICES
+from forecaster.arguments import check_mirror_average
 from forecaster.bench.soak import rss_kb
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.net.processes import Child, free_endpoint, start_child
@@ -80,11 +80,7 @@ class E2EConfig:
     def __post_init__(self) -> None:
         if self.streams < 1 or not self.duration_s > 0 or self.warmup_s < 0:
             raise ForecasterError("bench: streams must be >= 1, duration > 0, warmup >= 0")
-        if self.mirror_average not in MIRROR_AVERAGE_CHOICES:
-            raise ForecasterError(
-                f"bench: mirror averaging is {', '.join(MIRROR_AVERAGE_CHOICES)}, "
-                f"got {self.mirror_average!r}"
-            )
+        check_mirror_average(self.mirror_average, "bench")
 
 
 @dataclass

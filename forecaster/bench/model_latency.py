@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from forecaster.arguments import MIRROR_AVERAGE_CHOICES
+from forecaster.arguments import check_mirror_average
 from forecaster.errors import ForecasterError
 from forecaster.percentiles import summarize
 
@@ -76,11 +76,7 @@ class ModelBenchConfig:
             raise ForecasterError("bench: paced calls must be >= 0 and the pace > 0 s")
         if min(self.batches, default=0) < 1 or min(self.threads, default=0) < 1:
             raise ForecasterError("bench: batch sizes and thread counts must be >= 1")
-        if self.mirror_average not in MIRROR_AVERAGE_CHOICES:
-            raise ForecasterError(
-                f"bench: mirror averaging is {', '.join(MIRROR_AVERAGE_CHOICES)}, "
-                f"got {self.mirror_average!r}"
-            )
+        check_mirror_average(self.mirror_average, "bench")
 
 
 @dataclass

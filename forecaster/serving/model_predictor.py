@@ -50,12 +50,16 @@ class ModelStreamPredictor:
         self.layout = layout
         self.name = predictor.name
         self.runtime = predictor.runtime
-        self.mirror_average = bool(predictor.config.mirror_average)  # for serve's banner
         self.template: Template | None = None
         if canonical:
             hip_position(layout)  # fails early for layouts without a hip
             stored = predictor.torso_template
             self.template = Template.for_model(stored, predictor.normalizer, layout)
+
+    @property
+    def mirror_average(self) -> bool:
+        """Whether each forecast is mirror-averaged (the model's setting; serve's banner)."""
+        return bool(self.predictor.config.mirror_average)
 
     def predict(
         self, observed: np.ndarray, horizon: int, controls: Sequence[Controls]

@@ -92,9 +92,11 @@ def make_stream_predictor(
         return _make_model_predictor(checkpoint, runtime, layout, mirror_average)
     if name not in BASELINES:
         raise ForecasterError(f"unknown predictor {name!r}; choose one of: {', '.join(PREDICTORS)}")
-    if mirror_average != "model":
-        raise ForecasterError("mirror averaging is for --predictor model, not a baseline")
-    return IgnoresControls(make_baseline(name))
+    from forecaster.model.runtime import set_mirror_average  # refuses on/off for a baseline
+
+    baseline = make_baseline(name)
+    set_mirror_average(baseline, mirror_average)
+    return IgnoresControls(baseline)
 
 
 def _make_model_predictor(
