@@ -250,6 +250,7 @@ def _summarise(config: E2EConfig, window: _Window, rows: np.ndarray, exit_code: 
         "cpu_pct": round(100 * window.cpu_s / (t1 - t0), 1),
         "model": status1["model"],
         "runtime": status1["runtime"],
+        "mirror_average": status1["mirror_average"],  # in effect, as the service says
         "service_exit_code": exit_code,
     }
     return E2EResult(summary, latency)

@@ -55,6 +55,10 @@ def model_lines(model: Mapping[str, Any]) -> list[str]:
 def e2e_lines(e2e: Mapping[str, Mapping[str, Any]]) -> list[str]:
     """The end-to-end table."""
     lines = ["end to end: capture -> prediction received (ms), service CPU and memory"]
+    served = next(iter(e2e.values()), {})
+    if "model" in served:  # as the service's status reply says, not as asked
+        averaged = ", mirror-averaged" if served.get("mirror_average") else ""
+        lines[0] += f"; served: {served['model']} ({served.get('runtime')}{averaged})"
     lines.append(
         "streams    p50    p90    p99    max   pred/s (of)  skipped  infer p50  overhead p50"
         "  cpu %  rss MB"

@@ -30,6 +30,7 @@ class StreamPredictor(Protocol):
 
     name: str
     runtime: str
+    mirror_average: bool  # each forecast averaged with its mirror image's (a model's setting)
 
     def predict(
         self, observed: np.ndarray, horizon: int, controls: Sequence[Controls]
@@ -51,6 +52,7 @@ class IgnoresControls:
     """Wraps a control-free :class:`~forecaster.evaluation.baselines.Predictor` (the baselines)."""
 
     runtime = "numpy"
+    mirror_average = False  # a baseline has nothing to mirror-average
 
     def __init__(self, predictor: Predictor) -> None:
         self._predictor = predictor

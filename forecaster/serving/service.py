@@ -383,12 +383,14 @@ class ForecastService:
         return state
 
     def status(self, now: float, stream: str | None = None) -> dict[str, Any]:
-        """Service and per-stream state: buffer fill, rates, counts, model, runtime."""
+        """Service and per-stream state: buffer fill, rates, counts, model, runtime, and
+        whether its forecasts are mirror-averaged."""
         config = self.config
         names = [stream] if stream else sorted(self.streams)
         return {
             "model": self.predictor.name,
             "runtime": self.predictor.runtime,
+            "mirror_average": self.predictor.mirror_average,
             "shard": str(self.shard),
             "other_shard_frames": self.other_shards,
             "layout": config.layout,

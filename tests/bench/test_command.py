@@ -138,6 +138,8 @@ def test_e2e_bench_one_stream(tmp_path, capsys):
     assert E2E_KEYS <= set(row)
     assert row["predictions"] > 0 and row["pred_per_s"] > 0 and row["rss_mb"] > 0
     assert row["service_exit_code"] == 0 and row["errors"] == {}
+    served = (row["model"], row["runtime"], row["mirror_average"])
+    assert served == ("zero-velocity", "numpy", False)
     assert row["inference_p50_ms"] is not None and row["overhead_p50_ms"] is not None
     legs = row["to_service_p50_ms"] + row["service_p50_ms"] + row["to_subscriber_p50_ms"]
     assert 0 < row["to_service_p50_ms"] and 0 < row["to_subscriber_p50_ms"]
@@ -145,6 +147,7 @@ def test_e2e_bench_one_stream(tmp_path, capsys):
     assert (out / "bench.png").stat().st_size > 0
     printed = capsys.readouterr().out
     assert "end to end" in printed and "transport floor" in printed
+    assert "served: zero-velocity (numpy)" in printed
 
 
 def test_soak_is_delegated(monkeypatch):

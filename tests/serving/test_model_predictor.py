@@ -196,6 +196,8 @@ def test_serve_with_the_model_predictor_end_to_end(tmp_path: Path, runtime: str,
         with clients(endpoints, ["live"]) as bundle:
             reply = bundle.control.request("set_action", action="walking")
             assert reply["ok"], reply
+            state = bundle.control.request("status")["state"]
+            assert (state["runtime"], state["mirror_average"]) == (runtime, mirror == "on")
             start = time.time()
             answer = None
             for seq, joints in enumerate(frames):

@@ -36,6 +36,7 @@ class Recorder:
 
     name = "recorder"
     runtime = "numpy"
+    mirror_average = False
 
     def __init__(self) -> None:
         self.calls: list[tuple[np.ndarray, list[Controls]]] = []
