@@ -64,3 +64,9 @@ def test_evaluate_table_shows_average(capsys, data_dir):
     assert evaluate.main(argv) == 0
     out = capsys.readouterr().out
     assert "average" in out and "mpjpe" in out
+    argv += ["--predictor", "constant-velocity", "--metric", "bone-length"]
+    assert evaluate.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "bone-length (mm)" in out
+    average = out.splitlines()[-1].split()
+    assert average[0] == "average" and len(average[1].split(".")[1]) == 2  # two decimals

@@ -262,3 +262,10 @@ def layout_edges(layout: str) -> tuple[tuple[int, int], ...]:
     root = min(orphans, key=lambda p: (depth(joints[p]), chain_32[joints[p]] != "torso", p))
     edges += [(root, pos) for pos in orphans if pos != root]
     return tuple(sorted(edges, key=lambda edge: edge[1]))
+
+
+def layout_bone_lengths(xyz: np.ndarray, layout: str) -> np.ndarray:
+    """(..., J, 3) positions of a layout's joints -> (..., J - 1) lengths of its bones
+    (:func:`layout_edges`)."""
+    edges = np.asarray(layout_edges(layout))
+    return np.linalg.norm(xyz[..., edges[:, 1], :] - xyz[..., edges[:, 0], :], axis=-1)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from forecaster.data.skeleton import layout_edges
+from forecaster.data.skeleton import layout_bone_lengths
 
 
 def joint_speed(xyz: np.ndarray) -> np.ndarray:
@@ -34,12 +34,6 @@ def real_motion_p99(sequences: list[np.ndarray]) -> tuple[float, float]:
     return float(np.percentile(speeds, 99)), float(np.percentile(accels, 99))
 
 
-def bone_lengths(xyz: np.ndarray, layout: str) -> np.ndarray:
-    """(..., J, 3) -> (..., J-1) lengths of the layout's bones."""
-    edges = np.asarray(layout_edges(layout))
-    return np.linalg.norm(xyz[..., edges[:, 0], :] - xyz[..., edges[:, 1], :], axis=-1)
-
-
 def bone_length_error(predicted: np.ndarray, reference: np.ndarray, layout: str) -> float:
     """Mean absolute bone-length deviation (mm) of predictions from a reference pose.
 
@@ -47,8 +41,8 @@ def bone_length_error(predicted: np.ndarray, reference: np.ndarray, layout: str)
         predicted: (N, T, J, 3) predicted positions.
         reference: (N, J, 3) a real pose of the same person (the last observed frame).
     """
-    pred = bone_lengths(predicted, layout)  # (N, T, E)
-    ref = bone_lengths(reference, layout)[:, None]  # (N, 1, E)
+    pred = layout_bone_lengths(predicted, layout)  # (N, T, E)
+    ref = layout_bone_lengths(reference, layout)[:, None]  # (N, 1, E)
     return float(np.mean(np.abs(pred - ref)))
 
 

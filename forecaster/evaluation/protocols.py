@@ -12,6 +12,11 @@ averaged over the 8 windows.
 Mao et al. 2020 "History Repeats Itself", ``find_indices_256``). Error: mean per-joint
 position error in mm on ``h36m22``, global rotation and translation removed. The
 ``mpjpe-literature`` variant aggregates as the HisRepItself / siMLPe test code does.
+``bone-length`` (dense256, not a protocol of the literature: a plausibility check) is the
+mean absolute difference (mm) between the forecast's bone lengths and the true pose's at
+the same frame, over the bones of the predictor's layout: 0 for a forecast that keeps the
+skeleton (zero-velocity; an expmap model through forward kinematics), what a position
+model's forecast stretches or shrinks its limbs by otherwise.
 
 Metrics are pure functions returning ``{horizon_ms: value}``.
 """
@@ -21,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from forecaster.data.rotations import expmap_to_euler
+from forecaster.data.skeleton import layout_bone_lengths
 
 SEED = 1234567890
 PREFIX, SUFFIX = 50, 100
@@ -159,6 +165,22 @@ def mpjpe_literature(
         pred[:, :, dst] = pred[:, :, src]
     pred[:, :, list(LITERATURE_FROM_GT)] = truth[:, :, list(LITERATURE_FROM_GT)]
     return mpjpe(pred, truth, range(32), horizons_ms)
+
+
+def bone_length_error(
+    predicted: np.ndarray,
+    truth: np.ndarray,
+    layout: str,
+    horizons_ms: tuple[int, ...] = HORIZONS_MS,
+) -> dict[str, float]:
+    """Mean absolute bone-length difference (mm) of the forecast from the truth at each horizon.
+
+    Args:
+        predicted, truth: (N, T, J, 3) positions in mm of ``layout``'s joints.
+        layout: whose bones are measured (``forecaster.data.skeleton.layout_edges``).
+    """
+    diff = np.abs(layout_bone_lengths(predicted, layout) - layout_bone_lengths(truth, layout))
+    return _at_horizons(diff.mean(axis=(0, 2)), horizons_ms)
 
 
 def average(results: dict[str, dict[str, float]]) -> dict[str, float]:

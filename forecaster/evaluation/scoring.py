@@ -25,7 +25,10 @@ from forecaster.evaluation import protocols
 from forecaster.evaluation.baselines import Predictor
 
 FUTURE = 25
-METRICS = {"srnn8": ("euler", "euler-wrapped"), "dense256": ("mpjpe", "mpjpe-literature")}
+METRICS = {
+    "srnn8": ("euler", "euler-wrapped"),
+    "dense256": ("mpjpe", "mpjpe-literature", "bone-length"),
+}
 
 
 @dataclass
@@ -184,6 +187,11 @@ def evaluate_predictor(
         true_xyz = forward_kinematics(truth, remove_global=True)
         if metric == "mpjpe":
             ev.results[action] = protocols.mpjpe(pred_xyz, true_xyz, scored)
+        elif metric == "bone-length":
+            joints = list(layout_joints(layout))
+            ev.results[action] = protocols.bone_length_error(
+                pred_xyz[:, :, joints], true_xyz[:, :, joints], layout
+            )
         else:
             ev.results[action] = protocols.mpjpe_literature(pred_xyz, true_xyz)
     return ev
@@ -192,7 +200,7 @@ def evaluate_predictor(
 def format_table(ev: Evaluation) -> str:
     """The paper's Table 1/2 layout: actions x horizons, then the mean over actions."""
     angles = ev.metric.startswith("euler")
-    unit, digits = ("rad", 3) if angles else ("mm", 1)
+    unit, digits = ("rad", 3) if angles else ("mm", 2 if ev.metric == "bone-length" else 1)
     horizons = [str(h) for h in protocols.HORIZONS_MS]
     head = f"{ev.protocol} on {ev.subject}, {ev.predictor}, {ev.metric} ({unit})"
     if ev.action_labels:

@@ -316,6 +316,8 @@ class TrainConfig:
         augment_perturbed_share: the share of training windows that get the noise and
             bone-scale augmentations (the rest stay clean, so the model keeps its accuracy
             on clean mocap; 1.0 = all).
+        bone_weight: weight of the bone-length error (mm) of the forecast against the
+            real future's (``losses.bone_length_error``; xyz only; 0 = off).
         ema_decay: exponential moving average of the generator's weights (0 = off);
             validation scores the average and checkpoints store it as the model's weights
             (``last.pt`` also keeps the raw weights, for resuming).
@@ -394,6 +396,7 @@ class TrainConfig:
     ema_decay: float = 0.0
     train_on_validation: bool = False
     odd_frame_sequences: bool = False
+    bone_weight: float = 0.0
     teacher: str = ""
     teacher_weight: float = 0.0
     teacher_reads_clean: bool = False
@@ -484,6 +487,7 @@ class TrainConfig:
             )
         for name in (
             "velocity_weight",
+            "bone_weight",
             "horizon_weight_power",
             "weight_decay",
             "teacher_weight",
@@ -516,7 +520,12 @@ class RunConfig:
         if self.model.representation == "expmap":
             positional = [
                 name
-                for name in ("augment_rotation_deg", "augment_noise_mm", "augment_bone_scale")
+                for name in (
+                    "augment_rotation_deg",
+                    "augment_noise_mm",
+                    "augment_bone_scale",
+                    "bone_weight",
+                )
                 if getattr(train, name)
             ]
             if positional:

@@ -21,11 +21,22 @@ the critics and the generator minimise; they compute, they do not step optimiser
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
 import torch
 
+from forecaster.errors import ForecasterError
 from forecaster.model.config import SCALED_LOSSES, TrainConfig
 from forecaster.model.network import AMGAN, GeneratorOutput
+
+
+class JointMillimetres(Protocol):
+    """Normalised xyz features as joint positions in mm, and a pose's bone lengths
+    (``forecaster.model.training_data.JointPositions``)."""
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor: ...
+
+    def bones(self, mm: torch.Tensor) -> torch.Tensor: ...
 
 
 def wasserstein(real_scores: torch.Tensor, fake_scores: torch.Tensor) -> torch.Tensor:
@@ -187,6 +198,28 @@ def chain_ground_truth(
     )
 
 
+def bone_length_error(
+    predicted_mm: torch.Tensor,
+    reference_mm: torch.Tensor,
+    bones: Callable[[torch.Tensor], torch.Tensor],
+) -> torch.Tensor:
+    """Mean absolute difference of bone lengths (mm) between predicted poses and reference
+    poses of the same skeleton: the real future (``train.bone_weight``) or the last
+    observed frame (the steering loss's ``steer_bone``). A rigid skeleton keeps its bone
+    lengths, so the term is zero for a forecast that moves the joints only as bones can.
+
+    Args:
+        predicted_mm: (B, T, J, 3) predicted joint positions.
+        reference_mm: (B, T, J, 3), or (B, 1, J, 3) for one pose per window.
+        bones: (B, T, J, 3) -> (B, T, E) bone lengths
+            (``forecaster.model.training_data.JointPositions.bones``).
+
+    Returns:
+        () the loss.
+    """
+    return (bones(predicted_mm) - bones(reference_mm)).abs().mean()
+
+
 def consistency(last_observed: torch.Tensor, predicted: torch.Tensor) -> torch.Tensor:
     """Consistency loss (eq. 8): ``sum_i |P'_{t+i} - P'_{t+i-1}|^2`` with P'_t observed.
 
@@ -300,15 +333,17 @@ def generator_objective(
     train: TrainConfig,
     feature_scale: torch.Tensor | None = None,
     teacher_future: torch.Tensor | None = None,
+    positions: JointMillimetres | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """What the generator minimises: eq. 6 summed over the chains, eq. 9, and the KL term.
 
     ``sum_j (alpha L_chain_j + gamma L_gt_j) + beta L_stability + lambda_ L_pose
     + mu L_consistency + eta L_gt + kl_weight KL`` (+ ``velocity_weight`` times the
     velocity ground truth, when set; + ``teacher_weight`` times the ground truth to a
-    teacher's forecast, when given); the ground-truth terms weigh the future frames by
-    ``horizon_weight_power`` (:func:`horizon_weights`); the real-sequence scores enter
-    the Wasserstein terms as constants.
+    teacher's forecast, when given; + ``bone_weight`` times :func:`bone_length_error` of
+    the forecast against the real future, when set); the ground-truth terms weigh the
+    future frames by ``horizon_weight_power`` (:func:`horizon_weights`); the
+    real-sequence scores enter the Wasserstein terms as constants.
 
     Args:
         model: the network (critics are scored but receive no gradient of use here).
@@ -319,6 +354,7 @@ def generator_objective(
         feature_scale: (D,) for the ``mpjpe`` ground-truth loss (:func:`joint_feature_scale`).
         teacher_future: (B, T_fut, D) a frozen teacher's forecast of the same windows
             (``forecaster.model.distillation``), or None.
+        positions: the features as millimetres, for ``train.bone_weight`` (xyz only).
 
     Returns:
         The scalar objective and its unweighted terms.
@@ -348,7 +384,14 @@ def generator_objective(
         terms["gt_teacher"] = ground_truth(
             out.future, teacher_future, kind, feature_scale, frame_weights
         )
+    if train.bone_weight > 0:
+        if positions is None:
+            raise ForecasterError("train.bone_weight needs the features as joint positions")
+        terms["gt_bone"] = bone_length_error(
+            positions(out.future), positions(future), positions.bones
+        )
     weights = {
+        "gt_bone": train.bone_weight,
         "gt_teacher": train.teacher_weight,
         "gt_velocity": train.velocity_weight,
         "gt_chain": train.gamma,

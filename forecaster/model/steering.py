@@ -41,14 +41,14 @@ from collections.abc import Callable
 import torch
 import torch.nn.functional as F
 
-from forecaster.data.skeleton import CHAIN_NAMES, layout_edges
+from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
 from forecaster.model import losses
 from forecaster.model.action_classifier import VIEWS, ClassifierBank, view_joints
 from forecaster.model.config import RunConfig
 from forecaster.model.control_inputs import PAPER_TRANSITION, transition_ramp
 from forecaster.model.network import AMGAN
-from forecaster.model.training_data import TrainingData
+from forecaster.model.training_data import JointPositions, TrainingData
 
 STEER_TERMS = (
     "steer_action",
@@ -109,12 +109,7 @@ class Steering:
                 f"{', '.join(model.chain_names)} (model.sub_gans=false?)"
             )
         self.views = {view: torch.tensor(view_joints(view, layout)) for view in VIEWS}
-        normalizer = data.normalizer
-        used = torch.from_numpy(normalizer.used)
-        self.used = torch.nonzero(used).squeeze(1)
-        self.mean = torch.from_numpy(normalizer.mean).float()
-        self.std = torch.from_numpy(normalizer.std).float()[used]
-        self.edges = torch.tensor(layout_edges(layout))  # (E, 2)
+        self.positions = JointPositions(data.normalizer, layout)
         self.horizon = config.model.predicted
         self.chain_masks = []  # per chain: (D,) True where the feature belongs to the chain
         for name in CHAIN_NAMES:
@@ -129,9 +124,7 @@ class Steering:
 
     def to_mm(self, x: torch.Tensor) -> torch.Tensor:
         """(B, T, D) normalised features -> (B, T, J, 3) root-relative mm, differentiable."""
-        full = self.mean.expand(*x.shape[:-1], -1)
-        full = full.index_copy(-1, self.used, x * self.std + self.mean[self.used])
-        return full.view(*x.shape[:-1], -1, 3)
+        return self.positions(x)
 
     def controls(
         self, rows: int, labels: torch.Tensor, rng: torch.Generator
@@ -216,7 +209,7 @@ class Steering:
         terms = {
             "steer_action": torch.stack([F.cross_entropy(x, want) for x in logit]).mean(),
             "steer_keep": error.sum() / (keep.sum() * out.future.shape[1]).clamp_min(1),
-            "steer_bone": (self._bones(mm) - self._bones(last[:, -1:])).abs().mean(),
+            "steer_bone": losses.bone_length_error(mm, last[:, -1:], self.positions.bones),
             "steer_consistency": losses.consistency(observed[:rows, -1], out.future),
             "steer_accel": (accel - self.accel_limit).clamp_min(0).mean(),
         }
@@ -241,10 +234,6 @@ class Steering:
         """Each bank's logits for one view."""
         joints = mm.index_select(2, self.views[view])
         return [bank.models[view](joints) for bank in self.banks]
-
-    def _bones(self, mm: torch.Tensor) -> torch.Tensor:
-        """(n, T, J, 3) -> (n, T, E) bone lengths."""
-        return (mm[:, :, self.edges[:, 0]] - mm[:, :, self.edges[:, 1]]).norm(dim=-1)
 
 
 def _accel(mm: torch.Tensor) -> torch.Tensor:

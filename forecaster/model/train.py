@@ -55,6 +55,7 @@ from forecaster.model.network import AMGAN, GeneratorOutput
 from forecaster.model.run_log import RunLog
 from forecaster.model.steering import STEER_TERMS, Steering
 from forecaster.model.training_data import (
+    JointPositions,
     TrainingData,
     augment_batch,
     augments,
@@ -119,6 +120,9 @@ class Trainer:
         )
         self._augment = augments(train)
         self.feature_scale = feature_scale(config, data)
+        self.positions = (
+            JointPositions(data.normalizer, config.model.layout) if train.bone_weight > 0 else None
+        )
 
     def weights(self) -> dict[str, torch.Tensor]:
         """The model's weights as checkpoints store them: the generator's moving average
@@ -280,7 +284,14 @@ class Trainer:
             p.requires_grad_(False)
         try:
             total, terms = losses.generator_objective(
-                self.model, observed, future, out, self.config.train, self.feature_scale, teacher
+                self.model,
+                observed,
+                future,
+                out,
+                self.config.train,
+                self.feature_scale,
+                teacher,
+                self.positions,
             )
         finally:
             for p in self.critic_params:
@@ -357,6 +368,8 @@ def loss_names(config: RunConfig) -> list[str]:
         names.append("gt_velocity")
     if config.train.teacher_weight > 0:
         names.append("gt_teacher")
+    if config.train.bone_weight > 0:
+        names.append("gt_bone")
     if config.model.local_critics:
         names += ["w_chain", "stability", "critic_w_chain", "gp_local"]
     if config.model.global_critic:

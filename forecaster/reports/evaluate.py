@@ -28,6 +28,7 @@ from forecaster.evaluation.baselines import BASELINES, Predictor, make_baseline
 from forecaster.evaluation.ensemble import MeanForecast
 from forecaster.evaluation.perturbation import NOISE_FRAMES, Perturbation, perturb_observed
 from forecaster.evaluation.scoring import (
+    METRICS,
     evaluate_predictor,
     format_table,
     protocol_for,
@@ -148,10 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--observed", type=int, default=25, help="observed frames (<= 50)")
     parser.add_argument(
-        "--metric", choices=("euler", "euler-wrapped", "mpjpe", "mpjpe-literature"),
+        "--metric", choices=(*METRICS["srnn8"], *METRICS["dense256"]),
         help="euler or euler-wrapped (srnn8; the latter wraps each angle difference to "
-        "[-pi, pi], a diagnostic for A/Bs, not the protocol), mpjpe or mpjpe-literature "
-        "(dense256; only to compare with published tables)",
+        "[-pi, pi], a diagnostic for A/Bs, not the protocol), mpjpe, mpjpe-literature "
+        "(dense256; only to compare with published tables) or bone-length (dense256: "
+        "how far the forecast's bone lengths are from the true pose's, mm; a plausibility "
+        "check, 0 for a forecast that keeps the skeleton)",
     )  # fmt: skip
     parser.add_argument(
         "--layout", choices=("h36m32", "h36m17"),

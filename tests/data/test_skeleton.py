@@ -48,6 +48,11 @@ def test_fk_preserves_bone_lengths():
     expected = np.linalg.norm(skeleton.load_skeleton().offsets, axis=1)
     expected[0] = 0.0
     assert np.allclose(skeleton.bone_lengths(xyz), expected, atol=1e-3)
+    # on the full tree a layout's bones are the skeleton's, root left out
+    assert np.allclose(skeleton.layout_bone_lengths(xyz, "h36m32"), expected[1:], atol=1e-3)
+    reduced = xyz[:, list(skeleton.layout_joints("h36m17"))]
+    lengths = skeleton.layout_bone_lengths(reduced, "h36m17")
+    assert lengths.shape == (6, 16) and np.ptp(lengths, axis=0).max() < 0.1  # mm, rigid
 
 
 def test_fk_removes_global_motion():

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
+from forecaster.data.features import to_features
 from forecaster.data.h36m import load_subjects
+from forecaster.data.skeleton import layout_edges
 from forecaster.evaluation import protocols
 from forecaster.evaluation.baselines import ConstantVelocity, ZeroVelocity
 from forecaster.evaluation.scoring import evaluate_predictor
@@ -35,6 +37,35 @@ def test_dense256_matches_golden(s11, golden):
     assert ev.scored_joints == 22
     lit = evaluate_predictor(ZeroVelocity(), "dense256", sequences=s11, metric="mpjpe-literature")
     _close(lit.results, golden["dense256_mpjpe_literature"]["zero_velocity"], 0.1)
+
+
+def test_bone_length_error_is_zero_for_a_rigid_motion_and_the_length_change_otherwise():
+    rng = np.random.default_rng(0)
+    poses = to_features(rng.normal(0, 0.4, (3, 25, 99)), "xyz", "h36m17").reshape(3, 25, 17, 3)
+    turn = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    moved = poses @ turn.T + [5.0, -7.0, 11.0]
+    assert max(protocols.bone_length_error(moved, poses, "h36m17").values()) < 1e-9
+    parent, foot = 2, 3  # a leaf bone of h36m17 (knee -> foot): nothing hangs from the foot
+    assert (parent, foot) in layout_edges("h36m17")
+    assert all(p != foot for p, _ in layout_edges("h36m17"))
+    shin = poses[:, :, foot] - poses[:, :, parent]
+    longer = poses.copy()
+    longer[:, :, foot] += 10 * shin / np.linalg.norm(shin, axis=-1, keepdims=True)  # +10 mm
+    error = protocols.bone_length_error(longer, poses, "h36m17")
+    assert list(error) == [str(ms) for ms in protocols.HORIZONS_MS]
+    np.testing.assert_allclose(list(error.values()), 10 / len(layout_edges("h36m17")))
+
+
+def test_bone_length_metric_is_zero_for_the_last_pose_held_and_not_for_extrapolation(s11):
+    for predictor in (ZeroVelocity(), ConstantVelocity()):
+        ev = evaluate_predictor(
+            predictor, "dense256", sequences=s11, actions=["walking"], metric="bone-length"
+        )
+        average = protocols.average(ev.results)
+        if isinstance(predictor, ZeroVelocity):  # the last observed pose, repeated
+            assert max(average.values()) < 1e-4
+        else:  # extrapolating every joint alike stretches bones
+            assert min(average.values()) > 0.1
 
 
 def test_draws_alternate_subactions_and_fit():

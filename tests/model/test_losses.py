@@ -220,3 +220,25 @@ def test_critic_objective_without_penalty_is_minus_the_wasserstein_losses():
     )
     with_penalty, logs = losses.critic_objective(model, observed, future, fake, torch.rand(3), 10.0)
     assert logs["gp_local"] > 0 and logs["gp_global"] > 0
+
+
+def test_bone_length_error_is_zero_for_a_rigid_motion_and_the_mean_length_change_else():
+    edges = torch.tensor([[0, 1], [1, 2], [1, 3]])
+
+    def bones(mm: torch.Tensor) -> torch.Tensor:
+        return (mm[..., edges[:, 0], :] - mm[..., edges[:, 1], :]).norm(dim=-1)
+
+    torch.manual_seed(0)
+    poses = torch.randn(2, 5, 4, 3) * 100  # (B, T, J, 3) mm
+    turn = torch.linalg.qr(torch.randn(3, 3))[0]  # an orthogonal matrix
+    moved = poses @ turn.T + torch.tensor([10.0, -20.0, 30.0])
+    torch.testing.assert_close(
+        losses.bone_length_error(moved, poses, bones), torch.tensor(0.0), atol=1e-4, rtol=0
+    )
+    grown = poses * 1.1  # every bone 10 % longer
+    torch.testing.assert_close(
+        losses.bone_length_error(grown, poses, bones), 0.1 * bones(poses).mean()
+    )
+    first = poses[:, :1]  # one reference pose per window, broadcast over the frames
+    expected = (bones(grown) - bones(first)).abs().mean()
+    torch.testing.assert_close(losses.bone_length_error(grown, first, bones), expected)

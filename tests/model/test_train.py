@@ -28,7 +28,7 @@ from forecaster.model.config import (
     load_config,
     preset,
 )
-from forecaster.model.train import Trainer, fit, main
+from forecaster.model.train import Trainer, fit, loss_names, main
 from forecaster.model.training_data import TrainingData, feature_scale, prepare_data
 from tests.tiny_model import CONFIG as TINY_MODEL
 
@@ -291,6 +291,7 @@ def test_weight_decay_shrinks_each_generator_weight_by_lr_times_decay_of_itself(
         ["action_conditioning=false", "critic_sees_observed=false"],
         ["critic_steps=2", "ground_truth_loss=l2"],
         ["ground_truth_loss=mpjpe", "velocity_weight=0.5"],
+        ["ground_truth_loss=mpjpe", "bone_weight=0.5"],
     ],
 )
 def test_ablations_train(switches):
@@ -299,6 +300,28 @@ def test_ablations_train(switches):
     logs = trainer.train_step()
     assert np.isfinite(logs["loss"])
     assert ("w_chain" in logs) == config.model.local_critics
+    assert ("gt_bone" in logs) == (config.train.bone_weight > 0)
+
+
+def test_bone_weight_adds_the_forecasts_bone_length_error_against_the_real_future():
+    config = apply_overrides(TINY, ["bone_weight=3.0"])
+    data = synthetic_data(config)
+    trainer = Trainer(config, data)
+    observed, future = data.validation[0][:4], data.validation[1][:4]
+    out = trainer.model.generator.generate(observed)
+    total, terms = losses.generator_objective(
+        trainer.model, observed, future, out, config.train, None, None, trainer.positions
+    )
+    plain = dataclasses.replace(config.train, bone_weight=0.0)
+    total_plain, _ = losses.generator_objective(trainer.model, observed, future, out, plain)
+    positions = trainer.positions
+    expected = positions.bones(positions(out.future)) - positions.bones(positions(future))
+    assert terms["gt_bone"] > 0
+    torch.testing.assert_close(terms["gt_bone"], expected.abs().mean())
+    torch.testing.assert_close(total, total_plain + 3.0 * terms["gt_bone"])
+    assert "gt_bone" in loss_names(config)
+    with pytest.raises(ForecasterError, match="bone_weight need the xyz"):
+        apply_overrides(TINY, ["representation=expmap", "layout=h36m32", "bone_weight=1"])
 
 
 def test_same_seed_same_run_and_another_seed_differs(tmp_path):
