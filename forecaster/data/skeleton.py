@@ -212,7 +212,8 @@ def forward_kinematics_torch(expmap: torch.Tensor, remove_global: bool = True) -
 
 
 def bone_lengths(xyz: np.ndarray, layout: str = "h36m32") -> np.ndarray:
-    """Distances from each joint to its parent (root: 0) on the 32-joint tree. (..., 32, 3)."""
+    """Distances from each joint to its parent (root: 0) on the 32-joint tree. (..., 32, 3)
+    -> (..., 32), one per joint; for the bones of any layout, :func:`layout_bone_lengths`."""
     if check_layout(layout) != "h36m32":
         raise ForecasterError("bone lengths are defined on the full h36m32 tree")
     parents = np.array([max(p, 0) for p in load_skeleton().parents])

@@ -167,7 +167,7 @@ def mpjpe_literature(
     return mpjpe(pred, truth, range(32), horizons_ms)
 
 
-def bone_length_error(
+def bone_length_difference(
     predicted: np.ndarray,
     truth: np.ndarray,
     layout: str,
@@ -178,6 +178,9 @@ def bone_length_error(
     Args:
         predicted, truth: (N, T, J, 3) positions in mm of ``layout``'s joints.
         layout: whose bones are measured (``forecaster.data.skeleton.layout_edges``).
+
+    Returns:
+        ``{horizon_ms: mm}``, the mean over windows and bones at that frame.
     """
     diff = np.abs(layout_bone_lengths(predicted, layout) - layout_bone_lengths(truth, layout))
     return _at_horizons(diff.mean(axis=(0, 2)), horizons_ms)

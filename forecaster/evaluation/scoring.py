@@ -117,7 +117,8 @@ def evaluate_predictor(
             ``representation`` / ``layout`` attributes say what it is fed.
         protocol: ``srnn8`` or ``dense256``.
         observed: frames the predictor sees before the first predicted frame (<= 50).
-        metric: ``euler`` (srnn8), ``mpjpe`` or ``mpjpe-literature`` (dense256).
+        metric: ``euler`` or ``euler-wrapped`` (srnn8), ``mpjpe``, ``mpjpe-literature`` or
+            ``bone-length`` (dense256); None: the protocol's first.
         keep_predictions: keep (N, 25, D) predictions per action (srnn8: expmap 99).
         sequences: preloaded 25 Hz sequences (as :func:`forecaster.data.h36m.load_subjects`).
         observed_transform: ``(action, observed (N, T, D)) -> observed`` applied to the
@@ -189,7 +190,7 @@ def evaluate_predictor(
             ev.results[action] = protocols.mpjpe(pred_xyz, true_xyz, scored)
         elif metric == "bone-length":
             joints = list(layout_joints(layout))
-            ev.results[action] = protocols.bone_length_error(
+            ev.results[action] = protocols.bone_length_difference(
                 pred_xyz[:, :, joints], true_xyz[:, :, joints], layout
             )
         else:

@@ -520,12 +520,7 @@ class RunConfig:
         if self.model.representation == "expmap":
             positional = [
                 name
-                for name in (
-                    "augment_rotation_deg",
-                    "augment_noise_mm",
-                    "augment_bone_scale",
-                    "bone_weight",
-                )
+                for name in ("augment_rotation_deg", "augment_noise_mm", "augment_bone_scale")
                 if getattr(train, name)
             ]
             if positional:
@@ -533,6 +528,12 @@ class RunConfig:
                     f"train.{', train.'.join(positional)} need the xyz representation "
                     "(augment_mirror and augment_speed work on both; expmap jitter is "
                     "train.augment_noise_rad)"
+                )
+            if train.bone_weight:
+                raise ForecasterError(
+                    "train.bone_weight scores the forecast's bone lengths and needs the xyz "
+                    "representation (an expmap forecast keeps its bones through forward "
+                    "kinematics)"
                 )
         elif train.augment_noise_rad:
             raise ForecasterError(

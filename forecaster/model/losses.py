@@ -21,22 +21,13 @@ the critics and the generator minimise; they compute, they do not step optimiser
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol
 
 import torch
 
 from forecaster.errors import ForecasterError
 from forecaster.model.config import SCALED_LOSSES, TrainConfig
+from forecaster.model.joint_positions import JointPositions
 from forecaster.model.network import AMGAN, GeneratorOutput
-
-
-class JointMillimetres(Protocol):
-    """Normalised xyz features as joint positions in mm, and a pose's bone lengths
-    (``forecaster.model.training_data.JointPositions``)."""
-
-    def __call__(self, x: torch.Tensor) -> torch.Tensor: ...
-
-    def bones(self, mm: torch.Tensor) -> torch.Tensor: ...
 
 
 def wasserstein(real_scores: torch.Tensor, fake_scores: torch.Tensor) -> torch.Tensor:
@@ -212,7 +203,7 @@ def bone_length_error(
         predicted_mm: (B, T, J, 3) predicted joint positions.
         reference_mm: (B, T, J, 3), or (B, 1, J, 3) for one pose per window.
         bones: (B, T, J, 3) -> (B, T, E) bone lengths
-            (``forecaster.model.training_data.JointPositions.bones``).
+            (``forecaster.model.joint_positions.JointPositions.bones``).
 
     Returns:
         () the loss.
@@ -333,7 +324,7 @@ def generator_objective(
     train: TrainConfig,
     feature_scale: torch.Tensor | None = None,
     teacher_future: torch.Tensor | None = None,
-    positions: JointMillimetres | None = None,
+    positions: JointPositions | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """What the generator minimises: eq. 6 summed over the chains, eq. 9, and the KL term.
 

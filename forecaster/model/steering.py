@@ -47,8 +47,9 @@ from forecaster.model import losses
 from forecaster.model.action_classifier import VIEWS, ClassifierBank, view_joints
 from forecaster.model.config import RunConfig
 from forecaster.model.control_inputs import PAPER_TRANSITION, transition_ramp
+from forecaster.model.joint_positions import JointPositions
 from forecaster.model.network import AMGAN
-from forecaster.model.training_data import JointPositions, TrainingData
+from forecaster.model.training_data import TrainingData
 
 STEER_TERMS = (
     "steer_action",

@@ -51,11 +51,11 @@ from forecaster.model import losses
 from forecaster.model.checkpoint import read_checkpoint, save_checkpoint
 from forecaster.model.config import PRESETS, RunConfig, apply_overrides, load_config, preset
 from forecaster.model.distillation import Teacher
+from forecaster.model.joint_positions import JointPositions
 from forecaster.model.network import AMGAN, GeneratorOutput
 from forecaster.model.run_log import RunLog
 from forecaster.model.steering import STEER_TERMS, Steering
 from forecaster.model.training_data import (
-    JointPositions,
     TrainingData,
     augment_batch,
     augments,

@@ -42,7 +42,7 @@ from forecaster.data.h36m import (
     downsample,
     load_subjects,
 )
-from forecaster.data.skeleton import EXPMAP_GLOBAL_VALUES, layout_edges
+from forecaster.data.skeleton import EXPMAP_GLOBAL_VALUES
 from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import read_checkpoint
 from forecaster.model.config import SCALED_LOSSES, RunConfig, TrainConfig
@@ -236,35 +236,6 @@ def starting_normalizer(init_from: str, n_features: int) -> Normalizer | None:
             f"this run's representation has {n_features} (same model.* settings needed)"
         )
     return normalizer
-
-
-class JointPositions:
-    """A run's normalised xyz features as root-relative joint positions in mm, and the
-    lengths of the layout's bones (:func:`forecaster.data.skeleton.layout_edges`);
-    differentiable, for the losses that read millimetres (the steering losses,
-    ``train.bone_weight``).
-
-    Args:
-        normalizer: the run's normaliser (features it does not use keep their mean).
-        layout: the run's joint layout.
-    """
-
-    def __init__(self, normalizer: Normalizer, layout: str) -> None:
-        used = torch.from_numpy(normalizer.used)
-        self.used = torch.nonzero(used).squeeze(1)
-        self.mean = torch.from_numpy(normalizer.mean).float()
-        self.std = torch.from_numpy(normalizer.std).float()[used]
-        self.edges = torch.tensor(layout_edges(layout))  # (E, 2)
-
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, T, D) normalised features -> (B, T, J, 3) root-relative mm."""
-        full = self.mean.expand(*x.shape[:-1], -1)
-        full = full.index_copy(-1, self.used, x * self.std + self.mean[self.used])
-        return full.view(*x.shape[:-1], -1, 3)
-
-    def bones(self, mm: torch.Tensor) -> torch.Tensor:
-        """(B, T, J, 3) joint positions -> (B, T, E) bone lengths (mm)."""
-        return (mm[..., self.edges[:, 0], :] - mm[..., self.edges[:, 1], :]).norm(dim=-1)
 
 
 def feature_scale(config: RunConfig, data: TrainingData) -> torch.Tensor | None:

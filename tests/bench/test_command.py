@@ -199,6 +199,9 @@ def test_targets_are_reported_not_asserted():
     assert met["32 streams RSS <= 500 MB"] is None
     report["model"] = None
     assert "targets" in "\n".join(table_lines(report))
+    assert "served:" not in "\n".join(table_lines(report))  # a row without the service's word
+    row.update(model="default", runtime="onnx", mirror_average=True)
+    assert "served: default (onnx, mirror-averaged)" in "\n".join(table_lines(report))
 
 
 @pytest.mark.parametrize(

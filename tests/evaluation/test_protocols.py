@@ -44,14 +44,14 @@ def test_bone_length_error_is_zero_for_a_rigid_motion_and_the_length_change_othe
     poses = to_features(rng.normal(0, 0.4, (3, 25, 99)), "xyz", "h36m17").reshape(3, 25, 17, 3)
     turn = np.linalg.qr(rng.normal(size=(3, 3)))[0]
     moved = poses @ turn.T + [5.0, -7.0, 11.0]
-    assert max(protocols.bone_length_error(moved, poses, "h36m17").values()) < 1e-9
+    assert max(protocols.bone_length_difference(moved, poses, "h36m17").values()) < 1e-9
     parent, foot = 2, 3  # a leaf bone of h36m17 (knee -> foot): nothing hangs from the foot
     assert (parent, foot) in layout_edges("h36m17")
     assert all(p != foot for p, _ in layout_edges("h36m17"))
     shin = poses[:, :, foot] - poses[:, :, parent]
     longer = poses.copy()
     longer[:, :, foot] += 10 * shin / np.linalg.norm(shin, axis=-1, keepdims=True)  # +10 mm
-    error = protocols.bone_length_error(longer, poses, "h36m17")
+    error = protocols.bone_length_difference(longer, poses, "h36m17")
     assert list(error) == [str(ms) for ms in protocols.HORIZONS_MS]
     np.testing.assert_allclose(list(error.values()), 10 / len(layout_edges("h36m17")))
 

@@ -320,7 +320,9 @@ def test_bone_weight_adds_the_forecasts_bone_length_error_against_the_real_futur
     torch.testing.assert_close(terms["gt_bone"], expected.abs().mean())
     torch.testing.assert_close(total, total_plain + 3.0 * terms["gt_bone"])
     assert "gt_bone" in loss_names(config)
-    with pytest.raises(ForecasterError, match="bone_weight need the xyz"):
+    with pytest.raises(ForecasterError, match="joint positions"):
+        losses.generator_objective(trainer.model, observed, future, out, config.train)
+    with pytest.raises(ForecasterError, match="bone_weight scores the forecast's bone lengths"):
         apply_overrides(TINY, ["representation=expmap", "layout=h36m32", "bone_weight=1"])
 
 

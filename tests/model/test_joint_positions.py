@@ -8,7 +8,7 @@ import torch
 
 from forecaster.data.features import Normalizer, to_features
 from forecaster.data.skeleton import layout_edges
-from forecaster.model.training_data import JointPositions
+from forecaster.model.joint_positions import JointPositions
 
 
 def test_joint_positions_invert_the_normaliser_and_a_rigid_skeleton_keeps_its_bones() -> None:
