@@ -124,6 +124,9 @@ class ModelConfig:
             and the exported model use every unit as they are. 0 = off, else in [0, 1).
         aggregation_dropout: training only: dropout (Srivastava et al. 2014) on the
             aggregation layer's hidden units (eq. 3); 0 = off, else in [0, 1).
+        cross_chain_start: each chain decoder's initial hidden state also reads every
+            chain's encoder state (``forecaster.model.cross_chain``; zero at
+            initialisation; not in the paper).
     """
 
     representation: str = "xyz"
@@ -155,6 +158,7 @@ class ModelConfig:
     mirror_average: bool = False
     recurrent_dropout: float = 0.0
     aggregation_dropout: float = 0.0
+    cross_chain_start: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("model.representation", self.representation, REPRESENTATIONS)

@@ -27,6 +27,8 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
 * ``linear_forecast.LinearForecast`` (optional, ``model.linear_forecast_frames``; not in
   the paper): a ridge regression of the future on the last observed frames, blended with
   the aggregated forecast frame by frame, with learned weights.
+* ``cross_chain.CrossChainStart`` (optional, ``model.cross_chain_start``; not in the
+  paper): every chain's encoder state read into each chain decoder's initial state.
 * ``Generator``: the chains plus aggregation, ``forward(observed, actions, noise)``,
   free of data-dependent control flow so it traces to ONNX. Control ("Action transfer",
   "Fine-grained pose control"): optional ``target_actions`` and a per-chain, per-step
@@ -52,6 +54,7 @@ from torch import nn
 
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig
+from forecaster.model.cross_chain import CrossChainStart
 from forecaster.model.denoising import WindowDenoiser, WindowPrior
 from forecaster.model.linear_forecast import LinearFit, LinearForecast
 from forecaster.model.smoothing import InputSmoother
@@ -234,6 +237,11 @@ class Generator(nn.Module):
                 n_features,
                 config.linear_forecast_mix,
             )
+        self.cross_chain_start: CrossChainStart | None = None
+        if config.cross_chain_start:
+            self.cross_chain_start = CrossChainStart(
+                len(self.chain_sizes), config.encoder_hidden, config.decoder_hidden
+            )
         self.input_smoother: InputSmoother | None = None
         if config.input_smoothing_taps:
             self.input_smoother = InputSmoother(
@@ -338,7 +346,8 @@ class Generator(nn.Module):
         targets = actions if target_actions is None else self._labels(target_actions, observed)
         window = self._denoise(observed)
         frames, start = self._smooth(window)
-        mu, logvar = self._posterior(self._encode(frames))  # (C, B, L) each
+        encoded = self._encode(frames)  # (C, B, H)
+        mu, logvar = self._posterior(encoded)  # (C, B, L) each
         eps = None if noise is None else noise.transpose(0, 1)
         if eps is None and self.training:
             eps = torch.randn_like(mu)
@@ -356,7 +365,8 @@ class Generator(nn.Module):
                 z2 = z2 + sigma * eps
             target_contexts = self._contexts(z2, targets)
             z = z + blend.transpose(0, 1)[:, :, -1:] * (z2 - z)
-        decoded = self._decode(self._start(frames, start), contexts, target_contexts, blend)
+        body = None if self.cross_chain_start is None else self.cross_chain_start(encoded)
+        decoded = self._decode(self._start(frames, start), contexts, target_contexts, blend, body)
         future = self.aggregation(decoded, z.transpose(0, 1), frames)
         if self.linear_forecast is not None:
             steer = None  # each feature's control weight: its chain's
@@ -512,6 +522,7 @@ class Generator(nn.Module):
         contexts: torch.Tensor,
         target_contexts: torch.Tensor | None,
         blend: torch.Tensor | None,
+        body: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Run every chain's decoder (eq. 2) for ``horizon`` steps, batched over chains.
 
@@ -529,6 +540,9 @@ class Generator(nn.Module):
             contexts: (C, B, K) z_j with the action embedding.
             target_contexts: (C, B, K) the target's context (read with ``blend``).
             blend: (B, C, T_fut) weight of the target context per step, or None.
+            body: (C, B, H) what every chain's encoder state adds to each initial hidden
+                state (``model.cross_chain_start``), or None. It reads the observed
+                motion, so a control leaves it as it is.
 
         Returns:
             (B, T_fut, D) the chains' predicted frames, scattered into the pose vector.
@@ -568,6 +582,8 @@ class Generator(nn.Module):
             step_weights = list(weights.split(1, dim=1))  # (C, 1, B, 1) per step
             target_start = torch.baddbmm(b_start, target_contexts, w_start)
             start = start + weights[:, 0] * (target_start - start)
+        if body is not None:
+            start = start + body
         h = torch.tanh(start)[:, None]  # (C, 1, B, H)
         frame, velocity = last[:, None, :, 1], (last[:, :, 1] - last[:, :, 0])[:, None]
         b_out, w_out = b_out[:, None], w_out[:, None]  # (C, 1, 1, width), (C, 1, H, width)

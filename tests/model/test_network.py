@@ -106,20 +106,32 @@ def reference_smooth(
     )
 
 
-def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
-    """Each chain stepped alone through its own nn.GRUCell modules (the oracle)."""
-    start = None
-    if g.input_smoother is not None:
-        observed, *start = reference_smooth(g, observed)
-    parts = g.split(observed)
-    futures, codes = [], []
-    for j, chain in enumerate(g.chains):
-        x, scale = parts[j], g.velocity_scale[j, 0, : parts[j].shape[-1]]
+def reference_encode(g: Generator, observed) -> list[torch.Tensor]:
+    """Each chain's encoder stepped alone through its nn.GRUCell: its last hidden state."""
+    states = []
+    for j, (chain, x) in enumerate(zip(g.chains, g.split(observed), strict=True)):
+        scale = g.velocity_scale[j, 0, : x.shape[-1]]
         velocity = torch.cat([torch.zeros_like(x[:, :1]), x.diff(dim=1)], 1) * scale
         h = x.new_zeros(x.shape[0], chain.encoder.hidden_size)
         for t in range(x.shape[1]):
             h = chain.encoder(torch.cat([x[:, t], velocity[:, t]], -1), h)
-        mu, logvar = chain.posterior(h).chunk(2, -1)
+        states.append(h)
+    return states
+
+
+def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
+    """Each chain stepped alone through its own nn.GRUCell modules (the oracle); with
+    ``model.cross_chain_start`` chain j's initial state also reads
+    ``[h_1 .. h_C] W_j``, every encoder's last state."""
+    start = None
+    if g.input_smoother is not None:
+        observed, *start = reference_smooth(g, observed)
+    parts = g.split(observed)
+    encoded = reference_encode(g, observed)
+    futures, codes = [], []
+    for j, chain in enumerate(g.chains):
+        x, scale = parts[j], g.velocity_scale[j, 0, : parts[j].shape[-1]]
+        mu, logvar = chain.posterior(encoded[j]).chunk(2, -1)
         z = mu + torch.exp(0.5 * logvar) * noise[:, j]
         action = torch.where(actions[:, j] < 0, g.no_label, actions[:, j])
         context = chain.context(z, action)
@@ -127,7 +139,10 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
         if start is not None:
             frame = g.split(start[0][:, None])[j][:, 0]
             step = g.split(start[1][:, None])[j][:, 0]
-        h = torch.tanh(chain.initial_hidden(context))
+        initial = chain.initial_hidden(context)
+        if g.cross_chain_start is not None:
+            initial = initial + torch.cat(encoded, -1) @ g.cross_chain_start.weight[j]
+        h = torch.tanh(initial)
         for _ in range(g.horizon):
             h = chain.decoder(torch.cat([frame, step * scale, context], -1), h)
             step = chain.velocity(h)
@@ -139,10 +154,11 @@ def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
 
 
 @pytest.mark.parametrize(
-    ("taps", "start_taps", "aggregation_frames"), [(0, 0, 0), (4, 0, 0), (6, 3, 0), (4, 0, 5)]
+    ("taps", "start_taps", "aggregation_frames", "cross"),
+    [(0, 0, 0, False), (4, 0, 0, False), (6, 3, 0, False), (4, 0, 5, False), (0, 0, 0, True)],
 )
 def test_batched_chains_equal_each_chain_run_through_its_own_grucells(
-    taps, start_taps, aggregation_frames
+    taps, start_taps, aggregation_frames, cross
 ):
     n, chains = fake_chains()
     config = dataclasses.replace(
@@ -150,6 +166,7 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(
         input_smoothing_taps=taps,
         input_smoothing_start_taps=start_taps,
         aggregation_observed_frames=aggregation_frames,
+        cross_chain_start=cross,
     )
     model = AMGAN(config, n, chains)
     perturb(model)
@@ -329,11 +346,11 @@ def onnx_session(ort, generator: Generator, example: tuple, folder):
 
 
 @pytest.mark.parametrize(
-    ("taps", "start_taps", "aggregation_frames", "dropout"),
-    [(0, 0, 0, 0.0), (5, 3, 0, 0.0), (0, 0, 24, 0.3)],
+    ("taps", "start_taps", "aggregation_frames", "dropout", "cross"),
+    [(0, 0, 0, 0.0, False), (5, 3, 0, 0.0, False), (0, 0, 24, 0.3, False), (0, 0, 0, 0.0, True)],
 )
 def test_generator_traces_to_onnx_and_onnxruntime_agrees(
-    tmp_path, taps, start_taps, aggregation_frames, dropout
+    tmp_path, taps, start_taps, aggregation_frames, dropout, cross
 ):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnx")
@@ -345,6 +362,7 @@ def test_generator_traces_to_onnx_and_onnxruntime_agrees(
         aggregation_observed_frames=aggregation_frames,
         recurrent_dropout=dropout,
         aggregation_dropout=dropout,
+        cross_chain_start=cross,
     )
     model = AMGAN(config, n, chains).eval()
     perturb(model)
