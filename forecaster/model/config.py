@@ -127,6 +127,8 @@ class ModelConfig:
         cross_chain_start: each chain decoder's initial hidden state also reads every
             chain's encoder state (``forecaster.model.cross_chain``; zero at
             initialisation; not in the paper).
+        cross_chain_frames: each chain decoder's step also reads the frame every chain
+            predicted at the step before (the same module; zero at initialisation).
     """
 
     representation: str = "xyz"
@@ -159,6 +161,7 @@ class ModelConfig:
     recurrent_dropout: float = 0.0
     aggregation_dropout: float = 0.0
     cross_chain_start: bool = False
+    cross_chain_frames: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("model.representation", self.representation, REPRESENTATIONS)

@@ -27,8 +27,10 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
 * ``linear_forecast.LinearForecast`` (optional, ``model.linear_forecast_frames``; not in
   the paper): a ridge regression of the future on the last observed frames, blended with
   the aggregated forecast frame by frame, with learned weights.
-* ``cross_chain.CrossChainStart`` (optional, ``model.cross_chain_start``; not in the
-  paper): every chain's encoder state read into each chain decoder's initial state.
+* ``cross_chain.CrossChainStart`` and ``CrossChainFrames`` (optional,
+  ``model.cross_chain_start`` / ``model.cross_chain_frames``; not in the paper): every
+  chain's encoder state read into each chain decoder's initial state, and every chain's
+  previous frame into each decoder step.
 * ``Generator``: the chains plus aggregation, ``forward(observed, actions, noise)``,
   free of data-dependent control flow so it traces to ONNX. Control ("Action transfer",
   "Fine-grained pose control"): optional ``target_actions`` and a per-chain, per-step
@@ -54,7 +56,7 @@ from torch import nn
 
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig
-from forecaster.model.cross_chain import CrossChainStart
+from forecaster.model.cross_chain import CrossChainFrames, CrossChainStart
 from forecaster.model.denoising import WindowDenoiser, WindowPrior
 from forecaster.model.linear_forecast import LinearFit, LinearForecast
 from forecaster.model.smoothing import InputSmoother
@@ -241,6 +243,11 @@ class Generator(nn.Module):
         if config.cross_chain_start:
             self.cross_chain_start = CrossChainStart(
                 len(self.chain_sizes), config.encoder_hidden, config.decoder_hidden
+            )
+        self.cross_chain_frames: CrossChainFrames | None = None
+        if config.cross_chain_frames:
+            self.cross_chain_frames = CrossChainFrames(
+                len(self.chain_sizes), self.width, config.decoder_hidden
             )
         self.input_smoother: InputSmoother | None = None
         if config.input_smoothing_taps:
@@ -590,6 +597,9 @@ class Generator(nn.Module):
         # the first step reads the start velocity, not h W_out + b_out
         first = bias + F.pad((velocity - h @ w_out - b_out) @ w_velocity[:, None], (0, hidden))
         keep = self._recurrent_mask(h)
+        every_chain = self.cross_chain_frames  # a step reads every chain's frame, not its own
+        if every_chain is not None:
+            w_frame = every_chain.input_weights(w_frame)
         if keep is None:
             w_step = _gate_weights(w_frame, w_hh, hidden, w_fed_back)[:, None]
         else:  # the mask reaches the recurrence only, not the fed-back velocity
@@ -601,10 +611,11 @@ class Generator(nn.Module):
             step_bias = first if step == 0 else bias
             if step_weights:
                 step_bias = step_bias + step_weights[step] * delta
+            read = frame if every_chain is None else every_chain.body(frame)
             if keep is None:
-                gates = torch.matmul(torch.cat([frame, h], dim=-1), w_step) + step_bias
+                gates = torch.matmul(torch.cat([read, h], dim=-1), w_step) + step_bias
             else:
-                gates = torch.matmul(torch.cat([frame, h * keep], dim=-1), w_step)
+                gates = torch.matmul(torch.cat([read, h * keep], dim=-1), w_step)
                 gates = gates + torch.matmul(h, w_velocity_gates) + step_bias
             h = _gru_update(gates, h, hidden)
             frame = frame + (torch.matmul(h, w_out) + b_out)

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from forecaster.data.features import feature_chains, feature_size
 from forecaster.data.skeleton import CHAIN_NAMES
@@ -119,43 +120,73 @@ def reference_encode(g: Generator, observed) -> list[torch.Tensor]:
     return states
 
 
+def reference_step(cell: torch.nn.GRUCell, x, h, extra=None) -> torch.Tensor:
+    """``cell(x, h)`` from the GRU equations, with ``extra`` (B, 3H) added to the input's
+    share of the gates (what ``model.cross_chain_frames`` adds)."""
+    gi = x @ cell.weight_ih.t() + cell.bias_ih + (0 if extra is None else extra)
+    gh = h @ cell.weight_hh.t() + cell.bias_hh
+    (ir, iz, inn), (hr, hz, hn) = gi.chunk(3, -1), gh.chunk(3, -1)
+    r, z = torch.sigmoid(ir + hr), torch.sigmoid(iz + hz)
+    return (1 - z) * torch.tanh(inn + r * hn) + z * h
+
+
 def reference_generate(g: Generator, observed, actions, noise) -> torch.Tensor:
-    """Each chain stepped alone through its own nn.GRUCell modules (the oracle); with
-    ``model.cross_chain_start`` chain j's initial state also reads
-    ``[h_1 .. h_C] W_j``, every encoder's last state."""
+    """Each chain stepped through its own nn.GRUCell modules (the oracle); with
+    ``model.cross_chain_start`` chain j's initial state also reads ``[h_1 .. h_C] W_j``,
+    every encoder's last state, and with ``model.cross_chain_frames`` each decoder step's
+    input gates also read ``[f_1 .. f_C] V_j``, every chain's previous frame (padded)."""
     start = None
     if g.input_smoother is not None:
         observed, *start = reference_smooth(g, observed)
     parts = g.split(observed)
     encoded = reference_encode(g, observed)
-    futures, codes = [], []
+    contexts, frames, steps, states, codes = [], [], [], [], []
     for j, chain in enumerate(g.chains):
-        x, scale = parts[j], g.velocity_scale[j, 0, : parts[j].shape[-1]]
+        x = parts[j]
         mu, logvar = chain.posterior(encoded[j]).chunk(2, -1)
         z = mu + torch.exp(0.5 * logvar) * noise[:, j]
         action = torch.where(actions[:, j] < 0, g.no_label, actions[:, j])
-        context = chain.context(z, action)
-        frame, step, frames = x[:, -1], x[:, -1] - x[:, -2], []
+        contexts.append(chain.context(z, action))
+        frame, step = x[:, -1], x[:, -1] - x[:, -2]
         if start is not None:
             frame = g.split(start[0][:, None])[j][:, 0]
             step = g.split(start[1][:, None])[j][:, 0]
-        initial = chain.initial_hidden(context)
+        initial = chain.initial_hidden(contexts[j])
         if g.cross_chain_start is not None:
             initial = initial + torch.cat(encoded, -1) @ g.cross_chain_start.weight[j]
-        h = torch.tanh(initial)
-        for _ in range(g.horizon):
-            h = chain.decoder(torch.cat([frame, step * scale, context], -1), h)
-            step = chain.velocity(h)
-            frame = frame + step
-            frames.append(frame)
-        futures.append(torch.stack(frames, 1))
+        frames.append(frame)
+        steps.append(step)
+        states.append(torch.tanh(initial))
         codes.append(z)
+    futures = [[] for _ in g.chains]
+    for _ in range(g.horizon):
+        body = torch.cat([F.pad(f, (0, g.width - f.shape[-1])) for f in frames], -1)
+        for j, chain in enumerate(g.chains):
+            scale = g.velocity_scale[j, 0, : parts[j].shape[-1]]
+            read = torch.cat([frames[j], steps[j] * scale, contexts[j]], -1)
+            extra = None
+            if g.cross_chain_frames is not None:
+                extra = body @ g.cross_chain_frames.weight[j]
+            states[j] = reference_step(chain.decoder, read, states[j], extra)
+            steps[j] = chain.velocity(states[j])
+        for j in range(len(g.chains)):
+            frames[j] = frames[j] + steps[j]
+            futures[j].append(frames[j])
+    futures = [torch.stack(f, 1) for f in futures]
     return g.aggregation(g.merge(futures), torch.stack(codes, 1), observed)
 
 
 @pytest.mark.parametrize(
     ("taps", "start_taps", "aggregation_frames", "cross"),
-    [(0, 0, 0, False), (4, 0, 0, False), (6, 3, 0, False), (4, 0, 5, False), (0, 0, 0, True)],
+    [
+        (0, 0, 0, ()),
+        (4, 0, 0, ()),
+        (6, 3, 0, ()),
+        (4, 0, 5, ()),
+        (0, 0, 0, ("start",)),
+        (4, 0, 0, ("frames",)),
+        (0, 0, 0, ("start", "frames")),
+    ],
 )
 def test_batched_chains_equal_each_chain_run_through_its_own_grucells(
     taps, start_taps, aggregation_frames, cross
@@ -166,7 +197,8 @@ def test_batched_chains_equal_each_chain_run_through_its_own_grucells(
         input_smoothing_taps=taps,
         input_smoothing_start_taps=start_taps,
         aggregation_observed_frames=aggregation_frames,
-        cross_chain_start=cross,
+        cross_chain_start="start" in cross,
+        cross_chain_frames="frames" in cross,
     )
     model = AMGAN(config, n, chains)
     perturb(model)
@@ -347,7 +379,7 @@ def onnx_session(ort, generator: Generator, example: tuple, folder):
 
 @pytest.mark.parametrize(
     ("taps", "start_taps", "aggregation_frames", "dropout", "cross"),
-    [(0, 0, 0, 0.0, False), (5, 3, 0, 0.0, False), (0, 0, 24, 0.3, False), (0, 0, 0, 0.0, True)],
+    [(0, 0, 0, 0.0, False), (5, 3, 0, 0.0, False), (0, 0, 24, 0.3, False), (0, 0, 0, 0.3, True)],
 )
 def test_generator_traces_to_onnx_and_onnxruntime_agrees(
     tmp_path, taps, start_taps, aggregation_frames, dropout, cross
@@ -363,6 +395,7 @@ def test_generator_traces_to_onnx_and_onnxruntime_agrees(
         recurrent_dropout=dropout,
         aggregation_dropout=dropout,
         cross_chain_start=cross,
+        cross_chain_frames=cross,
     )
     model = AMGAN(config, n, chains).eval()
     perturb(model)
