@@ -325,6 +325,9 @@ class TrainConfig:
             on clean mocap; 1.0 = all).
         bone_weight: weight of the bone-length error (mm) of the forecast against the
             real future's (``losses.bone_length_error``; xyz only; 0 = off).
+        cross_chain_lr_scale: the cross-chain maps (``model.cross_chain_start``,
+            ``model.cross_chain_frames``) learn at ``lr`` times this (they start at zero
+            beside trained weights when added with ``init_from``); > 0.
         ema_decay: exponential moving average of the generator's weights (0 = off);
             validation scores the average and checkpoints store it as the model's weights
             (``last.pt`` also keeps the raw weights, for resuming).
@@ -404,6 +407,7 @@ class TrainConfig:
     train_on_validation: bool = False
     odd_frame_sequences: bool = False
     bone_weight: float = 0.0
+    cross_chain_lr_scale: float = 1.0
     teacher: str = ""
     teacher_weight: float = 0.0
     teacher_reads_clean: bool = False
@@ -457,6 +461,10 @@ class TrainConfig:
         if not 0 < self.steer_fraction <= 1:
             raise ForecasterError(
                 f"train.steer_fraction must be in (0, 1], got {self.steer_fraction}"
+            )
+        if not self.cross_chain_lr_scale > 0:  # NaN too
+            raise ForecasterError(
+                f"train.cross_chain_lr_scale must be > 0, got {self.cross_chain_lr_scale}"
             )
         for name in ("augment_mirror", "augment_speed", "augment_bone_scale", "ema_decay"):
             if not 0 <= getattr(self, name) < 1:

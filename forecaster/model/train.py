@@ -92,7 +92,7 @@ class Trainer:
         self.steering = Steering(config, data, self.model) if train.steer_weight > 0 else None
         self.teacher = Teacher(config, data) if train.teacher_weight > 0 else None
         self.generator_optimizer = torch.optim.AdamW(
-            self.model.generator.parameters(),
+            _generator_groups(self.model, train.cross_chain_lr_scale),
             lr=train.lr,
             betas=train.betas,
             weight_decay=train.weight_decay,
@@ -227,7 +227,7 @@ class Trainer:
         for group in self.generator_optimizer.param_groups + (
             self.critic_optimizer.param_groups if self.critic_optimizer else []
         ):
-            group["lr"] = self.learning_rate(self.step)
+            group["lr"] = self.learning_rate(self.step) * group.get("lr_scale", 1.0)
         batches = self._batches(rng)
         logs: dict[str, float] = {}
         for observed, future, actions, _, _ in batches[:-1]:
@@ -348,6 +348,24 @@ def _ema_update(decay: float) -> Callable[..., None]:
                 kept.copy_(value)
 
     return update
+
+
+def _generator_groups(model: AMGAN, cross_chain_lr_scale: float) -> list[dict]:
+    """The generator's optimiser groups: the cross-chain maps (``model.cross_chain_*``)
+    apart, at ``lr`` times ``train.cross_chain_lr_scale`` (``lr_scale``)."""
+    generator = model.generator
+    cross = [
+        parameter
+        for layer in (generator.cross_chain_start, generator.cross_chain_frames)
+        if layer is not None
+        for parameter in layer.parameters()
+    ]
+    kept = {id(parameter) for parameter in cross}
+    rest = [parameter for parameter in generator.parameters() if id(parameter) not in kept]
+    groups: list[dict] = [{"params": rest}]
+    if cross:
+        groups.append({"params": cross, "lr_scale": cross_chain_lr_scale})
+    return groups
 
 
 def _generator_part(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -83,3 +83,22 @@ def test_init_from_a_model_without_it_starts_as_that_model_and_then_learns_it(tm
     assert not any(start[name].any() for name in names)
     trainer.train_step()
     assert all(state(trainer.model)[name].abs().max() > 0 for name in names)
+
+
+def test_the_maps_learn_at_their_own_scale_of_the_learning_rate():
+    model = dataclasses.replace(TINY_RUN.model, cross_chain_start=True, cross_chain_frames=True)
+    config = dataclasses.replace(
+        TINY_RUN, model=model, train=dataclasses.replace(TINY_RUN.train, cross_chain_lr_scale=10)
+    )
+    trainer = Trainer(config, synthetic_data(config))
+    trainer.train_step()
+    plain, cross = trainer.generator_optimizer.param_groups
+    assert cross["lr"] == pytest.approx(10 * plain["lr"]) and plain["lr"] > 0
+    generator = trainer.model.generator
+    assert {id(p) for p in cross["params"]} == {
+        id(generator.cross_chain_start.weight),
+        id(generator.cross_chain_frames.weight),
+    }
+    assert len(plain["params"]) + 2 == len(list(generator.parameters()))
+    alone = Trainer(TINY_RUN, synthetic_data(TINY_RUN))  # without the maps: one group
+    assert len(alone.generator_optimizer.param_groups) == 1
