@@ -120,12 +120,8 @@ class Steering:
         count = min(ACCEL_WINDOWS, len(data.train))
         real = torch.stack([data.train[i][0] for i in range(count)])  # (N, T_obs, D)
         self.accel_limit = float(
-            torch.quantile(_accel(self.to_mm(real)).flatten(), ACCEL_PERCENTILE / 100)
+            torch.quantile(_accel(self.positions(real)).flatten(), ACCEL_PERCENTILE / 100)
         )
-
-    def to_mm(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, T, D) normalised features -> (B, T, J, 3) root-relative mm, differentiable."""
-        return self.positions(x)
 
     def controls(
         self, rows: int, labels: torch.Tensor, rng: torch.Generator
@@ -187,7 +183,7 @@ class Steering:
         out = model.generator.generate(
             observed[:rows], actions[:rows], noise, targets, blend, codes[donor]
         )
-        mm = self.to_mm(out.future)  # (n, T, J, 3)
+        mm = self.positions(out.future)  # (n, T, J, 3)
         target = labels[donor]
         transfer = chain < 0
         logits, wanted = [], []
@@ -205,7 +201,7 @@ class Steering:
         for j, mask in enumerate(self.chain_masks):
             keep[chain == j] = ~mask
         error = (out.future - future[:rows]).abs() * keep[:, None]
-        last = self.to_mm(observed[:rows, -2:])  # (n, 2, J, 3)
+        last = self.positions(observed[:rows, -2:])  # (n, 2, J, 3)
         accel = _accel(torch.cat([last, mm], dim=1))  # (n, T_fut, J)
         terms = {
             "steer_action": torch.stack([F.cross_entropy(x, want) for x in logit]).mean(),

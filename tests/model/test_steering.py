@@ -46,7 +46,7 @@ def test_to_mm_inverts_the_normaliser(classifier_path):
     data = synthetic_data(config)
     trainer = Trainer(config, data)
     observed = data.validation[0][:3]  # (3, T, D) normalised
-    mm = trainer.steering.to_mm(observed)
+    mm = trainer.steering.positions(observed)
     expected = data.normalizer.denormalize(observed.numpy())
     assert mm.shape == (3, observed.shape[1], 17, 3)
     np.testing.assert_allclose(mm.flatten(2).numpy(), expected, atol=1e-3)
@@ -157,6 +157,6 @@ def test_acceleration_hinge_threshold_is_real_motion_and_penalises_jumps(classif
     data = synthetic_data(config)
     steering = Trainer(config, data).steering
     real = torch.stack([data.train[i][0] for i in range(64)])
-    accel = steering_accel(steering.to_mm(real))
+    accel = steering_accel(steering.positions(real))
     assert 0 < steering.accel_limit <= float(accel.max())
     assert float((accel > steering.accel_limit).float().mean()) < 0.05  # ~1 % above it
