@@ -538,8 +538,9 @@ class Generator(nn.Module):
         the one it predicted, ``h W_out + b_out``, so its share of the gates is folded into
         ``h``'s weights and the gates' bias, exactly; the first step adds what the start
         velocity differs by. The loop keeps a unit axis before the batch, so the frames
-        stack in one concatenation: 17 ONNX nodes a step, which bound onnxruntime's time
-        at batch 1 (a tensor of every step's bias, sliced per step, was fewer nodes but
+        stack in one concatenation: 17 ONNX nodes a step without ``cross_chain_frames``
+        (its map adds a product a step; the shipped default has it), which bound
+        onnxruntime's time at batch 1 (a tensor of every step's bias, sliced per step, was fewer nodes but
         copies that cost more at batch 32).
 
         Args:

@@ -41,7 +41,7 @@ def steered(classifier_path, *extra):
     )
 
 
-def test_to_mm_inverts_the_normaliser(classifier_path):
+def test_positions_invert_the_normaliser(classifier_path):
     config = steered(classifier_path)
     data = synthetic_data(config)
     trainer = Trainer(config, data)
