@@ -540,8 +540,8 @@ class Generator(nn.Module):
         velocity differs by. The loop keeps a unit axis before the batch, so the frames
         stack in one concatenation: 17 ONNX nodes a step without ``cross_chain_frames``
         (its map adds a product a step; the shipped default has it), which bound
-        onnxruntime's time at batch 1 (a tensor of every step's bias, sliced per step, was fewer nodes but
-        copies that cost more at batch 32).
+        onnxruntime's time at batch 1 (a tensor of every step's bias, sliced per step, was
+        fewer nodes but copies that cost more at batch 32).
 
         Args:
             last: (C, B, 2, width) the two frames to start from (:meth:`_start`).
