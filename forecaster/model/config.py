@@ -338,9 +338,9 @@ class TrainConfig:
             (1, 3, 5, ...) as a second 25 Hz sequence beside the standard even ones, so
             every training window has a twin shifted by 20 ms: twice the windows, all of
             them recorded frames (validation and the protocols keep the even frames).
-        teacher: a trained checkpoint of the same data (the shipped default's run uses the
-            model it fine-tunes) whose forecasts are a second ground truth
-            (``forecaster.model.distillation``; "" = none).
+        teacher: a trained checkpoint of the same data whose forecasts are a second ground
+            truth (``forecaster.model.distillation``; "" = none); several, comma-separated:
+            the mean of their forecasts is.
         teacher_weight: weight of the ground-truth loss to the teacher's forecast (0 = off).
         teacher_reads_clean: the teacher forecasts from each window as it was before the
             noise and bone-scale augmentations, the student from the perturbed one

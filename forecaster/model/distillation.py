@@ -34,7 +34,14 @@ With ``train.teacher_steer_weight`` the steering loss's controlled forecasts
 (``forecaster.model.steering``) are also scored against the teacher's forecast under the
 same controls and draws, the target codes its own posterior means of the same donor
 windows (:meth:`Teacher.controlled`): the rest of the recipe moves the uncontrolled
-forecast, and this keeps the control the teacher had. The teacher costs training time only.
+forecast, and this keeps the control the teacher had.
+
+``train.teacher`` may name several checkpoints, comma-separated: the target is then the
+mean of their forecasts (each mirror-averaged under ``train.teacher_mirror_average``, and
+each under the same controls and draws for ``teacher_steer_weight``), an ensemble of
+independently trained models distilled into one (Hinton et al. 2015, section 3; an
+ensemble's mean is a better regression target than any member when their errors are not
+fully correlated). The teacher costs training time only: one forward pass per member.
 """
 
 from __future__ import annotations
@@ -54,12 +61,17 @@ from forecaster.model.training_data import TrainingData
 SHARED_MODEL_FIELDS = ("representation", "layout", "observed", "predicted", "n_actions")
 
 
+def teacher_checkpoints(spec: str) -> list[str]:
+    """The teacher checkpoints of a run (``train.teacher``, comma-separated)."""
+    return [p.strip() for p in spec.split(",") if p.strip()]
+
+
 class Teacher:
-    """The frozen teacher of one run.
+    """The frozen teacher of one run: one checkpoint, or the mean of several.
 
     Args:
         config: the student's run configuration (``train.teacher``).
-        data: the student's training data (its normaliser must be the teacher's).
+        data: the student's training data (its normaliser must be each teacher's).
 
     Raises:
         ForecasterError: a teacher that cannot be loaded, or one that reads or writes
@@ -67,7 +79,52 @@ class Teacher:
     """
 
     def __init__(self, config: RunConfig, data: TrainingData) -> None:
-        path = config.train.teacher
+        paths = teacher_checkpoints(config.train.teacher)
+        if not paths:
+            raise ForecasterError(f"train.teacher {config.train.teacher!r} names no checkpoint")
+        self.members = [TeacherModel(path, config, data) for path in paths]
+
+    @torch.no_grad()
+    def forecast(self, observed: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """(B, T_obs, D) observed, (B, C) per-chain actions -> (B, T_fut, D) the mean of
+        the members' forecasts (:meth:`TeacherModel.forecast`)."""
+        return _mean([m.forecast(observed, actions) for m in self.members])
+
+    @torch.no_grad()
+    def controlled(
+        self,
+        observed: torch.Tensor,
+        actions: torch.Tensor,
+        noise: torch.Tensor,
+        targets: torch.Tensor,
+        blend: torch.Tensor,
+        donor: torch.Tensor,
+    ) -> torch.Tensor:
+        """The mean of the members' forecasts of the first n rows under the same controls
+        and draws (arguments and result as :meth:`TeacherModel.controlled`)."""
+        return _mean(
+            [m.controlled(observed, actions, noise, targets, blend, donor) for m in self.members]
+        )
+
+
+def _mean(forecasts: list[torch.Tensor]) -> torch.Tensor:
+    return forecasts[0] if len(forecasts) == 1 else torch.stack(forecasts).mean(dim=0)
+
+
+class TeacherModel:
+    """One frozen teacher checkpoint.
+
+    Args:
+        path: the checkpoint.
+        config: the student's run configuration (``train.teacher_*``).
+        data: the student's training data (its normaliser must be the teacher's).
+
+    Raises:
+        ForecasterError: a checkpoint that cannot be loaded, or one that reads or writes
+            other features than the student (named).
+    """
+
+    def __init__(self, path: str, config: RunConfig, data: TrainingData) -> None:
         model, meta = load_checkpoint(path)
         theirs = meta["config"].model
         for name in SHARED_MODEL_FIELDS:

@@ -61,13 +61,14 @@ def test_the_teacher_forecasts_with_its_posterior_mean_and_stays_frozen(teacher_
     with torch.no_grad():
         expected = reference.generator(observed, actions)
     torch.testing.assert_close(trainer.teacher.forecast(observed, actions), expected)
-    frozen = state(trainer.teacher.generator)
+    (member,) = trainer.teacher.members
+    frozen = state(member.generator)
     logs = [trainer.train_step() for _ in range(2)]
     trainer.validate()
     assert all("gt_teacher" in row and row["gt_teacher"] > 0 for row in logs)
-    after = state(trainer.teacher.generator)
+    after = state(member.generator)
     assert all(torch.equal(frozen[k], after[k]) for k in frozen)
-    teacher = trainer.teacher.generator
+    teacher = member.generator
     assert not teacher.training and not any(p.requires_grad for p in teacher.parameters())
     assert trainer.teacher.forecast(observed, actions).grad_fn is None
 
@@ -97,6 +98,46 @@ def test_a_teacher_of_other_features_is_refused_in_one_line(teacher_run, tmp_pat
         Teacher(student(tmp_path / "long" / "last.pt"), synthetic_data(TINY))
     with pytest.raises(ForecasterError, match="checkpoint not found"):
         Teacher(student(tmp_path / "missing.pt"), synthetic_data(TINY))
+
+
+def test_several_teachers_give_the_mean_of_their_forecasts(teacher_run, tmp_path):
+    from tests.model.test_steering import save_bank
+
+    path, data = teacher_run
+    second = tmp_path / "second"
+    fit(apply_overrides(TINY, ["seed=5"]), data, second, progress=False)
+    options = ["teacher_mirror_average=true"]
+    one, two = (
+        Teacher(apply_overrides(student(p), options), data) for p in (path, second / "last.pt")
+    )
+    both = Teacher(apply_overrides(student(f"{path}, {second / 'last.pt'}"), options), data)
+    assert len(both.members) == 2
+    observed = data.validation[0][:4]
+    codes = torch.tensor([[0, 1, 2, 0, 1], [-1] * 5, [2, 2, 2, 2, 2], [-1, 0, -1, 1, -1]])
+    a, b = one.forecast(observed, codes), two.forecast(observed, codes)
+    assert (a - b).abs().max() > 1e-3  # two models that differ
+    torch.testing.assert_close(both.forecast(observed, codes), (a + b) / 2)
+    # under control: the mean of the two members' controlled forecasts, same draws
+    rows = 2
+    g = torch.Generator().manual_seed(0)
+    noise = torch.randn(rows, 5, TINY.model.latent, generator=g)
+    targets = torch.tensor([[1, 1, 1, 1, 1], [0, 2, 0, 2, 0]])
+    blend = torch.ones(rows, 5, TINY.model.predicted)
+    donor = torch.tensor([2, 3])
+    args = (observed, codes[:rows], noise, targets, blend, donor)
+    torch.testing.assert_close(
+        both.controlled(*args), (one.controlled(*args) + two.controlled(*args)) / 2
+    )
+    # the run trains with it, and a missing member is named
+    bank = save_bank(tmp_path / "steer.pt")
+    steered = [*options, "steer_weight=1.0", f"steer_classifier={bank}", "teacher_steer_weight=1"]
+    trainer = Trainer(apply_overrides(student(f"{path},{second / 'last.pt'}"), steered), data)
+    assert trainer.train_step()["gt_teacher"] > 0
+    with pytest.raises(ForecasterError, match="checkpoint not found") as refused:
+        Teacher(student(f"{path},{tmp_path / 'missing.pt'}"), data)
+    assert "missing.pt" in str(refused.value)
+    with pytest.raises(ForecasterError, match="names no checkpoint"):
+        Teacher(student(" , "), data)
 
 
 def test_teacher_settings_that_would_do_nothing_are_refused():
