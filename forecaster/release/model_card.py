@@ -216,12 +216,14 @@ def _validated_lines(
     return lines
 
 
-def _wall_time_line(step: int, wall_s: float) -> str:
-    """The card's line on how long the run took to ``step``: the run's own clock, which
-    counts whatever else slowed the machine (the notes say what ran beside it)."""
+def _wall_time_line(step: int, wall_s: float, threads: int = 1) -> str:
+    """The card's line on how long the run took to ``step`` with ``train.num_threads``
+    torch threads: the run's own clock, which counts whatever else slowed the machine (the
+    notes say what ran beside it)."""
     rate = f", {step / wall_s:.2f} steps/s on average" if wall_s > 0 else ""
+    cores = "one CPU core" if threads == 1 else f"{threads} CPU threads"
     return (
-        f"- wall time to that step: {wall_s / 60:.1f} min on one CPU core{rate} (the run's "
+        f"- wall time to that step: {wall_s / 60:.1f} min on {cores}{rate} (the run's "
         "own clock: whatever else ran on the machine slowed it)"
     )
 
@@ -271,7 +273,9 @@ def write_card(
         )
         + f" at batch {config['train']['batch_size']}, lr {config['train']['lr']} (cosine to "
         f"x{config['train']['lr_min_ratio']})",
-        _wall_time_line(shipped_step, float(last["wall_s"])),
+        _wall_time_line(
+            shipped_step, float(last["wall_s"]), int(config["train"].get("num_threads", 1))
+        ),
         f"- run: `forecaster train --preset realtime --out {run} ...` (config: "
         f"`{run}/config.json` as copied below)",
     ]

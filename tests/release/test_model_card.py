@@ -154,3 +154,4 @@ def test_the_wall_time_line_gives_the_runs_own_rate_and_claims_no_neighbours():
     assert "25.0 min on one CPU core, 3.33 steps/s" in line
     assert "side by side" not in line
     assert "steps/s" not in _wall_time_line(0, 0.0)
+    assert "25.0 min on 2 CPU threads" in _wall_time_line(5000, 1500.0, threads=2)
