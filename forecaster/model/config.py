@@ -295,6 +295,7 @@ class TrainConfig:
         steer_keep: weight of the L1 of uncontrolled chains to the real future.
         steer_bone: weight of the bone-length drift (per mm) of controlled forecasts.
         steer_accel: weight of the acceleration hinge (per mm/frame^2) on them.
+        steer_speed: weight of the speed hinge (per mm/frame) on them.
         steer_chain_share: fraction of the controlled rows that are chain control (the
             rest is action transfer).
         augment_mirror: probability of mirroring a training window left/right
@@ -393,6 +394,7 @@ class TrainConfig:
     steer_keep: float = 1.0
     steer_bone: float = 0.01
     steer_accel: float = 0.0
+    steer_speed: float = 0.0
     steer_chain_share: float = 0.5
     augment_mirror: float = 0.0
     augment_mirror_unlabelled: bool = False

@@ -29,7 +29,10 @@ controlled forecast is scored, in mm, by:
 * ``steer_consistency``: eq. 8 on the controlled forecast (no jump at the junction);
 * ``steer_accel``: joint accelerations (mm/frame^2, the junction with the last two
   observed frames included) above the 99th percentile of real training motion, a hinge:
-  a transfer may be quick, not quicker than real people move.
+  a transfer may be quick, not quicker than real people move;
+* ``steer_speed``: the same hinge on joint speeds (mm/frame, the junction with the last
+  observed frame included) above their 99th percentile in real training motion, the
+  ceiling ``evaluate-control``'s ``max_speed_ratio`` measures transitions against.
 
 Only ``xyz`` models of the classifier's layout can be steered.
 """
@@ -57,6 +60,7 @@ STEER_TERMS = (
     "steer_bone",
     "steer_consistency",
     "steer_accel",
+    "steer_speed",
     "steer_hit",
 )
 # (n, noise, targets, blend, donor) -> (n, T_fut, D) a teacher's forecast under those controls
@@ -119,9 +123,9 @@ class Steering:
             self.chain_masks.append(mask)
         count = min(ACCEL_WINDOWS, len(data.train))
         real = torch.stack([data.train[i][0] for i in range(count)])  # (N, T_obs, D)
-        self.accel_limit = float(
-            torch.quantile(_accel(self.positions(real)).flatten(), ACCEL_PERCENTILE / 100)
-        )
+        real_mm = self.positions(real)
+        self.accel_limit = float(torch.quantile(_accel(real_mm).flatten(), ACCEL_PERCENTILE / 100))
+        self.speed_limit = float(torch.quantile(_speed(real_mm).flatten(), ACCEL_PERCENTILE / 100))
 
     def controls(
         self, rows: int, labels: torch.Tensor, rng: torch.Generator
@@ -203,12 +207,14 @@ class Steering:
         error = (out.future - future[:rows]).abs() * keep[:, None]
         last = self.positions(observed[:rows, -2:])  # (n, 2, J, 3)
         accel = _accel(torch.cat([last, mm], dim=1))  # (n, T_fut, J)
+        speed = _speed(torch.cat([last[:, -1:], mm], dim=1))  # (n, T_fut, J)
         terms = {
             "steer_action": torch.stack([F.cross_entropy(x, want) for x in logit]).mean(),
             "steer_keep": error.sum() / (keep.sum() * out.future.shape[1]).clamp_min(1),
             "steer_bone": losses.bone_length_error(mm, last[:, -1:], self.positions.bones),
             "steer_consistency": losses.consistency(observed[:rows, -1], out.future),
             "steer_accel": (accel - self.accel_limit).clamp_min(0).mean(),
+            "steer_speed": (speed - self.speed_limit).clamp_min(0).mean(),
         }
         total = (
             train.steer_weight * terms["steer_action"]
@@ -216,6 +222,7 @@ class Steering:
             + train.steer_bone * terms["steer_bone"]
             + train.mu * terms["steer_consistency"]
             + train.steer_accel * terms["steer_accel"]
+            + train.steer_speed * terms["steer_speed"]
         )
         if teacher is not None:
             wanted_future = teacher(rows, noise, targets, blend, donor)
@@ -231,6 +238,11 @@ class Steering:
         """Each bank's logits for one view."""
         joints = mm.index_select(2, self.views[view])
         return [bank.models[view](joints) for bank in self.banks]
+
+
+def _speed(mm: torch.Tensor) -> torch.Tensor:
+    """(n, T, J, 3) -> (n, T - 1, J) norms of the first differences (mm / frame)."""
+    return (mm[:, 1:] - mm[:, :-1]).norm(dim=-1)
 
 
 def _accel(mm: torch.Tensor) -> torch.Tensor:

@@ -18,6 +18,7 @@ from forecaster.model.config import apply_overrides
 from forecaster.model.control_inputs import PAPER_TRANSITION, transition_ramp
 from forecaster.model.steering import STEER_TERMS, Steering
 from forecaster.model.steering import _accel as steering_accel
+from forecaster.model.steering import _speed as steering_speed
 from forecaster.model.train import Trainer, fit
 from tests.model.test_train import TINY, state, synthetic_data
 
@@ -160,3 +161,39 @@ def test_acceleration_hinge_threshold_is_real_motion_and_penalises_jumps(classif
     accel = steering_accel(steering.positions(real))
     assert 0 < steering.accel_limit <= float(accel.max())
     assert float((accel > steering.accel_limit).float().mean()) < 0.05  # ~1 % above it
+
+
+def test_speed_hinge_threshold_is_real_motion_and_enters_the_loss_with_its_weight(
+    classifier_path,
+):
+    losses = {}
+    for weight in (0.0, 3.0):
+        config = steered(classifier_path, "action_dropout=0.0", f"steer_speed={weight}")
+        data = synthetic_data(config)
+        trainer = Trainer(config, data)
+        steering = trainer.steering
+        real = torch.stack([data.train[i][0] for i in range(64)])
+        speed = steering_speed(steering.positions(real))
+        assert 0 < steering.speed_limit <= float(speed.max())
+        assert float((speed > steering.speed_limit).float().mean()) < 0.05  # ~1 % above it
+        steering.speed_limit = 0.0  # every moving joint is over it: the hinge is the mean speed
+        with torch.no_grad():
+            for p in trainer.model.generator.parameters():
+                p.add_(0.1 * torch.randn(p.shape, generator=torch.Generator().manual_seed(2)))
+        observed, future, actions, labels, _ = trainer._batches(torch.Generator().manual_seed(0))[
+            -1
+        ]
+        out = trainer.model.generator.generate(observed, actions)
+        total, terms = steering.loss(
+            trainer.model,
+            observed,
+            future,
+            actions,
+            labels,
+            out.mu,
+            torch.Generator().manual_seed(1),
+        )
+        losses[weight] = (float(total), float(terms["steer_speed"]))
+    (plain, term), (hinged, same_term) = losses[0.0], losses[3.0]
+    assert term > 0 and same_term == pytest.approx(term)
+    assert hinged - plain == pytest.approx(3.0 * term, rel=1e-4)
