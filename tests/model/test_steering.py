@@ -193,7 +193,7 @@ def test_speed_hinge_threshold_is_real_motion_and_enters_the_loss_with_its_weigh
             out.mu,
             torch.Generator().manual_seed(1),
         )
-        losses[weight] = (float(total), float(terms["steer_speed"]))
+        losses[weight] = (total.item(), terms["steer_speed"].item())
     (plain, term), (hinged, same_term) = losses[0.0], losses[3.0]
     assert term > 0 and same_term == pytest.approx(term)
     assert hinged - plain == pytest.approx(3.0 * term, rel=1e-4)
