@@ -573,6 +573,12 @@ class RunConfig:
         return replace_fields(base or cls(), data, "config")
 
 
+def checkpoint_paths(spec: str) -> list[str]:
+    """The paths of a comma-separated checkpoint setting (``train.teacher``,
+    ``train.steer_classifier``), blanks dropped."""
+    return [p.strip() for p in spec.split(",") if p.strip()]
+
+
 def preset(name: str) -> RunConfig:
     """The named preset (``realtime`` or ``paper``).
 

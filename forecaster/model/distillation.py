@@ -53,17 +53,12 @@ import torch
 from forecaster.data.features import Normalizer
 from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import load_checkpoint
-from forecaster.model.config import RunConfig
+from forecaster.model.config import RunConfig, checkpoint_paths
 from forecaster.model.runtime import TorchPredictor
 from forecaster.model.training_data import TrainingData
 
 # what the student and the teacher must share for the teacher's forecast to be a target
 SHARED_MODEL_FIELDS = ("representation", "layout", "observed", "predicted", "n_actions")
-
-
-def teacher_checkpoints(spec: str) -> list[str]:
-    """The teacher checkpoints of a run (``train.teacher``, comma-separated)."""
-    return [p.strip() for p in spec.split(",") if p.strip()]
 
 
 class Teacher:
@@ -79,7 +74,7 @@ class Teacher:
     """
 
     def __init__(self, config: RunConfig, data: TrainingData) -> None:
-        paths = teacher_checkpoints(config.train.teacher)
+        paths = checkpoint_paths(config.train.teacher)
         if not paths:
             raise ForecasterError(f"train.teacher {config.train.teacher!r} names no checkpoint")
         self.members = [TeacherModel(path, config, data) for path in paths]

@@ -48,7 +48,7 @@ from forecaster.data.skeleton import CHAIN_NAMES
 from forecaster.errors import ForecasterError
 from forecaster.model import losses
 from forecaster.model.action_classifier import VIEWS, ClassifierBank, view_joints
-from forecaster.model.config import RunConfig
+from forecaster.model.config import RunConfig, checkpoint_paths
 from forecaster.model.control_inputs import PAPER_TRANSITION, transition_ramp
 from forecaster.model.joint_positions import JointPositions
 from forecaster.model.network import AMGAN
@@ -67,13 +67,8 @@ STEER_TERMS = (
 ControlledTarget = Callable[
     [int, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor
 ]
-ACCEL_WINDOWS = 2048  # training windows whose accelerations set the hinge's threshold
-ACCEL_PERCENTILE = 99.0
-
-
-def steer_classifiers(spec: str) -> list[str]:
-    """The steering classifier banks of a run (``train.steer_classifier``, comma-separated)."""
-    return [p.strip() for p in spec.split(",") if p.strip()]
+HINGE_WINDOWS = 2048  # training windows whose speeds and accelerations set the hinges
+HINGE_PERCENTILE = 99.0
 
 
 class Steering:
@@ -91,7 +86,7 @@ class Steering:
 
     def __init__(self, config: RunConfig, data: TrainingData, model: AMGAN) -> None:
         self.train = config.train
-        paths = steer_classifiers(config.train.steer_classifier)
+        paths = checkpoint_paths(config.train.steer_classifier)
         if not paths:
             raise ForecasterError(
                 f"train.steer_classifier {config.train.steer_classifier!r} names no classifier"
@@ -121,11 +116,11 @@ class Steering:
             mask = torch.zeros(model.n_features, dtype=torch.bool)
             mask[model.chain_dims[name]] = True
             self.chain_masks.append(mask)
-        count = min(ACCEL_WINDOWS, len(data.train))
+        count = min(HINGE_WINDOWS, len(data.train))
         real = torch.stack([data.train[i][0] for i in range(count)])  # (N, T_obs, D)
         real_mm = self.positions(real)
-        self.accel_limit = float(torch.quantile(_accel(real_mm).flatten(), ACCEL_PERCENTILE / 100))
-        self.speed_limit = float(torch.quantile(_speed(real_mm).flatten(), ACCEL_PERCENTILE / 100))
+        self.accel_limit = float(torch.quantile(_accel(real_mm).flatten(), HINGE_PERCENTILE / 100))
+        self.speed_limit = float(torch.quantile(_speed(real_mm).flatten(), HINGE_PERCENTILE / 100))
 
     def controls(
         self, rows: int, labels: torch.Tensor, rng: torch.Generator

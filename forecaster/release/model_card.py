@@ -83,10 +83,10 @@ def train_commands(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
 def _steering_classifier_lines(chain: list[tuple[Path, dict, list[dict]]]) -> list[str]:
     """How the steering classifier of a steered lineage was made (from its stored config)."""
     from forecaster.model.action_classifier import ClassifierBank
-    from forecaster.model.steering import steer_classifiers
+    from forecaster.model.config import checkpoint_paths
 
     paths = {
-        p for _, c, _ in chain for p in steer_classifiers(c["train"].get("steer_classifier", ""))
+        p for _, c, _ in chain for p in checkpoint_paths(c["train"].get("steer_classifier", ""))
     }
     lines = []
     for path in sorted(paths):

@@ -42,6 +42,22 @@ def steered(classifier_path, *extra):
     )
 
 
+def perturb_generator(trainer):
+    """An untrained decoder's output layer is zero: perturb it so gradients flow."""
+    with torch.no_grad():
+        for p in trainer.model.generator.parameters():
+            p.add_(0.1 * torch.randn(p.shape, generator=torch.Generator().manual_seed(2)))
+
+
+def steering_loss(trainer):
+    """The steering loss and its terms on the trainer's last batch, with fixed draws."""
+    observed, future, actions, labels, _ = trainer._batches(torch.Generator().manual_seed(0))[-1]
+    out = trainer.model.generator.generate(observed, actions)
+    return trainer.steering.loss(
+        trainer.model, observed, future, actions, labels, out.mu, torch.Generator().manual_seed(1)
+    )
+
+
 def test_positions_invert_the_normaliser(classifier_path):
     config = steered(classifier_path)
     data = synthetic_data(config)
@@ -77,15 +93,8 @@ def test_steering_trains_the_action_pathway(classifier_path):
     """The steering loss reaches the action embeddings, which the plain losses barely do."""
     config = steered(classifier_path, "action_dropout=0.0")
     trainer = Trainer(config, synthetic_data(config))
-    with torch.no_grad():  # an untrained decoder's output layer is zero: no gradient yet
-        for p in trainer.model.generator.parameters():
-            p.add_(0.1 * torch.randn(p.shape, generator=torch.Generator().manual_seed(2)))
-    observed, future, actions, labels, _ = trainer._batches(torch.Generator().manual_seed(0))[-1]
-    out = trainer.model.generator.generate(observed, actions)
-    rng = torch.Generator().manual_seed(1)
-    total, terms = trainer.steering.loss(
-        trainer.model, observed, future, actions, labels, out.mu, rng
-    )
+    perturb_generator(trainer)
+    total, terms = steering_loss(trainer)
     assert set(terms) == set(STEER_TERMS)
     assert all(torch.isfinite(v) for v in terms.values())
     total.backward()
@@ -103,19 +112,7 @@ def test_several_steering_banks_each_score_the_forecast(classifier_path, tmp_pat
         config = steered(paths, "action_dropout=0.0")
         trainer = Trainer(config, synthetic_data(config))
         assert len(trainer.steering.banks) == (2 if name == "both" else 1)
-        observed, future, actions, labels, _ = trainer._batches(torch.Generator().manual_seed(0))[
-            -1
-        ]
-        out = trainer.model.generator.generate(observed, actions)
-        _, terms = trainer.steering.loss(
-            trainer.model,
-            observed,
-            future,
-            actions,
-            labels,
-            out.mu,
-            torch.Generator().manual_seed(1),
-        )
+        _, terms = steering_loss(trainer)
         losses[name] = terms["steer_action"].item()
     assert losses["both"] == pytest.approx((losses["cnn"] + losses["gru"]) / 2, rel=1e-5)
 
@@ -177,22 +174,8 @@ def test_speed_hinge_threshold_is_real_motion_and_enters_the_loss_with_its_weigh
         assert 0 < steering.speed_limit <= float(speed.max())
         assert float((speed > steering.speed_limit).float().mean()) < 0.05  # ~1 % above it
         steering.speed_limit = 0.0  # every moving joint is over it: the hinge is the mean speed
-        with torch.no_grad():
-            for p in trainer.model.generator.parameters():
-                p.add_(0.1 * torch.randn(p.shape, generator=torch.Generator().manual_seed(2)))
-        observed, future, actions, labels, _ = trainer._batches(torch.Generator().manual_seed(0))[
-            -1
-        ]
-        out = trainer.model.generator.generate(observed, actions)
-        total, terms = steering.loss(
-            trainer.model,
-            observed,
-            future,
-            actions,
-            labels,
-            out.mu,
-            torch.Generator().manual_seed(1),
-        )
+        perturb_generator(trainer)
+        total, terms = steering_loss(trainer)
         losses[weight] = (total.item(), terms["steer_speed"].item())
     (plain, term), (hinged, same_term) = losses[0.0], losses[3.0]
     assert term > 0 and same_term == pytest.approx(term)
