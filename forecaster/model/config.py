@@ -94,6 +94,12 @@ class ModelConfig:
             also models jitter drawn in the camera's frame (an estimator's hip jitter,
             which the root-relative frames carry into every joint): it estimates that
             share per window and the last frames' exact filter holds it (docs/robustness.md).
+        input_denoiser_level_inputs: with ``input_denoiser``, the jitter level it reads off
+            each window (``log1p(s / 5 mm)``, 0 on mocap) also enters every chain decoder's
+            gates and initial state and the linear forecast's blend, through weights that
+            start at zero (``denoising.NoiseLevelInputs``), so the network can tell clean
+            windows from jittered ones instead of hedging between them. Can be added to a
+            trained model with ``train.init_from`` (it then starts as that model).
         linear_forecast_frames: blend the forecast, frame by frame, with the ridge
             regression of the future on the last this many observed frames, fitted on the
             training windows (``linear_forecast.LinearForecast``; the blend's weights are
@@ -154,6 +160,7 @@ class ModelConfig:
     input_denoiser: bool = False
     input_denoiser_recent_frames: int = 0
     input_denoiser_camera_noise: bool = False
+    input_denoiser_level_inputs: bool = False
     linear_forecast_frames: int = 0
     linear_forecast_mix: float = 0.6
     aggregation_observed_frames: int = 0
@@ -202,6 +209,8 @@ class ModelConfig:
             raise ForecasterError(
                 "model.input_denoiser_camera_noise needs model.input_denoiser_recent_frames > 0"
             )
+        if self.input_denoiser_level_inputs and not self.input_denoiser:
+            raise ForecasterError("model.input_denoiser_level_inputs needs model.input_denoiser")
         if not 0 <= self.linear_forecast_frames <= self.observed:
             raise ForecasterError(
                 "model.linear_forecast_frames must be in [0, "

@@ -69,6 +69,7 @@ from forecaster.errors import ForecasterError
 NOISE_SHARE = 0.4  # of the coefficients, those of least variance, read for the jitter level
 MIN_VARIANCE_MM2 = 1e-9  # floor of a coefficient's variance (keeps its shrink factor defined)
 CAMERA_FIELDS = ("common_", "camera_")  # the prior's fields of the camera-frame jitter model
+LEVEL_SCALE_MM = 5.0  # the jitter std at which NoiseLevelInputs' feature is log 2
 
 
 def set_buffers(module: nn.Module, values: dict[str, np.ndarray], label: str) -> None:
@@ -299,6 +300,16 @@ class WindowDenoiser(nn.Module):
         Raises:
             ForecasterError: the windows are not T frames of D features.
         """
+        return self.denoise(observed)[0]
+
+    def denoise(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`forward`, and the jitter's std per coordinate read off each window, in
+        mm: (B, 1), ``sqrt(a^2 + b^2)`` with the camera-frame model (a root-relative
+        joint's jitter), ``s`` without.
+
+        Raises:
+            ForecasterError: the windows are not T frames of D features.
+        """
         expected = tuple(self.mean.shape)
         if not torch.jit.is_tracing() and tuple(observed.shape[1:]) != expected:
             raise ForecasterError(
@@ -310,9 +321,11 @@ class WindowDenoiser(nn.Module):
         if self.camera_noise:
             noise, common = self.noise_levels(centred, coefficients)  # (B, 1, 1) each
             keep = self.variance / (self.variance + noise + common * self.common_gain)
+            level = torch.sqrt(noise + common)[:, 0]
         else:
             noise = self.noise_variance(coefficients)  # (B, 1, 1)
             keep = self.variance / (self.variance + noise)
+            level = torch.sqrt(noise)[:, 0]
         clean = self.time_basis @ (coefficients * keep) @ self.space_basis.t() + self.mean
         recent = self.recent_frames
         if recent:  # the last frames again, from the exact filter of their covariance
@@ -327,4 +340,36 @@ class WindowDenoiser(nn.Module):
                 last = last + share * (camera - last)
             last = last + self.recent_mean
             clean = torch.cat([clean[:, :-recent], last.view(-1, recent, clean.shape[2])], 1)
-        return clean / self.scale
+        return clean / self.scale, level
+
+
+class NoiseLevelInputs(nn.Module):
+    """What the jitter level the denoiser reads adds to the forecast
+    (``model.input_denoiser_level_inputs``; not in the AM-GAN paper).
+
+    A model trained on clean and jittered windows alike hedges: on mocap it trusts the
+    last frames less than it could. The level ``s`` the Wiener filter already estimates
+    per window (:meth:`WindowDenoiser.denoise`; near 0 on mocap) says which kind a window
+    is. Its feature ``f = log1p(s / LEVEL_SCALE_MM)`` shifts each chain decoder's input
+    gates and initial state, and the linear forecast's blend frame by frame, by learned
+    weights times ``f``: a noise-level input, as denoisers conditioned on the noise level
+    take one (Zhang et al. 2018, FFDNet). Every weight starts at zero, so a model gains the
+    inputs without changing its forecast until it trains.
+
+    Args:
+        chains: C, the decoders.
+        hidden: H, each decoder's hidden units.
+        predicted: T_fut, the blend's frames.
+    """
+
+    def __init__(self, chains: int, hidden: int, predicted: int) -> None:
+        super().__init__()
+        self.gates = nn.Parameter(torch.zeros(chains, 1, 3 * hidden))
+        self.start = nn.Parameter(torch.zeros(chains, 1, hidden))
+        self.mix = nn.Parameter(torch.zeros(predicted, 1))
+
+    @staticmethod
+    def feature(level_mm: torch.Tensor) -> torch.Tensor:
+        """(B, 1) jitter std in mm -> (B, 1) the feature the weights multiply (a statistic
+        of the input: no gradient flows back through it)."""
+        return torch.log1p(level_mm.detach() / LEVEL_SCALE_MM)

@@ -103,13 +103,19 @@ class LinearForecast(nn.Module):
         return future.view(observed.shape[0], -1, self.scale.shape[0]) / self.scale
 
     def forward(
-        self, observed: torch.Tensor, network: torch.Tensor, steer: torch.Tensor | None = None
+        self,
+        observed: torch.Tensor,
+        network: torch.Tensor,
+        steer: torch.Tensor | None = None,
+        shift: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Blend: (B, T_obs, D) observed and (B, T_fut, D) the network's forecast
         (normalised) -> (B, T_fut, D). ``steer`` (B, T_fut, D): each feature's control
-        weight (its chain's), or None (no control)."""
+        weight (its chain's), or None (no control). ``shift`` (B, T_fut, 1): what each
+        window adds to the blend's logits (``denoising.NoiseLevelInputs``), or None."""
         linear = self.linear(observed)
-        mix = torch.sigmoid(self.mix_logit)
+        logit = self.mix_logit if shift is None else self.mix_logit + shift
+        mix = torch.sigmoid(logit)
         if steer is not None:
             mix = mix + (1 - mix) * steer
         return linear + mix * (network - linear)

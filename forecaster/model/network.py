@@ -23,7 +23,9 @@ The network of the paper's "Architecture Overview", one sub-GAN per kinematic ch
   gated by the window's roughness, for jittered pose-estimator input (docs/robustness.md).
 * ``denoising.WindowDenoiser`` (optional, ``model.input_denoiser``; not in the
   paper): a Wiener filter of the whole observed window, fitted on the training windows,
-  ahead of the smoother.
+  ahead of the smoother; with ``denoising.NoiseLevelInputs`` (``model.
+  input_denoiser_level_inputs``) the jitter level it reads also enters the decoders and
+  the linear forecast's blend.
 * ``linear_forecast.LinearForecast`` (optional, ``model.linear_forecast_frames``; not in
   the paper): a ridge regression of the future on the last observed frames, blended with
   the aggregated forecast frame by frame, with learned weights.
@@ -57,7 +59,7 @@ from torch import nn
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig
 from forecaster.model.cross_chain import CrossChainFrames, CrossChainStart
-from forecaster.model.denoising import WindowDenoiser, WindowPrior
+from forecaster.model.denoising import NoiseLevelInputs, WindowDenoiser, WindowPrior
 from forecaster.model.linear_forecast import LinearFit, LinearForecast
 from forecaster.model.smoothing import InputSmoother
 
@@ -231,6 +233,11 @@ class Generator(nn.Module):
                 config.input_denoiser_recent_frames,
                 config.input_denoiser_camera_noise,
             )
+        self.noise_level: NoiseLevelInputs | None = None
+        if config.input_denoiser_level_inputs:
+            self.noise_level = NoiseLevelInputs(
+                len(self.chain_sizes), config.decoder_hidden, config.predicted
+            )
         self.linear_forecast: LinearForecast | None = None
         if config.linear_forecast_frames:
             self.linear_forecast = LinearForecast(
@@ -351,7 +358,7 @@ class Generator(nn.Module):
         """
         actions = self._labels(actions, observed)
         targets = actions if target_actions is None else self._labels(target_actions, observed)
-        window = self._denoise(observed)
+        window, level = self._denoise(observed)
         frames, start = self._smooth(window)
         encoded = self._encode(frames)  # (C, B, H)
         mu, logvar = self._posterior(encoded)  # (C, B, L) each
@@ -373,18 +380,24 @@ class Generator(nn.Module):
             target_contexts = self._contexts(z2, targets)
             z = z + blend.transpose(0, 1)[:, :, -1:] * (z2 - z)
         body = None if self.cross_chain_start is None else self.cross_chain_start(encoded)
-        decoded = self._decode(self._start(frames, start), contexts, target_contexts, blend, body)
+        jitter = None if self.noise_level is None else self.noise_level.feature(level)
+        decoded = self._decode(
+            self._start(frames, start), contexts, target_contexts, blend, body, jitter
+        )
         future = self.aggregation(decoded, z.transpose(0, 1), frames)
         if self.linear_forecast is not None:
             steer = None  # each feature's control weight: its chain's
             if blend is not None:
                 steer = blend.index_select(1, self.feature_chain).transpose(1, 2)
-            future = self.linear_forecast(window, future, steer)
+            shift = None  # the blend's logit, moved by the jitter level
+            if jitter is not None and self.noise_level is not None:
+                shift = jitter[:, None] * self.noise_level.mix  # (B, T_fut, 1)
+            future = self.linear_forecast(window, future, steer, shift)
         return GeneratorOutput(future, decoded, mu.transpose(0, 1), logvar.transpose(0, 1))
 
     def posterior(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The posterior of z per chain (eq. 1): (B, T_obs, D) -> mu, logvar (B, C, L)."""
-        mu, logvar = self._posterior(self._encode(self._smooth(self._denoise(observed))[0]))
+        mu, logvar = self._posterior(self._encode(self._smooth(self._denoise(observed)[0])[0]))
         return mu.transpose(0, 1), logvar.transpose(0, 1)
 
     def _posterior(self, encoded: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -430,9 +443,12 @@ class Generator(nn.Module):
         frames, start, velocity = self.input_smoother(observed, self._feature_velocity_scale()[0])
         return frames, (start, velocity)
 
-    def _denoise(self, observed: torch.Tensor) -> torch.Tensor:
-        """The observed window through ``model.input_denoiser`` (without one: as it is)."""
-        return observed if self.input_denoiser is None else self.input_denoiser(observed)
+    def _denoise(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The observed window through ``model.input_denoiser`` (without one: as it is)
+        and the jitter level the denoiser read off it, (B, 1) mm (None without one)."""
+        if self.input_denoiser is None:
+            return observed, None
+        return self.input_denoiser.denoise(observed)
 
     def _feature_velocity_scale(self) -> torch.Tensor:
         """(1, D) the velocity scale of each feature, in feature order (unpadded)."""
@@ -530,6 +546,7 @@ class Generator(nn.Module):
         target_contexts: torch.Tensor | None,
         blend: torch.Tensor | None,
         body: torch.Tensor | None = None,
+        jitter: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Run every chain's decoder (eq. 2) for ``horizon`` steps, batched over chains.
 
@@ -551,6 +568,9 @@ class Generator(nn.Module):
             body: (C, B, H) what every chain's encoder state adds to each initial hidden
                 state (``model.cross_chain_start``), or None. It reads the observed
                 motion, so a control leaves it as it is.
+            jitter: (B, 1) the jitter level's feature
+                (``model.input_denoiser_level_inputs``), or None; like ``body``, a
+                control leaves what it adds as it is.
 
         Returns:
             (B, T_fut, D) the chains' predicted frames, scattered into the pose vector.
@@ -580,6 +600,8 @@ class Generator(nn.Module):
         b_start = torch.stack([chain.initial_hidden.bias for chain in self.chains])[:, None]
         # what the context, the biases and the fed-back velocity's bias add to the gates
         gates = torch.baddbmm(b_ih, contexts, w_context) + b_out @ w_velocity  # (C, B, 3H)
+        if jitter is not None and self.noise_level is not None:
+            gates = gates + jitter[None] * self.noise_level.gates
         bias = _step_bias(gates, b_hh, hidden)[:, None]  # (C, 1, B, 4H)
         start = torch.baddbmm(b_start, contexts, w_start)  # (C, B, H)
         step_weights: list[torch.Tensor] = []
@@ -592,6 +614,8 @@ class Generator(nn.Module):
             start = start + weights[:, 0] * (target_start - start)
         if body is not None:
             start = start + body
+        if jitter is not None and self.noise_level is not None:
+            start = start + jitter[None] * self.noise_level.start
         h = torch.tanh(start)[:, None]  # (C, 1, B, H)
         frame, velocity = last[:, None, :, 1], (last[:, :, 1] - last[:, :, 0])[:, None]
         b_out, w_out = b_out[:, None], w_out[:, None]  # (C, 1, 1, width), (C, 1, H, width)

@@ -558,6 +558,7 @@ ADDABLE_LAYERS = (
     "generator.input_smoother.",
     "generator.input_denoiser.",
     "generator.linear_forecast.",
+    "generator.noise_level.",
 )
 
 
@@ -581,8 +582,8 @@ def _widen_aggregation(state: dict[str, torch.Tensor], model: AMGAN) -> None:
 def _load_initial_weights(model: AMGAN, path: str) -> None:
     """Start from ``train.init_from``'s weights; a layer that can be added to a trained
     model (``model.input_smoothing_taps``, ``model.input_denoiser``,
-    ``model.linear_forecast_frames``, ``model.cross_chain_start``,
-    ``model.cross_chain_frames``) and that
+    ``model.input_denoiser_level_inputs``, ``model.linear_forecast_frames``,
+    ``model.cross_chain_start``, ``model.cross_chain_frames``) and that
     the checkpoint lacks, wholly or in part, keeps its initialisation (the denoiser: its
     prior from this run's training data); an aggregation that reads observed frames
     (``model.aggregation_observed_frames``) where the checkpoint's read none starts with

@@ -141,9 +141,11 @@ def test_a_window_of_the_wrong_size_is_one_clear_error():
         module(torch.zeros(1, FRAMES + 1, FEATURES))
 
 
-@pytest.mark.parametrize("camera_noise", [False, True])
+@pytest.mark.parametrize(
+    ("camera_noise", "level_inputs"), [(False, False), (True, False), (True, True)]
+)
 def test_a_generator_with_the_denoiser_traces_to_onnx_and_onnxruntime_agrees(
-    tmp_path, camera_noise
+    tmp_path, camera_noise, level_inputs
 ):
     ort = pytest.importorskip("onnxruntime")
     n, chains = fake_chains((6, 3, 3, 3, 3))  # 6 joints' x, y, z
@@ -152,6 +154,8 @@ def test_a_generator_with_the_denoiser_traces_to_onnx_and_onnxruntime_agrees(
         input_denoiser=True,
         input_denoiser_recent_frames=3,
         input_denoiser_camera_noise=camera_noise,
+        input_denoiser_level_inputs=level_inputs,
+        linear_forecast_frames=3 if level_inputs else 0,
     )
     model = AMGAN(config, n, chains).eval()
     perturb(model)
@@ -173,6 +177,65 @@ def test_a_generator_with_the_denoiser_traces_to_onnx_and_onnxruntime_agrees(
         plain_out = undenoised.generator(observed, actions, noise).numpy()
     np.testing.assert_allclose(onnx_out, torch_out, rtol=1e-4, atol=1e-5)
     assert np.abs(torch_out - plain_out).max() > 1e-3  # the denoiser is in the graph
+
+
+def level_input_model(frames: int = 25) -> tuple[AMGAN, AMGAN, np.ndarray]:
+    """(a perturbed model with the denoiser and the linear forecast, the same with the
+    level inputs and its weights, windows) over 6 joints, the prior fitted on smooth
+    random windows (mm per normalised unit: ``scale``)."""
+    n, chains = fake_chains((6, 3, 3, 3, 3))
+    plain_config = dataclasses.replace(
+        TINY, input_denoiser=True, input_denoiser_recent_frames=3, linear_forecast_frames=3
+    )
+    plain = AMGAN(plain_config, n, chains).eval()
+    perturb(plain)
+    rng = np.random.default_rng(5)
+    drift = np.cumsum(np.cumsum(rng.normal(0, 0.1, (400, frames, n)), axis=1), axis=1)
+    scale = rng.uniform(10, 50, n)
+    plain.generator.set_window_prior(fit_window_prior(drift * scale, 3), scale)
+    with_levels = AMGAN(
+        dataclasses.replace(plain_config, input_denoiser_level_inputs=True), n, chains
+    )
+    with_levels.eval().load_state_dict(plain.state_dict(), strict=False)
+    return plain, with_levels, drift[:8] / 1.0
+
+
+def test_level_inputs_start_as_the_model_without_them_and_then_tell_jitter_from_mocap():
+    plain, with_levels, windows = level_input_model()
+    scale = plain.generator.input_denoiser.scale.numpy()
+    clean = torch.from_numpy(windows).float()
+    jittered = torch.from_numpy(
+        windows + np.random.default_rng(1).normal(0, 20, windows.shape) / scale
+    ).float()
+    with torch.no_grad():
+        for window in (clean, jittered):  # zero weights: the same forecast (to rounding)
+            torch.testing.assert_close(
+                with_levels.generator(window), plain.generator(window), rtol=0, atol=1e-5
+            )
+        level = with_levels.generator.input_denoiser.denoise(jittered)[1]
+        assert float(level.min()) > 10.0  # ~20 mm of jitter read off each window
+        assert float(with_levels.generator.input_denoiser.denoise(clean)[1].max()) < 1.0
+        perturb(with_levels.generator.noise_level, scale=0.5)
+        moved = [
+            (with_levels.generator(w) - plain.generator(w)).abs().max().item()
+            for w in (clean, jittered)
+        ]
+    assert moved[1] > 1e-2  # the jittered windows' forecast moves with the weights
+    assert moved[0] < 0.2 * moved[1]  # the clean ones' (level near 0) far less
+
+
+def test_init_from_a_model_without_level_inputs_starts_them_at_zero(tmp_path):
+    config = apply_overrides(TINY_RUN, ["input_denoiser=true", "linear_forecast_frames=3"])
+    data = synthetic_data(config)
+    fit(config, data, tmp_path / "plain", progress=False)
+    start = f"init_from={tmp_path / 'plain' / 'last.pt'}"
+    levels = Trainer(apply_overrides(config, [start, "input_denoiser_level_inputs=true"]), data)
+    weights = state(levels.model)
+    own = [k for k in weights if k.startswith("generator.noise_level.")]
+    assert sorted(own) == [f"generator.noise_level.{n}" for n in ("gates", "mix", "start")]
+    assert all(float(weights[k].abs().max()) == 0.0 for k in own)
+    plain, _ = load_checkpoint(tmp_path / "plain" / "last.pt")
+    assert_same_state({k: v for k, v in weights.items() if k not in own}, state(plain))
 
 
 def test_training_fits_the_prior_and_init_from_may_lack_the_denoiser_and_0_steps_write_it(tmp_path):
@@ -216,6 +279,7 @@ def test_training_fits_the_prior_and_init_from_may_lack_the_denoiser_and_0_steps
             {"input_denoiser": True, "input_denoiser_camera_noise": True},
             "needs model.input_denoiser_recent_frames > 0",
         ),
+        ({"input_denoiser_level_inputs": True}, "level_inputs needs model.input_denoiser"),
     ],
 )
 def test_bad_denoiser_settings_are_refused(overrides, message):
@@ -255,7 +319,11 @@ def test_on_real_motion_the_jitter_level_is_read_and_the_last_frame_found(data_d
             normalised = torch.from_numpy(noisy_mm / std).float()
             estimate = module.noise_variance(module.coefficients(normalised)).sqrt().mean()
             out = module(normalised).double().numpy() * std
+            denoised, level = module.denoise(normalised)
         assert abs(float(estimate) - sigma) < 1.5
+        assert level.shape == (len(windows), 1)  # what the level inputs read, per window
+        np.testing.assert_allclose(float(level.mean()), float(estimate), rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(denoised.double().numpy() * std, out)
         last = np.linalg.norm((out - clean_mm)[:, -1].reshape(len(out), -1, 3), axis=-1).mean()
         raw = np.linalg.norm((noisy_mm - clean_mm)[:, -1].reshape(len(out), -1, 3), axis=-1).mean()
         assert last < (1.0 if sigma == 0 else 0.8 * raw)
