@@ -333,9 +333,9 @@ class WindowDenoiser(nn.Module):
             keep = self.recent_variance / (self.recent_variance + noise[:, 0])
             last = (tail @ self.recent_basis * keep) @ self.recent_basis.t()
             if self.camera_noise:  # and of camera-frame jitter, blended by its share
-                level = torch.maximum(noise, common)[:, 0]  # (B, 1)
-                share = common[:, 0] / level.clamp_min(MIN_VARIANCE_MM2)
-                keep = self.camera_variance / (self.camera_variance + level)
+                larger = torch.maximum(noise, common)[:, 0]  # (B, 1) mm^2
+                share = common[:, 0] / larger.clamp_min(MIN_VARIANCE_MM2)
+                keep = self.camera_variance / (self.camera_variance + larger)
                 camera = (tail @ self.camera_in * keep) @ self.camera_out.t()
                 last = last + share * (camera - last)
             last = last + self.recent_mean

@@ -361,6 +361,7 @@ def test_on_real_motion_camera_frame_jitter_is_read_and_the_last_frame_found(dat
             module = modules[1]
             iid, shared = (v.sqrt().mean() for v in module.noise_levels(
                 module.centred(normalised), module.coefficients(normalised)))  # fmt: skip
+            level = module.denoise(normalised)[1]  # what the level inputs read: a std, mm
             last = [
                 np.linalg.norm(
                     (m(normalised).double().numpy() * std - clean_mm)[:, -1].reshape(
@@ -371,6 +372,8 @@ def test_on_real_motion_camera_frame_jitter_is_read_and_the_last_frame_found(dat
                 for m in modules
             ]
         assert abs(float(iid) - 10.0) < 1.5
+        expected = float(np.sqrt(iid**2 + shared**2)) if camera else float(iid)
+        assert abs(float(level.mean()) - expected) < 1.0  # not a variance (mm^2)
         if camera:
             assert abs(float(shared) - 10.0) < 2.0
             assert last[1] < 0.9 * last[0]  # the camera-frame model finds the last frame
