@@ -197,7 +197,7 @@ def level_input_model(frames: int = 25) -> tuple[AMGAN, AMGAN, np.ndarray]:
         dataclasses.replace(plain_config, input_denoiser_level_inputs=True), n, chains
     )
     with_levels.eval().load_state_dict(plain.state_dict(), strict=False)
-    return plain, with_levels, drift[:8] / 1.0
+    return plain, with_levels, drift[:8]
 
 
 def test_level_inputs_start_as_the_model_without_them_and_then_tell_jitter_from_mocap():
