@@ -333,6 +333,12 @@ class TrainConfig:
         augment_perturbed_share: the share of training windows that get the noise and
             bone-scale augmentations (the rest stay clean, so the model keeps its accuracy
             on clean mocap; 1.0 = all).
+        augment_split_perturbations: each perturbed window gets bone scale and jitter (a
+            third of them, at random), bone scale alone (a third) or jitter alone (a third),
+            so the model also meets each perturbation without the other, as ``forecaster
+            evaluate --bone-scale`` and ``--input-noise-mm`` measure them; false: every
+            perturbed window gets both (xyz; needs ``augment_noise_mm`` and
+            ``augment_bone_scale``).
         bone_weight: weight of the bone-length error (mm) of the forecast against the
             real future's (``losses.bone_length_error``; xyz only; 0 = off).
         cross_chain_lr_scale: the cross-chain maps (``model.cross_chain_start``,
@@ -414,6 +420,7 @@ class TrainConfig:
     augment_noise_camera_share: float = 0.0
     augment_bone_scale: float = 0.0
     augment_perturbed_share: float = 1.0
+    augment_split_perturbations: bool = False
     ema_decay: float = 0.0
     train_on_validation: bool = False
     odd_frame_sequences: bool = False
@@ -505,6 +512,13 @@ class TrainConfig:
             )
         if self.teacher_mirror_average and not self.teacher:
             raise ForecasterError("train.teacher_mirror_average needs train.teacher (a checkpoint)")
+        if self.augment_split_perturbations and not (
+            self.augment_noise_mm > 0 and self.augment_bone_scale > 0
+        ):
+            raise ForecasterError(
+                "train.augment_split_perturbations needs train.augment_noise_mm > 0 and "
+                "train.augment_bone_scale > 0 (it splits the windows between the two)"
+            )
         perturbs = self.augment_noise_mm or self.augment_noise_rad or self.augment_bone_scale
         if self.teacher_reads_clean and not perturbs:
             raise ForecasterError(

@@ -321,7 +321,8 @@ def augment_batch(
     frames only (the perturbation ``forecaster evaluate`` measures: the forecast is scored
     against clean motion), on a share ``augment_perturbed_share`` of the windows. Each
     perturbed window's noise std is uniform in ``[0, augment_noise_mm]``, so the model also
-    keeps seeing clean and lightly jittered input; a share ``augment_noise_camera_share`` of
+    keeps seeing clean and lightly jittered input (with ``augment_split_perturbations`` a
+    perturbed window gets both, bone scale alone or jitter alone, a third each); a share ``augment_noise_camera_share`` of
     them is jittered in the camera's frame (the root's draw subtracted from every joint, as
     the service's root-relative frames carry an estimator's hip jitter). An expmap run mirrors
     in joint angles (:func:`~forecaster.data.augmentation.mirror_expmap`), jitters the
@@ -371,8 +372,12 @@ def augment_batch(
         seen = scale_bones(xyz[:, :n_obs], model.layout, train.augment_bone_scale, rng)
         sigma = rng.uniform(0.0, train.augment_noise_mm, (batch, 1, 1, 1))
         perturbed = rng.random(batch) < train.augment_perturbed_share
-        seen[~perturbed] = xyz[~perturbed, :n_obs]
-        sigma[~perturbed] = 0.0
+        scaled, jittered = perturbed, perturbed
+        if train.augment_split_perturbations:  # 0 both, 1 bone scale alone, 2 jitter alone
+            kind = rng.integers(0, 3, batch)
+            scaled, jittered = perturbed & (kind != 2), perturbed & (kind != 1)
+        seen[~scaled] = xyz[~scaled, :n_obs]
+        sigma[~jittered] = 0.0
         camera = (  # no draw without it, so earlier runs keep their random streams
             rng.random(batch) < train.augment_noise_camera_share
             if train.augment_noise_camera_share

@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 import torch
 
+from forecaster.data.augmentation import tree_paths
+from forecaster.errors import ForecasterError
 from forecaster.model.checkpoint import load_checkpoint, read_checkpoint
 from forecaster.model.config import RunConfig, apply_overrides
 from forecaster.model.train import Trainer, fit
@@ -99,6 +101,44 @@ def test_the_perturbed_share_leaves_the_other_windows_clean() -> None:
     moved = (aug_obs - observed).abs().amax(dim=(1, 2)) > 1e-4
     assert 16 < int(moved.sum()) < 48  # about half of the 64 windows
     torch.testing.assert_close(aug_obs[~moved], observed[~moved], atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_split_perturbations_give_a_third_each_both_bone_scale_alone_jitter_alone(split) -> None:
+    # wide bone scale and 2 mm jitter, so each window's kind shows in its bone lengths: a
+    # constant ratio to the clean lengths far from 1 is scale alone, a ratio that varies over
+    # time far from 1 both, one near 1 jitter alone
+    options = ["augment_noise_mm=2", "augment_bone_scale=0.5", "augment_perturbed_share=0.5"]
+    config = apply_overrides(TINY, options + [f"augment_split_perturbations={str(split).lower()}"])
+    data = synthetic_data(config)
+    n = min(len(data.train), 240)
+    observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(n)],
+                                                       strict=True))  # fmt: skip
+    batch = augment_batch(observed, future, config, data.normalizer, np.random.default_rng(3))
+    _, parents, children, _ = tree_paths(config.model.layout)
+
+    def lengths(x: torch.Tensor) -> np.ndarray:
+        xyz = data.normalizer.denormalize(x.numpy()).reshape(n, x.shape[1], -1, 3)
+        return np.linalg.norm(xyz[:, :, children] - xyz[:, :, parents], axis=-1)
+
+    clean = lengths(batch.clean_observed)
+    bones = clean.min(axis=(0, 1)) > 10.0  # bones to unused joints have no length
+    ratio = lengths(batch.observed)[..., bones] / clean[..., bones]
+    moved = (batch.observed - batch.clean_observed).abs().amax(dim=(1, 2)).numpy() > 1e-4
+    steady = ratio.std(axis=1).max(axis=1) < 1e-5
+    scaled = np.abs(ratio.mean(axis=1) - 1).max(axis=1) > 0.06
+    kinds = [moved & steady & scaled, moved & ~steady & scaled, moved & ~steady & ~scaled]
+    assert not (moved & steady & ~scaled).any()  # every moved window is scaled or jittered
+    counts = [int(k.sum()) for k in kinds]
+    if split:
+        assert all(0.2 < c / moved.sum() < 0.47 for c in counts), counts
+    else:
+        assert counts[0] == counts[2] == 0 and counts[1] == moved.sum(), counts
+
+
+def test_split_perturbations_need_both_perturbations() -> None:
+    with pytest.raises(ForecasterError, match="augment_split_perturbations needs"):
+        apply_overrides(TINY, ["augment_noise_mm=20", "augment_split_perturbations=true"])
 
 
 def test_camera_frame_jitter_moves_every_joint_of_a_frame_together() -> None:
