@@ -323,11 +323,12 @@ def augment_batch(
     perturbed window's noise std is uniform in ``[0, augment_noise_mm]``, so the model also
     keeps seeing clean and lightly jittered input (with ``augment_split_perturbations`` a
     perturbed window gets both, bone scale alone or jitter alone, a third each); a share
-    ``augment_noise_camera_share`` of them is jittered in the camera's frame (the root's draw subtracted from every joint, as
-    the service's root-relative frames carry an estimator's hip jitter). An expmap run mirrors
-    in joint angles (:func:`~forecaster.data.augmentation.mirror_expmap`), jitters the
-    observed angles with ``augment_noise_rad`` as xyz runs jitter positions (the
-    position-only augmentations are refused with the config, :class:`RunConfig`).
+    ``augment_noise_camera_share`` of them is jittered in the camera's frame (the root's
+    draw subtracted from every joint, as the service's root-relative frames carry an
+    estimator's hip jitter). An expmap run mirrors in joint angles
+    (:func:`~forecaster.data.augmentation.mirror_expmap`), jitters the observed angles with
+    ``augment_noise_rad`` as xyz runs jitter positions (the position-only augmentations
+    are refused with the config, :class:`RunConfig`).
 
     Args:
         observed: (B, T_obs, D) normalised.
