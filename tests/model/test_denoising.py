@@ -382,6 +382,40 @@ def test_on_real_motion_camera_frame_jitter_is_read_and_the_last_frame_found(dat
             assert abs(last[1] - last[0]) < 0.05 * last[0]  # and keeps the i.i.d. filter
 
 
+def test_on_real_motion_bone_scaled_windows_read_as_clean_as_mocap(data_dir):
+    """Limbs scaled as ``forecaster evaluate --bone-scale 0.1`` scales them (one factor per
+    chain and window, steady over the window) add no jitter for the filter to read: the
+    level the level inputs get stays that of the unscaled windows (docs/results.md, the
+    split perturbations: their bone-scale cost does not come through the level)."""
+    from forecaster.data.augmentation import scale_bones
+    from forecaster.data.features import Normalizer, to_features
+    from forecaster.data.h36m import ACTIONS, load_subjects
+    from forecaster.model.training_data import training_window_prior
+
+    def features(subject: str) -> list[np.ndarray]:
+        taken = load_subjects(data_dir, [subject], ACTIONS, (1,)).values()
+        return [to_features(s, "xyz", "h36m17") for s in taken]
+
+    train = features("S1")
+    normalizer = Normalizer.fit(train)
+    std = normalizer.std[normalizer.used]
+    prior = training_window_prior([normalizer.normalize(f) for f in train], std, 25, 8)
+    module = WindowDenoiser(25, normalizer.n_used, 8, True)
+    module.set_prior(prior, std)
+    windows = np.stack(
+        [f[a : a + 25] for f in features("S11") for a in range(0, len(f) - 25, 50)]
+    ).reshape(-1, 25, 17, 3)
+    scaled = scale_bones(windows, "h36m17", 0.1, np.random.default_rng(0))
+    assert np.abs(scaled - windows).max() > 20.0  # the limbs did move
+    levels = []
+    for x in (windows, scaled):
+        normalised = torch.from_numpy(normalizer.normalize(x.reshape(len(x), 25, -1))).float()
+        with torch.no_grad():
+            levels.append(module.denoise(normalised)[1].double().numpy())
+    assert levels[0].mean() < 1.5
+    assert abs(levels[1].mean() - levels[0].mean()) < 0.3  # mm, against 10 for 10 mm jitter
+
+
 def test_init_from_a_denoiser_without_the_camera_model_refits_the_whole_filter(tmp_path):
     plain = apply_overrides(TINY_RUN, ["input_denoiser=true", "input_denoiser_recent_frames=3"])
     fit(plain, synthetic_data(plain, seed=1), tmp_path / "plain", progress=False)
