@@ -329,11 +329,10 @@ def test_on_real_motion_the_jitter_level_is_read_and_the_last_frame_found(data_d
         assert last < (1.0 if sigma == 0 else 0.8 * raw)
 
 
-def test_on_real_motion_camera_frame_jitter_is_read_and_the_last_frame_found(data_dir):
-    """As above, with the camera-frame model: root-relative jitter reads as i.i.d. (the
-    filter is then the one without the model), jitter drawn in the camera's frame as both
-    levels, and the last frame comes out closer than the i.i.d. filter finds it."""
-    from forecaster.data.augmentation import add_noise
+def s1_prior_and_s11_windows(data_dir):
+    """The normaliser, used-feature std and 25-frame, 8-recent-frame window prior fitted on
+    S1 (one take of each action), and S11 windows every 50 frames, (N, 25, 17, 3)
+    root-relative mm."""
     from forecaster.data.features import Normalizer, to_features
     from forecaster.data.h36m import ACTIONS, load_subjects
     from forecaster.model.training_data import training_window_prior
@@ -346,12 +345,22 @@ def test_on_real_motion_camera_frame_jitter_is_read_and_the_last_frame_found(dat
     normalizer = Normalizer.fit(train)
     std = normalizer.std[normalizer.used]
     prior = training_window_prior([normalizer.normalize(f) for f in train], std, 25, 8)
+    windows = np.stack(
+        [f[a : a + 25] for f in features("S11") for a in range(0, len(f) - 25, 50)]
+    ).reshape(-1, 25, 17, 3)
+    return normalizer, std, prior, windows
+
+
+def test_on_real_motion_camera_frame_jitter_is_read_and_the_last_frame_found(data_dir):
+    """As above, with the camera-frame model: root-relative jitter reads as i.i.d. (the
+    filter is then the one without the model), jitter drawn in the camera's frame as both
+    levels, and the last frame comes out closer than the i.i.d. filter finds it."""
+    from forecaster.data.augmentation import add_noise
+
+    normalizer, std, prior, windows = s1_prior_and_s11_windows(data_dir)
     modules = [WindowDenoiser(25, normalizer.n_used, 8, camera) for camera in (False, True)]
     for module in modules:
         module.set_prior(prior, std)
-    windows = np.stack(
-        [f[a : a + 25] for f in features("S11") for a in range(0, len(f) - 25, 50)]
-    ).reshape(-1, 25, 17, 3)  # root-relative mm
     rng = np.random.default_rng(0)
     for camera in (False, True):
         noisy = add_noise(windows, 10.0, rng, camera).reshape(len(windows), 25, -1)
@@ -388,23 +397,10 @@ def test_on_real_motion_bone_scaled_windows_read_as_clean_as_mocap(data_dir):
     level the level inputs get stays that of the unscaled windows (docs/results.md, the
     split perturbations: their bone-scale cost does not come through the level)."""
     from forecaster.data.augmentation import scale_bones
-    from forecaster.data.features import Normalizer, to_features
-    from forecaster.data.h36m import ACTIONS, load_subjects
-    from forecaster.model.training_data import training_window_prior
 
-    def features(subject: str) -> list[np.ndarray]:
-        taken = load_subjects(data_dir, [subject], ACTIONS, (1,)).values()
-        return [to_features(s, "xyz", "h36m17") for s in taken]
-
-    train = features("S1")
-    normalizer = Normalizer.fit(train)
-    std = normalizer.std[normalizer.used]
-    prior = training_window_prior([normalizer.normalize(f) for f in train], std, 25, 8)
+    normalizer, std, prior, windows = s1_prior_and_s11_windows(data_dir)
     module = WindowDenoiser(25, normalizer.n_used, 8, True)
     module.set_prior(prior, std)
-    windows = np.stack(
-        [f[a : a + 25] for f in features("S11") for a in range(0, len(f) - 25, 50)]
-    ).reshape(-1, 25, 17, 3)
     scaled = scale_bones(windows, "h36m17", 0.1, np.random.default_rng(0))
     assert np.abs(scaled - windows).max() > 20.0  # the limbs did move
     levels = []
