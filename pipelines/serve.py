@@ -161,6 +161,9 @@ def _serve(args: argparse.Namespace) -> int:
         runtime = predictor.runtime
         if getattr(predictor, "mirror_average", False):  # baselines have no such setting
             runtime += ", mirror-averaged"
+        proportions = getattr(predictor, "normalize_proportions", "off")
+        if proportions != "off":  # the model's own stage (model.normalize_proportions)
+            runtime += f", limbs to the model's proportions ({proportions})"
         _announce(config, predictor.name, runtime, ends, keys)
         with _profiled(args.profile):
             planner = _loop(service, frames, output, control, stopping)

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from forecaster.config_files import read_json_file, replace_fields
+from forecaster.data.proportions import PROPORTION_MODES
 from forecaster.errors import ForecasterError
 
 REPRESENTATIONS = ("expmap", "xyz")
@@ -122,6 +123,15 @@ class ModelConfig:
             training and the model-space validation error see the network alone; sampled
             forecasts (explicit latent draws) stay single forecasts. Meant for models
             trained with ``train.augment_mirror``; measured in docs/results.md.
+        normalize_proportions: before each forecast, bring the window's chains to the
+            bone lengths of the skeleton the model was trained on
+            (``forecaster.data.proportions``, one factor per chain and window), as the
+            service's ``StreamConfig.normalize_proportions`` does for any predictor:
+            ``off`` (windows as they are), ``model`` (the forecast has the model's
+            proportions) or ``stream`` (the window's factors applied to the forecast
+            again). Inference only (``forecaster.model.runtime``), xyz models only;
+            mocap (one skeleton) passes unchanged. ``forecaster package-model
+            --normalize-proportions`` sets it; measured in docs/robustness.md.
         recurrent_dropout: training only: the share of each GRU's hidden units (every
             chain's encoder and decoder) whose value the next step's gates do not read,
             one mask per window held over all its steps (variational dropout, Gal and
@@ -165,6 +175,7 @@ class ModelConfig:
     linear_forecast_mix: float = 0.6
     aggregation_observed_frames: int = 0
     mirror_average: bool = False
+    normalize_proportions: str = "off"
     recurrent_dropout: float = 0.0
     aggregation_dropout: float = 0.0
     cross_chain_start: bool = False
@@ -225,6 +236,11 @@ class ModelConfig:
         if not 0 < self.linear_forecast_mix < 1:
             raise ForecasterError(
                 f"model.linear_forecast_mix must be in (0, 1), got {self.linear_forecast_mix}"
+            )
+        _check_choice("model.normalize_proportions", self.normalize_proportions, PROPORTION_MODES)
+        if self.normalize_proportions != "off" and self.representation != "xyz":
+            raise ForecasterError(
+                "model.normalize_proportions needs model.representation=xyz (bone lengths)"
             )
         if self.input_denoiser and self.representation != "xyz":
             raise ForecasterError(

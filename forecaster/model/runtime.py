@@ -13,7 +13,9 @@ as observations. Per-chain action labels: ``predict(..., actions=...)``, see
 :func:`chain_action_indices`; action transfer and chain control: ``target_actions`` and
 ``blend`` (built by ``forecaster.model.control_inputs``). A model with
 ``mirror_average`` (``forecaster.model.config.ModelConfig``) averages its point forecast
-with the mirror image of the forecast of the mirrored window.
+with the mirror image of the forecast of the mirrored window; one with
+``normalize_proportions`` first brings each window's limbs to its skeleton's bone lengths
+(``forecaster.data.proportions``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import numpy as np
 
 from forecaster.data.augmentation import mirror_chain_order, mirror_features
 from forecaster.data.features import Normalizer
+from forecaster.data.proportions import forecast_in_proportions
 from forecaster.errors import ForecasterError
 from forecaster.model.config import ModelConfig
 from forecaster.model.control_inputs import Actions, chain_action_indices
@@ -128,9 +131,30 @@ class _RawPredictor:
                 raise ForecasterError(
                     f"blend must have shape {(*shape[:2], horizon)}, got {weights.shape}"
                 )
-        if not self.config.mirror_average or noise is not None:
+        return forecast_in_proportions(
+            lambda windows: self._forecast(
+                windows, horizon, codes, draws, targets, weights, sampled=noise is not None
+            ),
+            observed, self.layout, self.config.normalize_proportions,
+        )  # fmt: skip
+
+    def _forecast(
+        self,
+        observed: np.ndarray,
+        horizon: int,
+        codes: np.ndarray,
+        draws: np.ndarray,
+        targets: np.ndarray,
+        weights: np.ndarray | None,
+        sampled: bool,
+    ) -> np.ndarray:
+        """:meth:`predict` of checked inputs, after the proportions stage: the window's
+        forecast, or (``mirror_average``, the point forecast: not ``sampled``) its mirror
+        average."""
+        if not self.config.mirror_average or sampled:
             future = self._roll_out(self._window(observed), horizon, codes, draws, targets, weights)
             return self.normalizer.denormalize(future, fill=observed[:, -1:])
+        batch = observed.shape[0]
         flipped = mirror_features(observed, self.representation, self.layout)
         swap = list(mirror_chain_order(self.chain_names))
 
@@ -375,6 +399,22 @@ def set_mirror_average(predictor: Any, choice: str) -> None:
         raise ForecasterError("mirror averaging is for a trained model, not a baseline")
     for member in members:
         member.config = replace(member.config, mirror_average=choice == "on")
+
+
+def set_normalize_proportions(predictor: Any, mode: str) -> None:
+    """Set a model predictor's ``normalize_proportions`` (``forecaster evaluate
+    --normalize-proportions``) to ``mode``, one of ``forecaster.data.proportions.
+    PROPORTION_MODES`` (for a mean forecast, on every member).
+
+    Raises:
+        ForecasterError: an unknown mode, a predictor that is not a trained model, or an
+            expmap model (no bone lengths to bring back).
+    """
+    members = getattr(predictor, "members", [predictor])
+    if not all(isinstance(member, _RawPredictor) for member in members):
+        raise ForecasterError("the model's proportions setting is for a trained model")
+    for member in members:  # ModelConfig checks the mode and the representation
+        member.config = replace(member.config, normalize_proportions=mode)
 
 
 def load_predictor(

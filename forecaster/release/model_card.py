@@ -184,7 +184,12 @@ def _package_lines(name: str, packaged_from: dict | None) -> list[str]:
         f"forecaster package-model --run {packaged_from['run']} --name {name} "
         f"--checkpoint {packaged_from['checkpoint']}"
     )
-    return [command + (" --mirror-average" if packaged_from.get("mirror_average") else "")]
+    if packaged_from.get("mirror_average"):
+        command += " --mirror-average"
+    proportions = packaged_from.get("normalize_proportions", "off")
+    if proportions != "off":
+        command += f" --normalize-proportions {proportions}"
+    return [command]
 
 
 def _validated_lines(
@@ -296,6 +301,18 @@ def write_card(
             "twice the rows (the latency below includes it); `forecaster evaluate "
             "--mirror-average off` scores the network alone"
         )
+    if predictor.config.normalize_proportions != "off":
+        lines.append(
+            "- served with its limbs brought to the training skeleton's bone lengths "
+            f"(`model.normalize_proportions={predictor.config.normalize_proportions}`; "
+            "`forecaster package-model --normalize-proportions` sets it): before each "
+            "forecast, each chain of the window is rescaled by one factor to the model's "
+            "proportions (`forecaster.data.proportions`; mocap passes unchanged), so "
+            + ("the forecast has the model's bone lengths"
+               if predictor.config.normalize_proportions == "model"
+               else "the forecast, given the window's factors back, has the stream's")
+            + "; `forecaster evaluate --normalize-proportions off` scores the model without it"
+        )  # fmt: skip
     lines += [f"- {note}" for note in notes]
     lines += _start_line(chain)
     lines += _steering_classifier_lines(chain)

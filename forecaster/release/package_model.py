@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from forecaster.arguments import command_parser
+from forecaster.data.proportions import PROPORTION_MODES
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.model.shipped import MODELS_DIR, NAMES, write_manifest
 
@@ -48,6 +49,13 @@ def build_parser() -> argparse.ArgumentParser:
         "forecast with the mirrored forecast of its mirror image (for runs trained with "
         "train.augment_mirror; docs/results.md)",
     )  # fmt: skip
+    parser.add_argument(
+        "--normalize-proportions", choices=PROPORTION_MODES, default=None,
+        help="ship with model.normalize_proportions set: each window's limbs are brought to "
+        "the bone lengths of the model's skeleton before the forecast ('model'; 'stream' "
+        "gives the forecast the window's proportions back; docs/robustness.md); default: "
+        "as the run was trained",
+    )  # fmt: skip
     return parser
 
 
@@ -73,11 +81,13 @@ def package(
     windows: int | None,
     checkpoint: str = BEST,
     mirror_average: bool = False,
+    normalize_proportions: str | None = None,
 ) -> dict[str, Any]:
     """Write ``<name>.pt``, ``<name>.onnx`` and the manifest; return the manifest entries.
 
-    ``mirror_average`` turns ``model.mirror_average`` on in the shipped config (an
-    inference setting: the weights are the run's).
+    ``mirror_average`` turns ``model.mirror_average`` on in the shipped config and
+    ``normalize_proportions`` (None: as trained) sets ``model.normalize_proportions``
+    (inference settings: the weights are the run's).
 
     Raises:
         ForecasterError: a missing or damaged checkpoint, data that does not match the
@@ -94,6 +104,10 @@ def package(
     if mirror_average:
         config = replace(config, model=replace(config.model, mirror_average=True))
         meta = {**meta, "config": config}
+    if normalize_proportions is not None:
+        model_config = replace(config.model, normalize_proportions=normalize_proportions)
+        config = replace(config, model=model_config)
+        meta = {**meta, "config": config}
     bank = training_latent_bank(model, meta, data_dir, windows or BANK_WINDOWS)
     model.generator.set_latent_bank(bank)
     extra: dict[str, Any] = {
@@ -103,6 +117,7 @@ def package(
             "run": str(run),
             "checkpoint": checkpoint,
             "mirror_average": config.model.mirror_average,
+            "normalize_proportions": config.model.normalize_proportions,
         },
         "recipe": from_scratch_recipe(run, config.to_dict()),
     }
@@ -130,7 +145,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ForecasterError(f"--checkpoint names a file in RUN_DIR, got {args.checkpoint!r}")
     entries = package(
         Path(args.run), args.name, out_dir, args.data_dir, args.bank_windows, args.checkpoint,
-        args.mirror_average,
+        args.mirror_average, args.normalize_proportions,
     )  # fmt: skip
     for file, entry in entries.items():
         print(f"{PROG}: {out_dir / file}  {entry['bytes']} bytes  sha256 {entry['sha256'][:16]}")

@@ -34,7 +34,7 @@ from forecaster.evaluation.scoring import (
     protocol_for,
     save_predictions,
 )
-from forecaster.model.runtime import set_mirror_average
+from forecaster.model.runtime import set_mirror_average, set_normalize_proportions
 from forecaster.serving.settings import StreamConfig
 from forecaster.serving.stream_buffer import replay
 
@@ -60,8 +60,9 @@ def load_predictor(
 
 
 class InProportions:
-    """A predictor of xyz windows called as the service calls it under
-    ``StreamConfig.normalize_proportions`` (``model`` or ``stream``)."""
+    """A baseline of xyz windows called as the service calls it under
+    ``StreamConfig.normalize_proportions`` (``model`` or ``stream``; a trained model has
+    the same stage itself: ``model.normalize_proportions``)."""
 
     representation = "xyz"
 
@@ -180,10 +181,11 @@ def build_parser() -> argparse.ArgumentParser:
     robust.add_argument("--perturb-seed", type=int, default=0, help="seeds the perturbation")
     service = StreamConfig()
     robust.add_argument(
-        "--normalize-proportions", choices=PROPORTION_MODES, default="off",
-        help="as the service's setting: bring each observed window's chains to the model's "
-        "bone lengths first; 'stream' gives the forecast the window's proportions back "
-        "(default: %(default)s)",
+        "--normalize-proportions", choices=PROPORTION_MODES,
+        help="bring each observed window's chains to the model's bone lengths first "
+        "('model'; 'stream' then gives the forecast the window's proportions back; 'off' "
+        "not), as model.normalize_proportions and the service's setting do; default: as "
+        "the predictor does (a model: as shipped or trained; a baseline: off)",
     )  # fmt: skip
     robust.add_argument("--input-filter", choices=("none", "one-euro"), default="none",
                         help="filter the observed frames as the service does "
@@ -259,9 +261,13 @@ def main(argv: list[str] | None = None) -> int:
             chain_noise(args.chain_noise_mm),
         )
         transform = None
-        if args.normalize_proportions != "off":
+        mode = args.normalize_proportions
+        if mode is not None and args.predictor == "model":
+            _xyz_layout(predictor, protocol)  # refuses expmap and other protocols
+            set_normalize_proportions(predictor, mode)
+        elif mode not in (None, "off"):
             layout = _xyz_layout(predictor, protocol)
-            predictor = InProportions(predictor, layout, args.normalize_proportions)
+            predictor = InProportions(predictor, layout, mode)
         if perturbation.active or args.input_filter != "none":
             layout = _xyz_layout(predictor, protocol)
             config = replace(

@@ -61,6 +61,12 @@ class ModelStreamPredictor:
         """Whether each forecast is mirror-averaged (the model's setting; serve's banner)."""
         return bool(self.predictor.config.mirror_average)
 
+    @property
+    def normalize_proportions(self) -> str:
+        """The model's own proportions stage (``model.normalize_proportions``: ``off``,
+        ``model`` or ``stream``), applied inside the model call, after the service's."""
+        return str(self.predictor.config.normalize_proportions)
+
     def predict(
         self, observed: np.ndarray, horizon: int, controls: Sequence[Controls]
     ) -> np.ndarray:

@@ -31,6 +31,7 @@ class StreamPredictor(Protocol):
     name: str
     runtime: str
     mirror_average: bool  # each forecast averaged with its mirror image's (a model's setting)
+    normalize_proportions: str  # the model's own proportions stage (model.normalize_proportions)
 
     def predict(
         self, observed: np.ndarray, horizon: int, controls: Sequence[Controls]
@@ -53,6 +54,7 @@ class IgnoresControls:
 
     runtime = "numpy"
     mirror_average = False  # a baseline has nothing to mirror-average
+    normalize_proportions = "off"  # nor a proportions stage of its own
 
     def __init__(self, predictor: Predictor) -> None:
         self._predictor = predictor

@@ -383,14 +383,16 @@ class ForecastService:
         return state
 
     def status(self, now: float, stream: str | None = None) -> dict[str, Any]:
-        """Service and per-stream state: buffer fill, rates, counts, model, runtime, and
-        whether its forecasts are mirror-averaged."""
+        """Service and per-stream state: buffer fill, rates, counts, model, runtime,
+        whether its forecasts are mirror-averaged, and how bone proportions are handled."""
         config = self.config
         names = [stream] if stream else sorted(self.streams)
         return {
             "model": self.predictor.name,
             "runtime": self.predictor.runtime,
             "mirror_average": self.predictor.mirror_average,
+            "normalize_proportions": config.normalize_proportions,
+            "model_proportions": self.predictor.normalize_proportions,
             "shard": str(self.shard),
             "other_shard_frames": self.other_shards,
             "layout": config.layout,

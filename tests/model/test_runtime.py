@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from forecaster.data.augmentation import mirror_chain_order, mirror_features
-from forecaster.data.features import Normalizer, feature_chains, used_chains
-from forecaster.data.skeleton import CHAIN_NAMES
+from forecaster.data.augmentation import mirror_chain_order, mirror_features, scale_chains
+from forecaster.data.features import Normalizer, feature_chains, to_features, used_chains
+from forecaster.data.skeleton import CHAIN_NAMES, chains
 from forecaster.errors import ForecasterError
 from forecaster.evaluation.baselines import Predictor, ZeroVelocity
 from forecaster.model.checkpoint import save_checkpoint
 from forecaster.model.config import RunConfig
 from forecaster.model.control_inputs import chain_action_indices
 from forecaster.model.network import AMGAN
-from forecaster.model.runtime import TorchPredictor, load_predictor
+from forecaster.model.runtime import TorchPredictor, load_predictor, set_normalize_proportions
 from tests.tiny_model import CONFIG, synthetic_frames, tiny_model
 
 
@@ -184,3 +184,62 @@ def _mirror_dims() -> list[int]:
     probe = np.arange(1, 100, dtype=float)
     image = mirror_features(probe, "expmap", "h36m32")
     return [int(np.flatnonzero(np.abs(image) == v)[0]) for v in probe]
+
+
+def _skeleton_windows(n: int = 4, t: int = 30) -> np.ndarray:
+    """(n, t, 51) h36m17 xyz windows of the model's skeleton (forward kinematics of smooth
+    random joint angles), root-relative: every bone at the training skeleton's length."""
+    rng = np.random.default_rng(5)
+    angles = np.cumsum(rng.normal(0, 0.05, (n, t, 99)), axis=1) + rng.normal(0, 0.3, (n, 1, 99))
+    return to_features(angles, "xyz", "h36m17")
+
+
+def _with_proportions(plain: TorchPredictor, mode: str) -> TorchPredictor:
+    """``plain``'s network as shipped with ``normalize_proportions`` ``mode``."""
+    config = replace(plain.config, normalize_proportions=mode)
+    return TorchPredictor(plain.generator, plain.normalizer, config)
+
+
+def test_normalize_proportions_forecasts_a_scaled_skeleton_as_the_models_own():
+    windows = _skeleton_windows()
+    factors = np.random.default_rng(6).uniform(0.85, 1.15, (4, len(chains("h36m17"))))
+    scaled = scale_chains(windows.reshape(4, 30, 17, 3), "h36m17", factors).reshape(4, 30, 51)
+    plain, _, _ = make_predictor(perturbed=True)
+    model, stream = _with_proportions(plain, "model"), _with_proportions(plain, "stream")
+    reference = plain.predict(windows, 25)
+    assert not np.allclose(plain.predict(scaled, 25), reference, atol=1.0)  # scale matters
+    np.testing.assert_allclose(model.predict(scaled, 25), reference, atol=0.5)
+    np.testing.assert_allclose(model.predict(windows, 25), reference, atol=0.5)  # mocap
+    # stream: the same forecast, given the window's proportions back
+    back = scale_chains(reference.reshape(4, 25, 17, 3), "h36m17", factors).reshape(4, 25, 51)
+    np.testing.assert_allclose(stream.predict(scaled, 25), back, atol=0.5)
+
+
+def test_normalize_proportions_composes_with_mirror_averaging_and_travels_in_the_graph(
+    tmp_path,
+):
+    model, normalizer = tiny_model()
+    path = tmp_path / "tiny.pt"
+    shipped = replace(CONFIG, mirror_average=True, normalize_proportions="model")
+    save_checkpoint(path, model, RunConfig(model=shipped), 3, normalizer.to_dict())
+    windows = _skeleton_windows(3, 25)
+    scaled = scale_chains(windows.reshape(3, 25, 17, 3), "h36m17", np.full((3, 5), 1.1))
+    onnx_predictor = load_predictor(str(path), runtime="onnx")
+    assert onnx_predictor.config.normalize_proportions == "model"
+    torch_predictor = load_predictor(str(path), runtime="torch")
+    forecast = torch_predictor.predict(scaled.reshape(3, 25, 51), 25)
+    np.testing.assert_allclose(onnx_predictor.predict(scaled.reshape(3, 25, 51), 25), forecast,
+                               atol=1e-3)  # fmt: skip
+    np.testing.assert_allclose(torch_predictor.predict(windows, 25), forecast, atol=0.5)
+    set_normalize_proportions(torch_predictor, "off")
+    assert not np.allclose(torch_predictor.predict(scaled.reshape(3, 25, 51), 25), forecast,
+                           atol=1.0)  # fmt: skip
+
+
+def test_normalize_proportions_is_refused_where_there_are_no_bones():
+    with pytest.raises(ForecasterError, match="normalize_proportions"):
+        replace(CONFIG, normalize_proportions="yes")
+    with pytest.raises(ForecasterError, match="representation=xyz"):
+        replace(CONFIG, representation="expmap", normalize_proportions="model")
+    with pytest.raises(ForecasterError, match="trained model"):
+        set_normalize_proportions(ZeroVelocity(), "model")

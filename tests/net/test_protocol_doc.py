@@ -122,6 +122,7 @@ def test_every_raised_code_is_documented() -> None:
 class _Failing:
     name, runtime = "failing", "numpy"
     mirror_average = False
+    normalize_proportions = "off"
 
     def predict(self, observed: np.ndarray, horizon: int, controls: object) -> np.ndarray:
         raise RuntimeError("broken on purpose")

@@ -129,6 +129,10 @@ def test_the_package_command_is_printed_as_it_was_recorded():
     ]
     plain = _package_lines("default", {**recorded, "mirror_average": False})
     assert plain[0].endswith("--checkpoint step5000.pt")
+    proportions = {**recorded, "mirror_average": False, "normalize_proportions": "model"}
+    assert _package_lines("default", proportions)[0].endswith(
+        "--checkpoint step5000.pt --normalize-proportions model"
+    )
 
 
 def test_a_validated_checkpoint_the_run_lacks_is_one_error_line(tmp_path, capsys):

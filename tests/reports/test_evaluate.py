@@ -102,3 +102,22 @@ def test_action_labels_give_the_model_each_windows_own_action(capsys, data_dir):
     assert capsys.readouterr().err.strip().splitlines() == [
         "forecaster evaluate: error: --action-labels is for --predictor model"
     ]
+
+
+def test_normalize_proportions_sets_a_models_own_stage(capsys, data_dir, monkeypatch):
+    from forecaster.model import runtime
+
+    modes = []
+    real = runtime.set_normalize_proportions
+    monkeypatch.setattr(evaluate, "set_normalize_proportions",
+                        lambda p, mode: (modes.append(mode), real(p, mode)))  # fmt: skip
+    argv = ["--data-dir", str(data_dir), "--predictor", "model", "--checkpoint", "default"]
+    argv += ["--actions", "walking", "--bone-scale", "0.1", "--json"]
+    scores = {}
+    for mode in ("off", "model"):
+        assert evaluate.main([*argv, "--normalize-proportions", mode]) == 0
+        scores[mode] = json.loads(capsys.readouterr().out)["average"]["80"]
+    assert modes == ["off", "model"] and scores["model"] < scores["off"]
+    assert evaluate.main(argv) == 0  # without the flag: as shipped, nothing set
+    capsys.readouterr()
+    assert modes == ["off", "model"]

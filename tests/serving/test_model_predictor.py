@@ -198,6 +198,7 @@ def test_serve_with_the_model_predictor_end_to_end(tmp_path: Path, runtime: str,
             assert reply["ok"], reply
             state = bundle.control.request("status")["state"]
             assert (state["runtime"], state["mirror_average"]) == (runtime, mirror == "on")
+            assert (state["normalize_proportions"], state["model_proportions"]) == ("off", "off")
             start = time.time()
             answer = None
             for seq, joints in enumerate(frames):

@@ -37,6 +37,7 @@ class Recorder:
     name = "recorder"
     runtime = "numpy"
     mirror_average = False
+    normalize_proportions = "off"
 
     def __init__(self) -> None:
         self.calls: list[tuple[np.ndarray, list[Controls]]] = []
