@@ -81,7 +81,10 @@ class StreamConfig:
             model's proportions) or ``stream`` (each chain's factor is applied to the
             forecast again, so it has the stream's proportions). Input with the model's
             proportions (mocap, the camera pipeline's retargeted poses) passes unchanged
-            either way (docs/robustness.md).
+            either way (docs/robustness.md). A model can carry the same stage itself
+            (``model.normalize_proportions``, inside the model call, after this one; the
+            shipped ``default`` does): ``off`` here leaves it to the model, and ``stream``
+            gives such a model's forecasts the stream's proportions back.
         stats_window: latencies kept for the percentiles of ``stats``.
         default_transition_frames: ``set_action``'s transition when a request gives none.
         limits: decoder limits for frames and control requests.
