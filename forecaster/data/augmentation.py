@@ -210,25 +210,19 @@ def scale_chains(frames: np.ndarray, layout: str, factors: np.ndarray) -> np.nda
     """Multiply every bone vector of (N, T, J, 3) ``frames`` by its child's chain factor,
     ``factors`` (N, C) in ``chains(layout)`` order, rebuilding from the root outwards (a
     new array; the root joint is unchanged). Vectorised: each joint is the root plus the
-    scaled bones on its path (:func:`tree_paths`); the bones and the rebuild are two
-    matrix products over all frames and coordinates at once."""
+    scaled bones on its path (:func:`tree_paths`), one product for the whole batch."""
     frames = np.asarray(frames, dtype=np.float64)
-    n, t, joints = frames.shape[:3]
-    root, _, children, paths, differences = tree_paths(layout)
+    root, parents, children, paths = tree_paths(layout)
     per_bone = np.asarray(factors, dtype=np.float64)[:, chain_index(layout)[children]]
-    coords = np.swapaxes(frames, 2, 3).reshape(-1, joints)  # (N * T * 3, J)
-    bones = (coords @ differences).reshape(n, t * 3, -1) * per_bone[:, None, :]
-    rebuilt = (bones.reshape(-1, len(children)) @ paths.T).reshape(n, t, 3, joints)
-    rebuilt += np.swapaxes(frames[:, :, root : root + 1], 2, 3)
-    return np.ascontiguousarray(np.swapaxes(rebuilt, 2, 3))
+    bones = (frames[:, :, children] - frames[:, :, parents]) * per_bone[:, None, :, None]
+    return frames[:, :, root : root + 1] + np.einsum("je,nted->ntjd", paths, bones)
 
 
 @cache
-def tree_paths(layout: str) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def tree_paths(layout: str) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """``layout``'s root joint, its edges as (E,) parent and child indices in
-    :func:`tree_order`, the (J, E) matrix whose row j marks the edges on the path from
-    the root to joint j, and the (J, E) matrix that maps joint coordinates to the edges'
-    bone vectors (child less parent; arrays read-only)."""
+    :func:`tree_order`, and the (J, E) matrix whose row j marks the edges on the path from
+    the root to joint j (arrays read-only)."""
     edges = tree_order(layout)
     parents = np.array([p for p, _ in edges], dtype=np.int64)
     children = np.array([c for _, c in edges], dtype=np.int64)
@@ -236,22 +230,10 @@ def tree_paths(layout: str) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np
     for k, (parent, child) in enumerate(edges):  # parents come first: copy their path
         paths[child] = paths[parent]
         paths[child, k] = 1.0
-    differences = edge_differences(layout_size(layout), parents, children)
     for array in (parents, children, paths):
         array.setflags(write=False)
     root = int(np.flatnonzero(~paths.any(axis=1))[0])
-    return root, parents, children, paths, differences
-
-
-def edge_differences(joints: int, parents: np.ndarray, children: np.ndarray) -> np.ndarray:
-    """The read-only (J, E) matrix ``M`` with ``coords @ M`` the bone vectors (child less
-    parent) of edges ``parents[e] -> children[e]``, ``coords`` (..., J) one coordinate of
-    every joint."""
-    differences = np.zeros((joints, len(children)))
-    differences[children, np.arange(len(children))] = 1.0
-    differences[parents, np.arange(len(children))] -= 1.0
-    differences.setflags(write=False)
-    return differences
+    return root, parents, children, paths
 
 
 def add_noise(

@@ -28,7 +28,7 @@ from functools import cache
 
 import numpy as np
 
-from forecaster.data.augmentation import edge_differences, scale_chains, tree_order
+from forecaster.data.augmentation import scale_chains, tree_order
 from forecaster.data.skeleton import (
     chain_index,
     chains,
@@ -85,9 +85,8 @@ def measured_bones(layout: str) -> tuple[tuple[int, int], ...]:
 
 
 @cache
-def _measured(layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`measured_bones` as the (J, E) matrix of their bone vectors
-    (:func:`~forecaster.data.augmentation.edge_differences`), the (E, C) matrix of each
+def _measured(layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`measured_bones` as (E,) parent and child indices, the (E, C) matrix of each
     bone's chain, and (C,) the model's summed measured lengths per chain."""
     bones = measured_bones(layout)
     parents = np.array([p for p, _ in bones], dtype=np.int64)
@@ -95,7 +94,7 @@ def _measured(layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     owner = np.zeros((len(children), len(chains(layout))))
     owner[np.arange(len(children)), chain_index(layout)[children]] = 1.0
     model = template_lengths(layout)[children] @ owner
-    return edge_differences(layout_size(layout), parents, children), owner, model
+    return parents, children, owner, model
 
 
 def chain_scales(windows: np.ndarray, layout: str) -> np.ndarray:
@@ -116,12 +115,10 @@ def chain_scales(windows: np.ndarray, layout: str) -> np.ndarray:
             f"windows must be (N, T, {layout_size(layout)}, 3) for layout {layout}, "
             f"got {windows.shape}"
         )
-    differences, owner, model = _measured(layout)
-    n, t, joints = windows.shape[:3]
+    parents, children, owner, model = _measured(layout)
     with np.errstate(all="ignore"):  # absurd input ends as a factor of 1, below
-        coords = np.swapaxes(windows, 2, 3).reshape(-1, joints)  # (N * T * 3, J)
-        bones = (coords @ differences).reshape(n, t, 3, -1)
-        length = np.sqrt(np.square(bones).sum(axis=2))  # (N, T, E)
+        bones = windows[:, :, children] - windows[:, :, parents]
+        length = np.linalg.norm(bones, axis=-1)  # (N, T, E)
         mean = length.mean(axis=1)
         corrected = mean - length.var(axis=1) / np.maximum(mean, 1e-9)  # jitter's bias
         scales = (corrected @ owner) / np.where(model > 0, model, np.nan)

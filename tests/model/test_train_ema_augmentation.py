@@ -115,7 +115,7 @@ def test_split_perturbations_give_a_third_each_both_bone_scale_alone_jitter_alon
     observed, future, _ = (torch.stack(c) for c in zip(*[data.train[i] for i in range(n)],
                                                        strict=True))  # fmt: skip
     batch = augment_batch(observed, future, config, data.normalizer, np.random.default_rng(3))
-    _, parents, children, _, _ = tree_paths(config.model.layout)
+    _, parents, children, _ = tree_paths(config.model.layout)
 
     def lengths(x: torch.Tensor) -> np.ndarray:
         xyz = data.normalizer.denormalize(x.numpy()).reshape(n, x.shape[1], -1, 3)
