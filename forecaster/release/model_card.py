@@ -12,11 +12,13 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import Any
 
 from forecaster.arguments import command_parser
 from forecaster.errors import ForecasterError, run_guarded
 from forecaster.evaluation.protocols import HORIZONS_MS
 from forecaster.evaluation.scoring import Evaluation, evaluate_predictor, wrap_note
+from forecaster.model.config import ModelConfig
 from forecaster.model.runtime import set_mirror_average
 from forecaster.model.shipped import MODELS_DIR, resolve
 from forecaster.reports.evaluate import load_predictor
@@ -192,6 +194,30 @@ def _package_lines(name: str, packaged_from: dict | None) -> list[str]:
     return [command]
 
 
+# the model settings that act at inference only: packaging may set them (``package-model``)
+INFERENCE_SETTINGS = ("mirror_average", "normalize_proportions")
+
+
+def _shipped_settings_lines(trained: dict[str, Any], shipped: ModelConfig) -> list[str]:
+    """The line over the card's configuration (``trained``: the run's ``model`` section;
+    a setting it lacks had its default) naming the inference settings that the shipped
+    file (``shipped``) sets otherwise."""
+    defaults = ModelConfig()
+    differ = [
+        f"`model.{key}={json.dumps(getattr(shipped, key))}`"
+        for key in INFERENCE_SETTINGS
+        if trained.get(key, getattr(defaults, key)) != getattr(shipped, key)
+    ]
+    if not differ:
+        return ["The run's `config.json`:", ""]
+    return [
+        "The run's `config.json`; the shipped file sets the inference settings "
+        + " and ".join(differ)
+        + " (`forecaster package-model`):",
+        "",
+    ]
+
+
 def _validated_lines(
     validated: Path, checkpoint_name: str, protocols: list[str], mirror_average: bool
 ) -> list[str]:
@@ -352,6 +378,8 @@ def write_card(
         + ".",
         "",
         "## Configuration",
+        "",
+        *_shipped_settings_lines(model, predictor.config),
         "```json",
         json.dumps(config, indent=1),
         "```",

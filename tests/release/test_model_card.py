@@ -159,3 +159,22 @@ def test_the_wall_time_line_gives_the_runs_own_rate_and_claims_no_neighbours():
     assert "side by side" not in line
     assert "steps/s" not in _wall_time_line(0, 0.0)
     assert "25.0 min on 2 CPU threads" in _wall_time_line(5000, 1500.0, threads=2)
+
+
+def test_the_configuration_names_the_inference_settings_packaging_changed():
+    from dataclasses import replace
+
+    from forecaster.model.config import ModelConfig
+    from forecaster.release.model_card import _shipped_settings_lines
+
+    shipped = replace(ModelConfig(), normalize_proportions="model")
+    assert _shipped_settings_lines({"normalize_proportions": "model"}, shipped) == [
+        "The run's `config.json`:",
+        "",
+    ]
+    for trained in ({}, {"normalize_proportions": "off"}):  # a run from before the field
+        (line, _) = _shipped_settings_lines(trained, shipped)
+        assert '`model.normalize_proportions="model"`' in line and "mirror_average" not in line
+    both = replace(shipped, mirror_average=True)
+    (line, _) = _shipped_settings_lines({"mirror_average": False}, both)
+    assert "`model.mirror_average=true` and `model.normalize_proportions" in line
