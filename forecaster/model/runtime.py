@@ -394,11 +394,7 @@ def set_mirror_average(predictor: Any, choice: str) -> None:
         return
     if choice not in ("on", "off"):
         raise ForecasterError(f"mirror averaging is model, on or off, got {choice!r}")
-    members = getattr(predictor, "members", [predictor])
-    if not all(isinstance(member, _RawPredictor) for member in members):
-        raise ForecasterError("mirror averaging is for a trained model, not a baseline")
-    for member in members:
-        member.config = replace(member.config, mirror_average=choice == "on")
+    _set_model_settings(predictor, "mirror averaging", mirror_average=choice == "on")
 
 
 def set_normalize_proportions(predictor: Any, mode: str) -> None:
@@ -410,11 +406,21 @@ def set_normalize_proportions(predictor: Any, mode: str) -> None:
         ForecasterError: an unknown mode, a predictor that is not a trained model, or an
             expmap model (no bone lengths to bring back).
     """
+    _set_model_settings(predictor, "the proportions stage", normalize_proportions=mode)
+
+
+def _set_model_settings(predictor: Any, what: str, **settings: Any) -> None:
+    """Replace inference ``settings`` of a model predictor's config (for a mean forecast,
+    on every member; ``ModelConfig`` checks the values).
+
+    Raises:
+        ForecasterError: ``predictor`` is not a trained model (``what`` names the setting).
+    """
     members = getattr(predictor, "members", [predictor])
     if not all(isinstance(member, _RawPredictor) for member in members):
-        raise ForecasterError("the model's proportions setting is for a trained model")
-    for member in members:  # ModelConfig checks the mode and the representation
-        member.config = replace(member.config, normalize_proportions=mode)
+        raise ForecasterError(f"{what} is for a trained model, not a baseline")
+    for member in members:
+        member.config = replace(member.config, **settings)
 
 
 def load_predictor(

@@ -101,12 +101,11 @@ def package(
 
     model, meta = load_checkpoint(run / checkpoint)
     config = meta["config"]
-    if mirror_average:
-        config = replace(config, model=replace(config.model, mirror_average=True))
-        meta = {**meta, "config": config}
+    settings: dict[str, Any] = {"mirror_average": True} if mirror_average else {}
     if normalize_proportions is not None:
-        model_config = replace(config.model, normalize_proportions=normalize_proportions)
-        config = replace(config, model=model_config)
+        settings["normalize_proportions"] = normalize_proportions
+    if settings:
+        config = replace(config, model=replace(config.model, **settings))
         meta = {**meta, "config": config}
     bank = training_latent_bank(model, meta, data_dir, windows or BANK_WINDOWS)
     model.generator.set_latent_bank(bank)
